@@ -1,0 +1,1 @@
+"""The world: drifting fields, formation shapes, scenarios, and the reference simulator."""

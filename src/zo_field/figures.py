@@ -1,0 +1,74 @@
+"""Paper-style figures from a run's arrays (matplotlib, Agg backend, PNG files).
+
+The functions take plain arrays, so the simulator's :class:`~zo_field.sim.SimResult`
+and, later, a recorded bag can both be drawn by the same code.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+import numpy.typing as npt
+
+FloatArray = npt.NDArray[np.float64]
+
+
+def trajectories(path: Path, x: FloatArray, x_star: FloatArray, edges: list[tuple[int, int]],
+                 title: str) -> Path:
+    """Agent paths (first two axes), final positions (dots) with formation edges, and the
+    minimiser's path with its final position (star). ``x``: (K + 1, n, d)."""
+    fig, ax = plt.subplots(figsize=(6.0, 6.0))
+    n = x.shape[1]
+    colours = plt.cm.tab10(np.arange(n) % 10)
+    for i in range(n):
+        ax.plot(x[:, i, 0], x[:, i, 1], lw=0.8, color=colours[i], alpha=0.8)
+    last = x[-1]
+    for i, j in edges:
+        ax.plot([last[i, 0], last[j, 0]], [last[i, 1], last[j, 1]], color="0.3", lw=1.0)
+    ax.scatter(last[:, 0], last[:, 1], c=colours, s=30, zorder=3, label="agents (final)")
+    ax.scatter(x[0, :, 0], x[0, :, 1], c=colours, s=12, marker="x", zorder=3,
+               label="agents (start)")
+    ax.plot(x_star[:, 0], x_star[:, 1], "k--", lw=1.0, label="minimiser path")
+    ax.scatter([x_star[-1, 0]], [x_star[-1, 1]], marker="*", s=200, c="gold",
+               edgecolors="k", zorder=4, label="minimiser (final)")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x₁")
+    ax.set_ylabel("x₂")
+    ax.set_title(title)
+    ax.legend(loc="best", fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def error_vs_bound(path: Path, error: FloatArray, bound: FloatArray, title: str) -> Path:
+    """Each agent's f_k(x_k^i) − f*_k (solid) against its recursive bound (dashed), log
+    scale. ``error``, ``bound``: (K + 1, n)."""
+    fig, ax = plt.subplots(figsize=(7.0, 4.5))
+    n = error.shape[1]
+    colours = plt.cm.tab10(np.arange(n) % 10)
+    k = np.arange(error.shape[0])
+    floor = 1e-6
+    for i in range(n):
+        ax.plot(k, np.maximum(error[:, i], floor), color=colours[i], lw=0.8,
+                label=f"agent {i}" if n <= 10 else None)
+        if np.any(np.isfinite(bound[:, i])):
+            ax.plot(k, np.maximum(bound[:, i], floor), color=colours[i], lw=0.8, ls="--")
+    ax.set_yscale("log")
+    ax.set_xlabel("iteration k")
+    ax.set_ylabel("f_k(x_k^i) − f*_k   (dashed: recursive bound)")
+    ax.set_title(title)
+    if n <= 10:
+        ax.legend(loc="upper right", fontsize=7, ncol=2)
+    ax.grid(alpha=0.3, which="both")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

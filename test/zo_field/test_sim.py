@@ -1,0 +1,124 @@
+"""The reference simulator: deterministic, same core as the nodes, the paper's behaviour."""
+
+from __future__ import annotations
+
+import copy
+from typing import Any
+
+import numpy as np
+import pytest
+import yaml
+
+from zo_agent.step import agent_step
+from zo_field import paper, scenario, sim
+from zo_field.scenario import parse
+
+DEFAULT: dict[str, Any] = yaml.safe_load(scenario.builtin("default").read_text())
+
+
+def _short(iterations: int = 150, **kw: Any) -> scenario.Scenario:
+    doc = copy.deepcopy(DEFAULT)
+    doc.update(iterations=iterations, **kw)
+    return parse(doc)
+
+
+@pytest.mark.parametrize("method", sorted(sim.METHODS))
+def test_deterministic_for_a_seed(method: str) -> None:
+    sc = _short(60)
+    a, b = sim.simulate(sc, method), sim.simulate(sc, method)
+    assert np.array_equal(a.x, b.x) and np.array_equal(a.u, b.u)
+    assert np.all(np.isfinite(a.x))
+
+
+def test_different_seeds_differ() -> None:
+    a = sim.simulate(_short(20, seed=1))
+    b = sim.simulate(_short(20, seed=2))
+    assert not np.array_equal(a.x, b.x)
+
+
+def test_each_step_is_the_agents_own_core_step() -> None:
+    """Recompute iteration k of agent i from only what that agent would receive."""
+    sc = _short(40)
+    res = sim.simulate(sc)
+    form, k = sc.formation, 37
+    for i in range(sc.n):
+        nb = list(form.neighbours[i])
+        xk = res.x[k]
+        r = agent_step(xk[i], res.y[k, i], xk[nb], res.y[k, nb], form.displacements(i),
+                       sim.sensed_relative(xk, i, sc.agent.sensing_radius), sc.agent)
+        assert np.array_equal(r.u, res.u[k, i])
+
+
+def test_sensed_relative_is_radius_limited_and_ordered() -> None:
+    x = np.array([[0.0, 0.0], [1.0, 0.0], [5.0, 0.0], [0.0, -2.0]])
+    rel = sim.sensed_relative(x, 0, 4.0)
+    np.testing.assert_array_equal(rel, [[1.0, 0.0], [0.0, -2.0]])
+
+
+def test_paper_method_stays_under_its_recursive_bound_and_apart() -> None:
+    sc = _short(600)
+    res = sim.simulate(sc)
+    m = sim.metrics(res, sc)
+    assert m["bound_checked"] and m["bound_violations"] == 0
+    assert m["bound_certified_fraction"] == 1.0
+    assert m["min_pairwise_distance"] > sc.agent.potential.r_safe
+    assert m["formed_at"] is not None and m["formed_at"] < 300
+
+
+def test_recursive_bound_fails_if_delta_is_understated() -> None:
+    """The bound check is not vacuous: shrink δ̄ and the certificate breaks."""
+    from zo_agent.certificates import recursive_bound
+    sc = _short(600)
+    res = sim.simulate(sc)
+    f = sc.field
+    eta0 = np.abs(np.stack([f.value(res.x[k + 1], k + 1) - f.value(res.x[k + 1], k)
+                            for k in range(res.iterations)]))
+    eta_star = np.abs(np.diff(res.f_star))
+    b = recursive_bound(res.error[0], res.alpha_eff, f.pl_constant, eta0, eta_star,
+                        0.05 * res.delta_bar)
+    np.testing.assert_allclose(
+        recursive_bound(res.error[0], res.alpha_eff, f.pl_constant, eta0, eta_star,
+                        res.delta_bar), res.bound)
+    assert np.any(res.error > b)
+
+
+@pytest.mark.parametrize("kind", ["sinusoidal", "plume"])
+def test_other_fields_run_finite(kind: str) -> None:
+    doc = copy.deepcopy(DEFAULT)
+    doc["iterations"] = 200
+    doc["field"] = {"kind": kind, "path": {"kind": "line", "start": [0.0, 0.0],
+                                           "direction": [1.0, 0.0], "speed": 0.05}}
+    doc["initial"] = {"kind": "random_box", "low": [-10.0, -10.0], "high": [0.0, 0.0]}
+    sc = parse(doc)
+    res = sim.simulate(sc)
+    assert np.all(np.isfinite(res.x))
+    assert sim.metrics(res, sc)["min_pairwise_distance"] > 1.0
+
+
+def test_three_dimensional_tetrahedron() -> None:
+    doc = copy.deepcopy(DEFAULT)
+    doc.update(dimension=3, iterations=400)
+    doc["formation"] = {"shape": "tetrahedron", "side": 4.0}
+    doc["field"] = {"kind": "quadratic", "Q": [[3, 0.2, 0], [0.2, 4, 0], [0, 0, 5]],
+                    "path": {"kind": "circle", "centre": [0, 0, 0], "radius": 10, "speed": 0.05}}
+    doc["initial"] = {"kind": "random_box", "low": [-20, -20, -5], "high": [-10, -10, 5]}
+    sc = parse(doc)
+    res = sim.simulate(sc)
+    m = sim.metrics(res, sc)
+    assert m["bound_violations"] == 0 and m["min_pairwise_distance"] > 1.0
+    assert m["mean_centroid_distance"] < 4.0
+
+
+def test_reproduction_writes_every_figure_and_the_table(tmp_path) -> None:
+    doc = copy.deepcopy(DEFAULT)
+    claims = paper.reproduce(doc, tmp_path, seeds=[0, 1], methods=["paper", "no_formation"],
+                             iterations=700)
+    for name in ("fig1_trajectories_formation.png", "fig2_error_formation.png",
+                 "fig3_trajectories_no_formation.png", "fig4_error_no_formation.png"):
+        data = (tmp_path / name).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+    table = (tmp_path / "table.md").read_text()
+    assert "| paper |" in table and "| no_formation |" in table
+    assert len(claims) == 5
+    by_text = {c.text.split(" (")[0]: c.holds for c in claims}
+    assert by_text["the group forms before it tracks"]
