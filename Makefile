@@ -22,9 +22,10 @@ $(VENV)/.installed: pyproject.toml
 	@touch $@
 
 run: $(VENV)/.installed
-	$(BIN)/zo-reproduce --out runs/paper
+	$(BIN)/zo-launch
 
-reproduce: run
+reproduce: $(VENV)/.installed
+	$(BIN)/zo-reproduce --out runs/paper
 
 lint: $(VENV)/.installed
 	$(BIN)/ruff check src test scripts

@@ -167,6 +167,17 @@ def step_cap(distances: npt.ArrayLike, params: AgentParams) -> float:
     return cap
 
 
+def velocity_command(u: npt.ArrayLike, dt: float) -> FloatArray:
+    """The velocity u/dt an agent sends for a step u (``TwistStamped.linear``)."""
+    return np.asarray(u, dtype=np.float64) / dt
+
+
+def displacement(velocity: npt.ArrayLike, dt: float) -> FloatArray:
+    """The step velocity · dt the hub integrates. ``displacement(velocity_command(u))`` is
+    u up to rounding, so the simulator applies both, exactly as the distributed run does."""
+    return np.asarray(velocity, dtype=np.float64) * dt
+
+
 def agent_step(
     x_i: npt.ArrayLike,
     y_i: float,

@@ -29,7 +29,7 @@ import numpy.typing as npt
 
 from zo_agent.certificates import recursive_bound
 from zo_agent.estimator import EstimateStatus, GradientEstimate
-from zo_agent.step import AgentParams, Estimator, agent_step
+from zo_agent.step import AgentParams, Estimator, agent_step, displacement, velocity_command
 from zo_field.fields import Field
 from zo_field.scenario import Scenario
 
@@ -177,7 +177,8 @@ def simulate(scenario: Scenario, method: str = "paper", *, iterations: int | Non
     status = np.empty(shape_kn, dtype=np.int_)
     for k in range(k_total):
         xk = x[k]
-        yk = field.value(xk, k)
+        # One evaluation per agent, as the field node does (bit-identical readings).
+        yk = np.array([field.value(xk[i], k)[0] for i in range(n)])
         y[k] = yk
         g_true[k] = field.gradient(xk, k)
         est = _estimator(method, field, k, xk, yk, rng)
@@ -185,7 +186,8 @@ def simulate(scenario: Scenario, method: str = "paper", *, iterations: int | Non
             r = agent_step(xk[i], float(yk[i]), xk[nbs[i]], yk[nbs[i]], cs[i],
                            sensed_relative(xk, i, params.sensing_radius), params,
                            estimator=est, certify=certify)
-            u[k, i] = r.u
+            # The command goes out as a velocity and is integrated back (see step.py).
+            u[k, i] = displacement(velocity_command(r.u, scenario.dt), scenario.dt)
             g_est[k, i], g_phi[k, i] = r.grad_est, r.grad_phi
             lam[k, i], alpha[k, i], alpha_eff[k, i] = r.lam, r.alpha, r.alpha_eff
             phi[k, i], delta[k, i], dbar[k, i] = r.phi, r.delta, r.delta_bar
@@ -196,16 +198,37 @@ def simulate(scenario: Scenario, method: str = "paper", *, iterations: int | Non
     x_star = np.stack([field.minimiser(k) for k in ks])
     f_star = np.array([field.min_value(k) for k in ks])
     error = np.stack([field.value(x[k], k) for k in ks]) - f_star[:, None]
-    bound = np.full_like(error, np.nan)
-    if field.pl_constant is not None:
-        # η0_k = |f_{k+1}(x_{k+1}) − f_k(x_{k+1})|, η*_k = |f*_k − f*_{k+1}| (per step).
-        f_next_at_next = np.stack([field.value(x[k + 1], k + 1) for k in range(k_total)])
-        f_now_at_next = np.stack([field.value(x[k + 1], k) for k in range(k_total)])
-        eta0 = np.abs(f_next_at_next - f_now_at_next)
-        eta_star = np.abs(np.diff(f_star))
-        bound = recursive_bound(error[0], alpha_eff, field.pl_constant, eta0, eta_star, dbar)
+    bound = certified_bound(field, x, f_star, error, alpha_eff, dbar)
     return SimResult(method, x, y, u, g_est, g_phi, g_true, lam, alpha, alpha_eff, phi, delta,
                      dbar, status, x_star, f_star, error, bound)
+
+
+def certified_bound(field: Field, x: FloatArray, f_star: FloatArray, error: FloatArray,
+                    alpha_eff: FloatArray, delta_bar: FloatArray) -> FloatArray:
+    """Each agent's recursive bound, eq. (recursive), along a trajectory.
+
+    η0_k = |f_{k+1}(x_{k+1}) − f_k(x_{k+1})| and η*_k = |f*_k − f*_{k+1}| are evaluated per
+    step (Assumption 4 does not hold globally for the paper's field).
+
+    Args:
+        field: The field (its PL constant; NaN bounds if it has none).
+        x: Positions (K + 1, n, d).
+        f_star: f*_k, (K + 1,).
+        error: f_k(x_k^i) − f*_k, (K + 1, n).
+        alpha_eff: Applied steps, (K, n).
+        delta_bar: δ̄_k, (K, n).
+
+    Returns:
+        Bounds, (K + 1, n).
+    """
+    if field.pl_constant is None:
+        return np.full_like(error, np.nan)
+    k_total = alpha_eff.shape[0]
+    f_next_at_next = np.stack([field.value(x[k + 1], k + 1) for k in range(k_total)])
+    f_now_at_next = np.stack([field.value(x[k + 1], k) for k in range(k_total)])
+    eta0 = np.abs(f_next_at_next - f_now_at_next)
+    eta_star = np.abs(np.diff(f_star))
+    return recursive_bound(error[0], alpha_eff, field.pl_constant, eta0, eta_star, delta_bar)
 
 
 def pairwise_min_distance(x: FloatArray) -> FloatArray:

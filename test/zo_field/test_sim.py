@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import yaml
 
-from zo_agent.step import agent_step
+from zo_agent.step import agent_step, displacement, velocity_command
 from zo_field import paper, scenario, sim
 from zo_field.scenario import parse
 
@@ -46,7 +46,9 @@ def test_each_step_is_the_agents_own_core_step() -> None:
         xk = res.x[k]
         r = agent_step(xk[i], res.y[k, i], xk[nb], res.y[k, nb], form.displacements(i),
                        sim.sensed_relative(xk, i, sc.agent.sensing_radius), sc.agent)
-        assert np.array_equal(r.u, res.u[k, i])
+        # The simulator applies the command as the hub does: sent as u/dt, integrated · dt.
+        assert np.array_equal(displacement(velocity_command(r.u, sc.dt), sc.dt), res.u[k, i])
+        np.testing.assert_allclose(r.u, res.u[k, i], rtol=1e-15)
 
 
 def test_sensed_relative_is_radius_limited_and_ordered() -> None:

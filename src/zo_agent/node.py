@@ -1,0 +1,316 @@
+"""The agent node: one agent of the formation (``/agent_i/agent``).
+
+It hears only its own and its neighbours' poses and measurements, its own range sensor
+and ``/clock``; it never hears a non-neighbour except through the range sensor. When it
+holds all of them for iteration k it runs :func:`zo_agent.step.agent_step` and
+publishes its command and telemetry for k.
+
+Topics (i = ``agent_id``, j ∈ ``neighbours``):
+    subscribes ``/agent_i/pose``, ``/agent_j/pose`` (PointStamped),
+    ``/agent_i/measurement``, ``/agent_j/measurement`` (Temperature),
+    ``/agent_i/proximity`` (PoseArray), ``/clock`` (use_sim_time);
+    publishes ``/agent_i/cmd_vel`` (TwistStamped, linear = u/dt),
+    ``/agent_i/telemetry`` (JointState) and readiness on ``/diagnostics``.
+
+Parameters (from the launcher's parameters file):
+    ``agent_id`` (int, read-only), ``neighbours`` (int[], read-only),
+    ``desired_displacements`` (double[], c_ij row by row, read-only), ``dimension``
+    (int, read-only), ``dt`` (double, read-only), and the algorithm constants
+    ``lipschitz``, ``lipschitz_phi``, ``lambda0``, ``phi_bound``, ``sigma``, ``c``,
+    ``potential``, ``r_safe``, ``barrier_margin``, ``barrier_offset``, ``sensing_radius``,
+    ``step_fraction``, ``formation_control``, ``min_distance``, ``cond_limit``, which
+    can be changed at run time; a bad value is refused with a reason naming it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import sys
+from dataclasses import dataclass, field
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PointStamped, PoseArray, TwistStamped
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.exceptions import ParameterException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState, Temperature
+
+from zo_agent.formation import PotentialParams
+from zo_agent.step import AgentParams, agent_step
+from zo_msgs_py import convert, qos, runtime, topics
+
+FloatArray = np.ndarray
+
+#: Tunable constants: parameter name → (AgentParams or PotentialParams field, default).
+TUNABLE: dict[str, object] = {
+    "lipschitz": 1.0, "lipschitz_phi": 1.0, "lambda0": 1.0, "phi_bound": 1.0,
+    "sigma": "square", "c": 100.0, "potential": "barrier", "r_safe": 1.0,
+    "barrier_margin": 1.5, "barrier_offset": 1.0, "sensing_radius": 4.0,
+    "step_fraction": 0.45, "formation_control": True, "min_distance": 1e-6,
+    "cond_limit": 1e4,
+}
+
+
+def params_from(values: dict[str, object]) -> AgentParams:
+    """AgentParams from parameter values (raises ValueError naming a bad value)."""
+    pot = PotentialParams(kind=values["potential"],  # type: ignore[arg-type]
+                          r_safe=float(values["r_safe"]),  # type: ignore[arg-type]
+                          margin=float(values["barrier_margin"]),  # type: ignore[arg-type]
+                          offset=float(values["barrier_offset"]))  # type: ignore[arg-type]
+    return AgentParams(
+        lipschitz=float(values["lipschitz"]),  # type: ignore[arg-type]
+        lipschitz_phi=float(values["lipschitz_phi"]),  # type: ignore[arg-type]
+        lambda0=float(values["lambda0"]),  # type: ignore[arg-type]
+        phi_bound=float(values["phi_bound"]),  # type: ignore[arg-type]
+        sigma=str(values["sigma"]),
+        c=float(values["c"]),  # type: ignore[arg-type]
+        potential=pot,
+        sensing_radius=float(values["sensing_radius"]),  # type: ignore[arg-type]
+        step_fraction=float(values["step_fraction"]),  # type: ignore[arg-type]
+        formation=bool(values["formation_control"]),
+        min_distance=float(values["min_distance"]),  # type: ignore[arg-type]
+        cond_limit=float(values["cond_limit"]),  # type: ignore[arg-type]
+    )
+
+
+def agent_parameters(params: AgentParams) -> dict[str, object]:
+    """The inverse of :func:`params_from` (what the launcher writes)."""
+    p = params.potential
+    return {
+        "lipschitz": params.lipschitz, "lipschitz_phi": params.lipschitz_phi,
+        "lambda0": params.lambda0, "phi_bound": params.phi_bound, "sigma": params.sigma,
+        "c": params.c, "potential": p.kind, "r_safe": p.r_safe, "barrier_margin": p.margin,
+        "barrier_offset": p.offset, "sensing_radius": params.sensing_radius,
+        "step_fraction": params.step_fraction, "formation_control": params.formation,
+        "min_distance": params.min_distance, "cond_limit": params.cond_limit,
+    }
+
+
+@dataclass
+class _Inputs:
+    """What agent i has received for one iteration."""
+
+    m: int
+    d: int
+    x_self: FloatArray | None = None
+    y_self: float | None = None
+    proximity: FloatArray | None = None
+    x_nb: FloatArray = field(init=False)
+    y_nb: FloatArray = field(init=False)
+    have_x: np.ndarray = field(init=False)
+    have_y: np.ndarray = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.x_nb = np.full((self.m, self.d), np.nan)
+        self.y_nb = np.full(self.m, np.nan)
+        self.have_x = np.zeros(self.m, bool)
+        self.have_y = np.zeros(self.m, bool)
+
+    def complete(self) -> bool:
+        return (self.x_self is not None and self.y_self is not None
+                and self.proximity is not None and bool(self.have_x.all())
+                and bool(self.have_y.all()))
+
+
+class AgentNode(Node):
+    """See the module docstring."""
+
+    def __init__(self, agent_id: int, **kwargs: object) -> None:
+        super().__init__(topics.AGENT_NODE, namespace=topics.namespace(agent_id),
+                         **kwargs)  # type: ignore[arg-type]
+        ro = ParameterDescriptor(read_only=True)
+        self.declare_parameter("agent_id", agent_id, ro)
+        self.declare_parameter("neighbours", Parameter.Type.INTEGER_ARRAY, ro)
+        self.declare_parameter("desired_displacements", Parameter.Type.DOUBLE_ARRAY, ro)
+        self.declare_parameter("dimension", 2, ro)
+        self.declare_parameter("dt", 0.1, ro)
+        for name, default in TUNABLE.items():
+            self.declare_parameter(name, default, ParameterDescriptor(
+                description=f"algorithm constant {name}"))
+        self.agent_id = int(self.get_parameter("agent_id").value)
+        if self.agent_id != agent_id:
+            raise ValueError(f"agent_id parameter {self.agent_id} does not match the node's "
+                             f"namespace agent {agent_id}")
+        try:
+            self.neighbours = [int(j) for j in self.get_parameter("neighbours").value]
+            flat = list(self.get_parameter("desired_displacements").value)
+        except (ParameterException, TypeError) as exc:
+            raise ValueError(f"agent {agent_id}: neighbours and desired_displacements "
+                             f"parameters are required ({exc})") from exc
+        self.d = int(self.get_parameter("dimension").value)
+        m = len(self.neighbours)
+        if len(flat) != m * self.d:
+            raise ValueError(f"agent {agent_id} has {m} neighbours in {self.d}-D but "
+                             f"{len(flat)} desired displacement values (need {m * self.d})")
+        self.c_nb = np.asarray(flat, dtype=np.float64).reshape(m, self.d)
+        self.dt = float(self.get_parameter("dt").value)
+        self.dt_ns = convert.dt_nanoseconds(self.dt)
+        self.params = params_from({n: self.get_parameter(n).value for n in TUNABLE})
+        self.slot = {j: s for s, j in enumerate(self.neighbours)}
+        self.pending: dict[int, _Inputs] = {}
+        self.last_done = -1
+        self.refused = 0
+
+        self.ready = runtime.Readiness()
+        i = agent_id
+        own = self.create_subscription(PointStamped, topics.pose(i),
+                                       functools.partial(self.on_pose, i), qos.LOCKSTEP)
+        self.ready.expect_publishers(own, 1)
+        meas = self.create_subscription(Temperature, topics.measurement(i),
+                                        functools.partial(self.on_measurement, i), qos.LOCKSTEP)
+        self.ready.expect_publishers(meas, 1)
+        for j in self.neighbours:
+            s1 = self.create_subscription(PointStamped, topics.pose(j),
+                                          functools.partial(self.on_pose, j), qos.LOCKSTEP)
+            s2 = self.create_subscription(Temperature, topics.measurement(j),
+                                          functools.partial(self.on_measurement, j),
+                                          qos.LOCKSTEP)
+            self.ready.expect_publishers(s1, 1)
+            self.ready.expect_publishers(s2, 1)
+        prox = self.create_subscription(PoseArray, topics.proximity(i), self.on_proximity,
+                                        qos.LOCKSTEP)
+        self.ready.expect_publishers(prox, 1)
+        self.cmd_pub = self.create_publisher(TwistStamped, topics.command(i), qos.LOCKSTEP)
+        self.tel_pub = self.create_publisher(JointState, topics.telemetry(i), qos.LOCKSTEP)
+        self.ready.expect_subscribers(self.cmd_pub, 1)
+        self.ready.expect_subscribers(self.tel_pub, 1)
+        self.diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS,
+                                              qos.DIAGNOSTICS)
+        self.heartbeat = runtime.steady_timer(self, 0.2, self.on_heartbeat)
+        self.add_on_set_parameters_callback(self.on_set_parameters)
+
+    # -- parameters ---------------------------------------------------------------------
+
+    def on_set_parameters(self, changes: list[Parameter]) -> SetParametersResult:
+        values = {n: self.get_parameter(n).value for n in TUNABLE}
+        for p in changes:
+            if p.name in TUNABLE:
+                values[p.name] = p.value
+        try:
+            new = params_from(values)
+        except (ValueError, TypeError) as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        self.params = new
+        return SetParametersResult(successful=True)
+
+    # -- inputs ---------------------------------------------------------------------------
+
+    def _inputs(self, k: int) -> _Inputs | None:
+        if k <= self.last_done:
+            return None  # stale or duplicate: that iteration is done
+        got = self.pending.get(k)
+        if got is None:
+            got = self.pending[k] = _Inputs(len(self.neighbours), self.d)
+        return got
+
+    def _iteration(self, stamp: object, what: str) -> int | None:
+        try:
+            return convert.iteration_of(stamp, self.dt_ns)  # type: ignore[arg-type]
+        except convert.ConversionError as exc:
+            self.refused += 1
+            self.get_logger().warning(f"{what} refused: {exc}")
+            return None
+
+    def on_pose(self, j: int, msg: PointStamped) -> None:
+        k = self._iteration(msg.header.stamp, f"pose of agent {j}")
+        got = None if k is None else self._inputs(k)
+        if got is None:
+            return
+        x = convert.point_array(msg, self.d)
+        if j == self.agent_id:
+            got.x_self = x
+        else:
+            s = self.slot[j]
+            got.x_nb[s] = x
+            got.have_x[s] = True
+        self._maybe_act(k)  # type: ignore[arg-type]
+
+    def on_measurement(self, j: int, msg: Temperature) -> None:
+        k = self._iteration(msg.header.stamp, f"measurement of agent {j}")
+        got = None if k is None else self._inputs(k)
+        if got is None:
+            return
+        y = convert.scalar_value(msg)
+        if j == self.agent_id:
+            got.y_self = y
+        else:
+            s = self.slot[j]
+            got.y_nb[s] = y
+            got.have_y[s] = True
+        self._maybe_act(k)  # type: ignore[arg-type]
+
+    def on_proximity(self, msg: PoseArray) -> None:
+        k = self._iteration(msg.header.stamp, "range reading")
+        got = None if k is None else self._inputs(k)
+        if got is None:
+            return
+        got.proximity = convert.proximity_array(msg, self.d)
+        self._maybe_act(k)  # type: ignore[arg-type]
+
+    # -- the step -----------------------------------------------------------------------
+
+    def _maybe_act(self, k: int) -> None:
+        got = self.pending[k]
+        if not got.complete():
+            return
+        assert got.x_self is not None and got.y_self is not None and got.proximity is not None
+        r = agent_step(got.x_self, got.y_self, got.x_nb, got.y_nb, self.c_nb, got.proximity,
+                       self.params)
+        self.last_done = k
+        for old in [kk for kk in self.pending if kk <= k]:
+            del self.pending[old]
+        values = {"lambda": r.lam, "alpha": r.alpha, "alpha_eff": r.alpha_eff, "phi": r.phi,
+                  "delta": r.delta, "delta_bar": r.delta_bar, "status": float(int(r.status)),
+                  "n_used": float(r.n_used)}
+        # Telemetry first: it is on its way before the command that may end the run.
+        self.tel_pub.publish(convert.telemetry_msg(values, r.grad_est, r.grad_phi, k,
+                                                   self.dt_ns, self.agent_id))
+        self.cmd_pub.publish(convert.command_msg(r.u, k, self.dt, self.dt_ns))
+
+    def on_heartbeat(self) -> None:
+        if self.last_done >= 0:
+            self.heartbeat.cancel()
+            return
+        missing = self.ready.missing()
+        msg = runtime.READY if not missing else "waiting: " + "; ".join(missing)
+        self.diag_pub.publish(runtime.status_array(self, msg))
+
+
+def main(args: list[str] | None = None) -> int:
+    """``zo-agent --ids 0[,1,…] --ros-args --params-file FILE``: one process, one
+    executor, one node per id (several ids for large n)."""
+    argv = sys.argv if args is None else args
+    non_ros = rclpy.utilities.remove_ros_args(args=argv)
+    parser = argparse.ArgumentParser(prog="zo-agent")
+    parser.add_argument("--ids", required=True,
+                        help="comma-separated agent ids to host in this process")
+    opts = parser.parse_args(non_ros[1:])
+    try:
+        ids = [int(s) for s in opts.ids.split(",") if s != ""]
+    except ValueError:
+        print(f"zo-agent: --ids must be integers, got {opts.ids!r}", file=sys.stderr)
+        return 2
+    rclpy.init(args=argv)
+    executor = runtime.make_executor()
+    nodes: list[Node] = []
+    try:
+        for i in ids:
+            try:
+                node = AgentNode(i)
+            except ValueError as exc:
+                print(f"zo-agent: {exc}", file=sys.stderr)
+                return 2
+            nodes.append(node)
+            executor.add_node(node)
+        runtime.spin(executor)
+    finally:
+        runtime.shutdown(executor, nodes)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

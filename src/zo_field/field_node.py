@@ -1,0 +1,125 @@
+"""The field node: owns the drifting f_k and answers each agent's measurement.
+
+Topics:
+    subscribes ``/agent_i/pose`` (PointStamped) for every agent i;
+    publishes ``/agent_i/measurement`` (Temperature: f_k(x_i), stamped like the pose),
+    ``/field/minimiser`` (PointStamped x*_k) and ``/field/min_value`` (Temperature f*_k)
+    once per iteration, and readiness on ``/diagnostics``.
+
+Parameters:
+    ``scenario`` (string, read-only): path of the scenario YAML (field, formation, dt).
+    ``use_sim_time`` (bool): true (set by the launcher).
+
+A pose with a non-finite position gets no measurement (it is counted and logged).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import sys
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PointStamped
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import Temperature
+
+from zo_field.scenario import Scenario, ScenarioError, load
+from zo_msgs_py import convert, qos, runtime, topics
+
+
+class FieldNode(Node):
+    """See the module docstring."""
+
+    def __init__(self, **kwargs: object) -> None:
+        super().__init__(topics.FIELD_NODE, **kwargs)  # type: ignore[arg-type]
+        self.declare_parameter("scenario", "", ParameterDescriptor(
+            description="scenario YAML path", read_only=True))
+        path = self.get_parameter("scenario").value
+        self.scenario: Scenario = load(path)
+        sc = self.scenario
+        self.dt_ns = convert.dt_nanoseconds(sc.dt)
+        self.announced = -1
+        self.started = False
+        self.refused = 0
+        self.meas_pubs = []
+        self.ready = runtime.Readiness()
+        for i in range(sc.n):
+            pub = self.create_publisher(Temperature, topics.measurement(i), qos.LOCKSTEP)
+            # agent i, its neighbours, and the hub's recorder
+            self.ready.expect_subscribers(pub, 2 + len(sc.formation.neighbours[i]))
+            self.meas_pubs.append(pub)
+            sub = self.create_subscription(PointStamped, topics.pose(i),
+                                           functools.partial(self.on_pose, i), qos.LOCKSTEP)
+            self.ready.expect_publishers(sub, 1)
+        self.min_pub = self.create_publisher(PointStamped, topics.FIELD_MINIMISER, qos.LOCKSTEP)
+        self.val_pub = self.create_publisher(Temperature, topics.FIELD_MIN_VALUE, qos.LOCKSTEP)
+        self.ready.expect_subscribers(self.min_pub, 1)
+        self.diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS,
+                                              qos.DIAGNOSTICS)
+        self.heartbeat = runtime.steady_timer(self, 0.2, self.on_heartbeat)
+        self.add_on_set_parameters_callback(self.on_set_parameters)
+
+    def on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        for p in params:
+            if p.name == "scenario":
+                return SetParametersResult(successful=False,
+                                           reason=f"scenario is read-only (got {p.value!r})")
+        return SetParametersResult(successful=True)
+
+    def on_heartbeat(self) -> None:
+        if self.started:
+            self.heartbeat.cancel()
+            return
+        missing = self.ready.missing()
+        msg = runtime.READY if not missing else "waiting: " + "; ".join(missing)
+        self.diag_pub.publish(runtime.status_array(self, msg))
+
+    def on_pose(self, i: int, msg: PointStamped) -> None:
+        self.started = True
+        try:
+            k = convert.iteration_of(msg.header.stamp, self.dt_ns)
+        except convert.ConversionError as exc:
+            self.refused += 1
+            self.get_logger().warning(f"pose of agent {i} refused: {exc}")
+            return
+        x = convert.point_array(msg, self.scenario.dimension)
+        if not np.all(np.isfinite(x)):
+            self.refused += 1
+            self.get_logger().warning(f"pose of agent {i} at iteration {k} is not finite: {x}")
+            return
+        f = self.scenario.field
+        y = float(f.value(x, k)[0])
+        self.meas_pubs[i].publish(convert.scalar_msg(y, k, self.dt_ns))
+        if k > self.announced:
+            self.announced = k
+            self.min_pub.publish(convert.point_msg(f.minimiser(k), k, self.dt_ns))
+            fstar = f.min_value(k)
+            self.val_pub.publish(convert.scalar_msg(fstar if math.isfinite(fstar) else math.nan,
+                                                    k, self.dt_ns))
+
+
+def main(args: list[str] | None = None) -> int:
+    rclpy.init(args=args)
+    executor = runtime.make_executor()
+    nodes: list[Node] = []
+    try:
+        try:
+            node = FieldNode()
+        except ScenarioError as exc:
+            print(f"zo-field: {exc}", file=sys.stderr)
+            return 2
+        nodes.append(node)
+        executor.add_node(node)
+        runtime.spin(executor)
+    finally:
+        runtime.shutdown(executor, nodes)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv))

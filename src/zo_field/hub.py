@@ -1,0 +1,339 @@
+"""The hub: owns the agents' states, runs the lockstep, simulates range sensors, records.
+
+Iteration k: publish ``/clock`` = k·dt, then every agent's ``/agent_i/proximity`` and
+``/agent_i/pose`` and ``/markers``; wait for every ``/agent_i/cmd_vel`` of k (or
+``command_timeout`` seconds, then hold each silent agent in place and report it on
+``/diagnostics``); integrate x_{k+1} = x_k + linear·dt; repeat. After the last iteration
+it publishes the final poses, closes the bag and exits.
+
+Iteration 0 starts only when every agent and the field have reported ``ready`` on
+``/diagnostics`` (all their endpoints matched) and the hub's own endpoints are matched.
+
+Recording: every topic of the run goes into a rosbag2 MCAP bag (:mod:`zo_field.recorder`).
+Topics published by other nodes are recorded from raw subscriptions, as received; the
+hub's own messages are recorded from ``serialize_message``, which gives the same CDR bytes
+it sends.
+
+Parameters:
+    ``scenario`` (string, read-only): the scenario YAML.
+    ``bag`` (string, read-only): bag folder to create (must not exist).
+    ``iterations`` (int, read-only): overrides the scenario's count when > 0.
+    ``command_timeout`` (double, s, > 0): how long to wait for the commands of one iteration.
+    ``marker_every`` (int, ≥ 1): publish /markers every this many iterations.
+    ``progress_period`` (double, s, > 0): how often a ``PROGRESS`` line is printed.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import Point, PointStamped, PoseArray, TwistStamped
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.serialization import deserialize_message, serialize_message
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState, Temperature
+from std_msgs.msg import ColorRGBA
+from visualization_msgs.msg import Marker, MarkerArray
+
+from zo_field.recorder import QosSpec, Recorder
+from zo_field.scenario import Scenario, ScenarioError, load
+from zo_field.sim import sensed_relative
+from zo_msgs_py import convert, qos, runtime, topics
+
+#: Longest wait, after the last iteration, for messages still in flight.
+DRAIN_TIMEOUT = 2.0
+
+_QOS_SPEC = {id(qos.LOCKSTEP): QosSpec(depth=qos.LOCKSTEP.depth),
+             id(qos.CLOCK): QosSpec(depth=qos.CLOCK.depth),
+             id(qos.MARKERS): QosSpec(depth=qos.MARKERS.depth),
+             id(qos.DIAGNOSTICS): QosSpec(depth=qos.DIAGNOSTICS.depth)}
+
+
+class HubNode(Node):
+    """See the module docstring."""
+
+    def __init__(self, **kwargs: object) -> None:
+        super().__init__(topics.HUB_NODE, **kwargs)  # type: ignore[arg-type]
+        ro = ParameterDescriptor(read_only=True)
+        self.declare_parameter("scenario", "", ro)
+        self.declare_parameter("bag", "", ro)
+        self.declare_parameter("iterations", 0, ro)
+        self.declare_parameter("command_timeout", 5.0)
+        self.declare_parameter("marker_every", 1)
+        self.declare_parameter("progress_period", 1.0)
+        self.add_on_set_parameters_callback(self.on_set_parameters)
+        self.scenario: Scenario = load(self.get_parameter("scenario").value)
+        sc = self.scenario
+        bag = self.get_parameter("bag").value
+        if not bag:
+            raise ValueError("parameter 'bag' (the bag folder to create) is required")
+        want = int(self.get_parameter("iterations").value)
+        self.iterations = want if want > 0 else sc.iterations
+        self.n, self.d, self.dt = sc.n, sc.dimension, sc.dt
+        self.dt_ns = convert.dt_nanoseconds(sc.dt)
+        self.x = np.array(sc.initial, dtype=np.float64)
+        self.k = -1  # iteration in progress; -1 = waiting for readiness
+        self.u = np.zeros((self.n, self.d))
+        self.have = np.zeros(self.n, bool)
+        self.sent_at = 0.0
+        self.finished = False
+        #: After the last iteration: when the hub began waiting for the last telemetry,
+        #: measurements and ground truth still in flight (at most DRAIN_TIMEOUT seconds).
+        self.draining_since: float | None = None
+        self.ready_nodes: set[str] = set()
+        self.expected = {topics.agent_node_fqn(i) for i in range(self.n)} | {
+            "/" + topics.FIELD_NODE}
+        self.x_star: np.ndarray | None = None
+        self.held = 0
+        self.t_start = 0.0
+        self.last_progress = 0.0
+
+        self.recorder = Recorder(bag)
+        self.ready = runtime.Readiness()
+        self.clock_pub = self._pub(Clock, topics.CLOCK, qos.CLOCK, 0)
+        self.marker_pub = self._pub(MarkerArray, topics.MARKERS, qos.MARKERS, 0)
+        self.diag_pub = self._pub(DiagnosticArray, topics.DIAGNOSTICS, qos.DIAGNOSTICS, 0)
+        self.pose_pubs, self.prox_pubs = [], []
+        nbs = sc.formation.neighbours
+        for i in range(self.n):
+            self.pose_pubs.append(self._pub(PointStamped, topics.pose(i), qos.LOCKSTEP,
+                                            2 + len(nbs[i])))  # field, agent i, neighbours
+            self.prox_pubs.append(self._pub(PoseArray, topics.proximity(i), qos.LOCKSTEP, 1))
+            self._raw(topics.command(i), TwistStamped, topics.COMMAND_TYPE,
+                      lambda data, t, i=i: self.on_command(i, data, t))
+            self._raw(topics.measurement(i), Temperature, topics.MEASUREMENT_TYPE)
+            self._raw(topics.telemetry(i), JointState, topics.TELEMETRY_TYPE)
+        self._raw(topics.FIELD_MINIMISER, PointStamped, topics.POSE_TYPE, self.on_minimiser)
+        self._raw(topics.FIELD_MIN_VALUE, Temperature, topics.MEASUREMENT_TYPE)
+        self._raw(topics.DIAGNOSTICS, DiagnosticArray, topics.DIAGNOSTICS_TYPE,
+                  self.on_diagnostics, qos.DIAGNOSTICS, expect=0)
+        self.timer = self.create_timer(0.02, self.on_timer)
+
+    # -- plumbing -----------------------------------------------------------------------
+
+    def _pub(self, msg_type: type, topic: str, profile: object, expect: int):  # type: ignore[no-untyped-def]
+        pub = self.create_publisher(msg_type, topic, profile)  # type: ignore[arg-type]
+        self.recorder.add_topic(topic, _type_name(msg_type), _QOS_SPEC[id(profile)])
+        if expect:
+            self.ready.expect_subscribers(pub, expect)
+        return pub
+
+    def _raw(self, topic: str, msg_type: type, type_name: str, handler=None,  # type: ignore[no-untyped-def]
+             profile: object = qos.LOCKSTEP, expect: int = 1) -> None:
+        self.recorder.add_topic(topic, type_name, _QOS_SPEC[id(profile)])
+
+        def on_raw(data: bytes, topic: str = topic) -> None:
+            now = time.time_ns()
+            if not self.finished:
+                self.recorder.write(topic, data, now)
+            if handler is not None:
+                handler(data, now)
+
+        sub = self.create_subscription(msg_type, topic, on_raw, profile, raw=True)  # type: ignore[arg-type]
+        if expect:
+            self.ready.expect_publishers(sub, expect)
+
+    def _send(self, pub, msg: object) -> None:  # type: ignore[no-untyped-def]
+        pub.publish(msg)
+        if not self.finished:
+            self.recorder.write(pub.topic_name, serialize_message(msg))
+
+    def on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        for p in params:
+            if p.name in ("command_timeout", "progress_period"):
+                if not isinstance(p.value, float) or not (math.isfinite(p.value) and p.value > 0):
+                    return SetParametersResult(
+                        successful=False, reason=f"{p.name} must be a number > 0, got {p.value!r}")
+            if p.name == "marker_every" and (not isinstance(p.value, int) or p.value < 1):
+                reason = f"marker_every must be an integer ≥ 1, got {p.value!r}"
+                return SetParametersResult(successful=False, reason=reason)
+        return SetParametersResult(successful=True)
+
+    # -- callbacks -----------------------------------------------------------------------
+
+    def on_diagnostics(self, data: bytes, _t: int) -> None:
+        if self.k >= 0:
+            return
+        arr = deserialize_message(data, DiagnosticArray)
+        for st in arr.status:
+            if st.name in self.expected and st.message == runtime.READY:
+                self.ready_nodes.add(st.name)
+
+    def on_minimiser(self, data: bytes, _t: int) -> None:
+        msg = deserialize_message(data, PointStamped)
+        self.x_star = convert.point_array(msg, self.d)
+
+    def on_command(self, i: int, data: bytes, _t: int) -> None:
+        if self.k < 0 or self.finished or self.draining_since is not None:
+            return
+        msg = deserialize_message(data, TwistStamped)
+        try:
+            k = convert.iteration_of(msg.header.stamp, self.dt_ns)
+        except convert.ConversionError:
+            return
+        if k != self.k or self.have[i]:
+            return  # stale, early or duplicate: never double-counted
+        self.u[i] = convert.command_step(msg, self.dt, self.d)
+        self.have[i] = True
+        if self.have.all():
+            self.advance()
+
+    def on_timer(self) -> None:
+        if self.finished:
+            return
+        now = time.monotonic()
+        if self.draining_since is not None:
+            if self.drained() or now - self.draining_since > DRAIN_TIMEOUT:
+                self.finish()
+            return
+        if self.k < 0:
+            if self.ready_nodes >= self.expected and not self.ready.missing():
+                self.t_start = now
+                self.get_logger().info(f"all {len(self.expected)} nodes ready; iteration 0")
+                self.publish_iteration(0)
+            return
+        timeout = float(self.get_parameter("command_timeout").value)
+        if now - self.sent_at > timeout:
+            silent = [i for i in range(self.n) if not self.have[i]]
+            self.held += len(silent)
+            self.report(DiagnosticStatus.WARN,
+                        f"iteration {self.k}: no command from agents {silent} within "
+                        f"{timeout:g} s; held in place",
+                        {"iteration": str(self.k), "agents": ",".join(map(str, silent))})
+            for i in silent:
+                self.u[i] = 0.0
+            self.advance()
+        if now - self.last_progress >= float(self.get_parameter("progress_period").value):
+            self.progress(now)
+
+    # -- the lockstep ---------------------------------------------------------------------
+
+    def advance(self) -> None:
+        self.x = self.x + self.u
+        nxt = self.k + 1
+        if nxt >= self.iterations:
+            self.publish_iteration(nxt, final=True)
+            self.draining_since = time.monotonic()
+        else:
+            self.publish_iteration(nxt)
+
+    def publish_iteration(self, k: int, final: bool = False) -> None:
+        self.k = k
+        self.u[:] = 0.0
+        self.have[:] = False
+        self._send(self.clock_pub, convert.clock_msg(k, self.dt_ns))
+        radius = self.scenario.agent.sensing_radius
+        for i in range(self.n):
+            if not final:
+                self._send(self.prox_pubs[i], convert.proximity_msg(
+                    sensed_relative(self.x, i, radius), k, self.dt_ns, i))
+            self._send(self.pose_pubs[i], convert.point_msg(self.x[i], k, self.dt_ns))
+        if final or k % int(self.get_parameter("marker_every").value) == 0:
+            self._send(self.marker_pub, self.markers(k))
+        self.sent_at = time.monotonic()
+
+    def markers(self, k: int) -> MarkerArray:
+        stamp = convert.stamp_of(k, self.dt_ns)
+        pts = [Point(x=float(p[0]), y=float(p[1]), z=float(p[2]) if self.d == 3 else 0.0)
+               for p in self.x]
+
+        def marker(mid: int, ns: str, kind: int, scale: float, rgba: tuple[float, ...]) -> Marker:
+            m = Marker()
+            m.header.stamp = stamp
+            m.header.frame_id = topics.WORLD_FRAME
+            m.ns, m.id, m.type, m.action = ns, mid, kind, Marker.ADD
+            m.pose.orientation.w = 1.0
+            m.scale.x = m.scale.y = m.scale.z = scale
+            m.color = ColorRGBA(r=rgba[0], g=rgba[1], b=rgba[2], a=rgba[3])
+            return m
+
+        agents = marker(0, "agents", Marker.SPHERE_LIST, 0.6, (0.1, 0.4, 0.9, 1.0))
+        agents.points = pts
+        edges = marker(1, "edges", Marker.LINE_LIST, 0.08, (0.3, 0.3, 0.3, 1.0))
+        edges.points = [pts[a] for e in self.scenario.formation.edges() for a in e]
+        out = MarkerArray()
+        out.markers = [agents, edges]
+        if self.x_star is not None:
+            star = marker(2, "minimiser", Marker.SPHERE, 0.8, (1.0, 0.8, 0.0, 1.0))
+            xs = self.x_star
+            star.pose.position = Point(x=float(xs[0]), y=float(xs[1]),
+                                       z=float(xs[2]) if self.d == 3 else 0.0)
+            out.markers.append(star)
+        return out
+
+    def report(self, level: bytes, message: str, values: dict[str, str]) -> None:
+        self.get_logger().warning(message)
+        # Recorded by the raw /diagnostics subscription, like every other node's status.
+        self.diag_pub.publish(runtime.status_array(self, message, level, values))
+
+    def progress(self, now: float) -> None:
+        self.last_progress = now
+        if self.k < 0:
+            return
+        rate = self.k / max(now - self.t_start, 1e-9)
+        err = (float(np.linalg.norm(self.x.mean(axis=0) - self.x_star))
+               if self.x_star is not None else math.nan)
+        print(f"PROGRESS k={self.k} K={self.iterations} ips={rate:.1f} err={err:.4g} "
+              f"held={self.held}", flush=True)
+
+    def drained(self) -> bool:
+        """Whether the bag holds every agent's telemetry of the last iteration and the
+        field's answer to the final poses."""
+        counts = self.recorder.counts()
+        final = self.iterations + 1
+        return (all(counts[topics.telemetry(i)] >= self.iterations for i in range(self.n))
+                and all(counts[topics.measurement(i)] >= final for i in range(self.n))
+                and counts[topics.FIELD_MINIMISER] >= final
+                and counts[topics.FIELD_MIN_VALUE] >= final)
+
+    def finish(self) -> None:
+        self.progress(time.monotonic())
+        elapsed = time.monotonic() - self.t_start
+        self.recorder.close({"iterations": str(self.iterations), "held": str(self.held),
+                             "seconds": f"{elapsed:.3f}", "scenario": self.scenario.name})
+        self.finished = True
+        print(f"DONE k={self.iterations} seconds={elapsed:.3f} held={self.held}", flush=True)
+
+    def close(self) -> None:
+        """Close the bag if the run was interrupted (SIGINT/SIGTERM)."""
+        if not self.finished:
+            self.finished = True
+            self.recorder.close({"iterations": str(max(self.k, 0)), "held": str(self.held),
+                                 "interrupted": "true", "scenario": self.scenario.name})
+
+
+def _type_name(msg_type: type) -> str:
+    module = msg_type.__module__.split(".")[0]
+    return f"{module}/msg/{msg_type.__name__}"
+
+
+def main(args: list[str] | None = None) -> int:
+    rclpy.init(args=sys.argv if args is None else args)
+    executor = runtime.make_executor()
+    nodes: list[Node] = []
+    hub: HubNode | None = None
+    try:
+        try:
+            hub = HubNode()
+        except (ScenarioError, ValueError) as exc:
+            print(f"zo-hub: {exc}", file=sys.stderr)
+            return 2
+        nodes.append(hub)
+        executor.add_node(hub)
+        runtime.spin(executor, done=lambda: hub is not None and hub.finished)
+    finally:
+        if hub is not None:
+            hub.close()
+        runtime.shutdown(executor, nodes)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

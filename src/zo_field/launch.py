@@ -1,0 +1,319 @@
+"""The launcher: one scenario, the field, the hub and n agents, each its own OS process.
+
+``zo-launch [SCENARIO]`` (also ``scripts/zo_launch.py``):
+
+* validates the scenario first (exit status 2 and a message naming key and value);
+* creates ``runs/<name>/`` (``runs/<name>-2``, … if it exists: nothing is overwritten)
+  with ``scenario.yaml``, ``params.yaml`` (standard ROS 2 parameters file for every node),
+  ``logs/<node>.log``, the bag ``bag/``, ``summary.json`` and the figures;
+* isolates DDS by default: its own ``ROS_DOMAIN_ID`` and
+  ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``; ``--discovery subnet`` with ``--peers`` for a
+  multi-machine run (``ROS_STATIC_PEERS``);
+* shows progress on a terminal (iteration, iterations per second, tracking error);
+* stops every child cleanly: SIGINT, then SIGTERM, then SIGKILL after a grace period, on
+  Ctrl-C, SIGTERM, the end of the run, or when a node dies (then it exits 1 and prints the
+  node's name and the tail of its log). Children get SIGKILL if the launcher itself dies
+  (``PR_SET_PDEATHSIG``), so no orphan is left.
+* ``--agents-per-process K`` hosts K agent nodes per process (one executor), same topics.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import json
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+import yaml
+
+from zo_agent.node import agent_parameters
+from zo_field import figures, paper, sim
+from zo_field.bagdata import read_run, to_result
+from zo_field.scenario import Scenario, ScenarioError, load
+from zo_msgs_py import topics
+
+PROGRESS_RE = re.compile(r"PROGRESS k=(\d+) K=(\d+) ips=([\d.]+) err=(\S+) held=(\d+)")
+DEFAULT_GRACE = 5.0
+_PR_SET_PDEATHSIG = 1
+
+
+def default_domain_id() -> int:
+    """A domain id of this launcher's own (10–109, from the PID), so runs do not mix."""
+    return 10 + os.getpid() % 100
+
+
+def run_folder(runs: Path, name: str) -> Path:
+    """``runs/name``, or the first free ``runs/name-N``."""
+    out = runs / name
+    n = 2
+    while out.exists():
+        out = runs / f"{name}-{n}"
+        n += 1
+    return out
+
+
+def node_parameters(sc: Scenario, scenario_path: Path, bag: Path, iterations: int,
+                    command_timeout: float) -> dict[str, Any]:
+    """The standard ROS 2 parameters file content for every node of the run."""
+    out: dict[str, Any] = {
+        "/" + topics.HUB_NODE: {"ros__parameters": {
+            "scenario": str(scenario_path), "bag": str(bag), "iterations": iterations,
+            "command_timeout": command_timeout}},
+        "/" + topics.FIELD_NODE: {"ros__parameters": {
+            "scenario": str(scenario_path), "use_sim_time": True}},
+    }
+    for i in range(sc.n):
+        c = sc.formation.displacements(i)
+        params = {"agent_id": i, "neighbours": list(sc.formation.neighbours[i]),
+                  "desired_displacements": [float(v) for v in c.reshape(-1)],
+                  "dimension": sc.dimension, "dt": sc.dt, "use_sim_time": True}
+        params.update(agent_parameters(sc.agent))
+        out[topics.agent_node_fqn(i)] = {"ros__parameters": params}
+    return out
+
+
+def ros_env(domain_id: int, discovery: str, peers: str | None) -> dict[str, str]:
+    """The environment of every child: isolated DDS, unbuffered output."""
+    env = dict(os.environ)
+    env["ROS_DOMAIN_ID"] = str(domain_id)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = discovery.upper()
+    if peers:
+        env["ROS_STATIC_PEERS"] = peers
+    else:
+        env.pop("ROS_STATIC_PEERS", None)
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+def _die_with_parent() -> None:  # runs in the child between fork and exec
+    try:
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
+    except OSError:
+        pass
+
+
+@dataclass
+class Child:
+    """One node process."""
+
+    name: str
+    argv: list[str]
+    log_path: Path
+    proc: subprocess.Popen[bytes] | None = None
+    log: IO[bytes] | None = None
+
+    def start(self, env: dict[str, str]) -> None:
+        self.log = open(self.log_path, "wb")
+        self.proc = subprocess.Popen(self.argv, stdout=self.log, stderr=subprocess.STDOUT,
+                                     stdin=subprocess.DEVNULL, env=env, start_new_session=True,
+                                     preexec_fn=_die_with_parent)
+
+    def alive(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
+
+    def signal(self, sig: int) -> None:
+        if self.alive():
+            assert self.proc is not None
+            try:
+                self.proc.send_signal(sig)
+            except ProcessLookupError:
+                pass
+
+    def tail(self, lines: int = 20) -> str:
+        try:
+            return "\n".join(self.log_path.read_text(errors="replace").splitlines()[-lines:])
+        except OSError:
+            return ""
+
+
+@dataclass
+class Launch:
+    """A running system (see the module docstring)."""
+
+    children: list[Child] = field(default_factory=list)
+    interrupted: bool = False
+
+    def stop(self, grace: float = DEFAULT_GRACE) -> None:
+        """SIGINT, then SIGTERM, then SIGKILL; waits for every child."""
+        for sig, wait in ((signal.SIGINT, grace), (signal.SIGTERM, 3.0), (signal.SIGKILL, 5.0)):
+            for c in self.children:
+                c.signal(sig)
+            deadline = time.monotonic() + wait
+            while time.monotonic() < deadline and any(c.alive() for c in self.children):
+                time.sleep(0.05)
+            if not any(c.alive() for c in self.children):
+                break
+        for c in self.children:
+            if c.proc is not None:
+                try:
+                    c.proc.wait(timeout=5.0)
+                except subprocess.TimeoutExpired:
+                    pass
+            if c.log is not None:
+                c.log.close()
+
+
+def build_children(sc: Scenario, folder: Path, params: Path, agents_per_process: int,
+                   executor: str) -> list[Child]:
+    py = [sys.executable, "-m"]
+    ros = ["--ros-args", "--params-file", str(params)]
+    logs = folder / "logs"
+    logs.mkdir()
+    out = [Child("field", [*py, "zo_field.field_node", *ros], logs / "field.log"),
+           Child("hub", [*py, "zo_field.hub", *ros], logs / "hub.log")]
+    ids = list(range(sc.n))
+    for s in range(0, sc.n, agents_per_process):
+        group = ids[s:s + agents_per_process]
+        name = f"agent_{group[0]}" if len(group) == 1 else f"agents_{group[0]}-{group[-1]}"
+        out.append(Child(name, [*py, "zo_agent.node", "--ids", ",".join(map(str, group)), *ros],
+                         logs / f"{name}.log"))
+    os.environ["ZO_EXECUTOR"] = executor
+    return out
+
+
+def summarise(sc: Scenario, folder: Path) -> dict[str, Any]:
+    """summary.json and the figures, from the bag alone (plus the scenario's field)."""
+    run = read_run(folder / "bag", sc.n, sc.dimension, sc.dt)
+    res = to_result(run, sc)
+    m = sim.metrics(res, sc)
+    m["messages"] = run.counts
+    m["events"] = [f"{n}: {msg}" for n, msg in run.events]
+    figures.trajectories(folder / "trajectories.png", res.x, res.x_star, sc.formation.edges(),
+                         f"{sc.name}: distributed run")
+    figures.error_vs_bound(folder / "error.png", res.error, res.bound,
+                           f"{sc.name}: each agent's error and its recursive bound")
+    return m
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="zo-launch", description=__doc__.splitlines()[0])
+    p.add_argument("scenario", nargs="?", default=None,
+                   help="scenario YAML (default: the packaged default.yaml)")
+    p.add_argument("--name", default=None, help="run name (default: the scenario's)")
+    p.add_argument("--runs-dir", type=Path, default=Path("runs"))
+    p.add_argument("--iterations", type=int, default=0, help="override the iteration count")
+    p.add_argument("--domain-id", type=int, default=None,
+                   help="ROS_DOMAIN_ID (default: one of this launcher's own)")
+    p.add_argument("--discovery", choices=["localhost", "subnet", "system_default"],
+                   default="localhost", help="ROS_AUTOMATIC_DISCOVERY_RANGE (default localhost)")
+    p.add_argument("--peers", default=None, help="ROS_STATIC_PEERS for a multi-host run")
+    p.add_argument("--agents-per-process", type=int, default=1)
+    p.add_argument("--executor", choices=["events", "single"], default="events")
+    p.add_argument("--command-timeout", type=float, default=5.0)
+    p.add_argument("--grace", type=float, default=DEFAULT_GRACE,
+                   help="seconds between SIGINT and SIGTERM when stopping")
+    p.add_argument("--no-report", action="store_true", help="skip summary.json and figures")
+    args = p.parse_args(argv)
+
+    def bad(msg: str) -> int:
+        print(f"zo-launch: {msg}", file=sys.stderr)
+        return 2
+
+    if args.agents_per_process < 1:
+        return bad(f"--agents-per-process must be ≥ 1, got {args.agents_per_process}")
+    if args.iterations < 0:
+        return bad(f"--iterations must be ≥ 0, got {args.iterations}")
+    if not args.command_timeout > 0:
+        return bad(f"--command-timeout must be > 0, got {args.command_timeout}")
+    domain = default_domain_id() if args.domain_id is None else args.domain_id
+    if not 0 <= domain <= 232:
+        return bad(f"--domain-id must be in 0..232, got {domain}")
+    src = Path(args.scenario) if args.scenario else None
+    try:
+        from zo_field.scenario import builtin
+        src = src or builtin("default")
+        sc = load(src)
+    except ScenarioError as exc:
+        return bad(str(exc))
+
+    folder = run_folder(args.runs_dir, args.name or sc.name)
+    folder.mkdir(parents=True)
+    scenario_copy = folder / "scenario.yaml"
+    shutil.copyfile(src, scenario_copy)
+    iterations = args.iterations or sc.iterations
+    params = folder / "params.yaml"
+    params.write_text(yaml.safe_dump(node_parameters(sc, scenario_copy.resolve(),
+                                                     (folder / "bag").resolve(), iterations,
+                                                     args.command_timeout), sort_keys=False))
+    launch = Launch(build_children(sc, folder, params, args.agents_per_process, args.executor))
+    env = ros_env(domain, args.discovery, args.peers)
+
+    def on_signal(signum: int, _frame: object) -> None:
+        launch.interrupted = True
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    tty = sys.stdout.isatty()
+    print(f"zo-launch: {sc.name}: {sc.n} agents, {iterations} iterations, "
+          f"{len(launch.children)} processes, ROS_DOMAIN_ID={domain}, output {folder}",
+          flush=True)
+    status = 0
+    hub = launch.children[1]
+    t0 = time.monotonic()
+    try:
+        for c in launch.children:
+            c.start(env)
+        (folder / "pids.json").write_text(json.dumps(
+            {c.name: c.proc.pid for c in launch.children if c.proc is not None}, indent=2))
+        seen = 0
+        last = ""
+        while True:
+            if launch.interrupted:
+                print("\nzo-launch: interrupted; stopping every node", flush=True)
+                status = 130
+                break
+            dead = [c for c in launch.children if not c.alive()]
+            if hub in dead and hub.proc is not None and hub.proc.returncode == 0:
+                break
+            if dead:
+                c = dead[0]
+                code = c.proc.returncode if c.proc is not None else None
+                print(f"\nzo-launch: node {c.name} exited with status {code}; stopping the run."
+                      f"\n--- last lines of {c.log_path} ---\n{c.tail()}", file=sys.stderr,
+                      flush=True)
+                status = 1
+                break
+            text = hub.log_path.read_text(errors="replace") if hub.log_path.exists() else ""
+            if len(text) > seen:
+                found = PROGRESS_RE.findall(text[seen:])
+                seen = len(text)
+                if found:
+                    k, big_k, ips, err, held = found[-1]
+                    last = (f"iteration {k}/{big_k}  {float(ips):.0f} it/s  "
+                            f"‖centroid − x*‖ = {err}  held {held}")
+                    if tty:
+                        print("\r" + last.ljust(78), end="", flush=True)
+            time.sleep(0.1)
+    finally:
+        launch.stop(args.grace)
+        for s, h in old.items():
+            signal.signal(s, h)
+    wall = time.monotonic() - t0
+    if tty:
+        print()
+    if status == 0 and not args.no_report:
+        summary = summarise(sc, folder)
+        summary["wall_seconds"] = wall
+        (folder / "summary.json").write_text(json.dumps(paper.clean_json(summary), indent=2))
+        print(f"zo-launch: done in {wall:.1f} s: {summary['iterations']} iterations; steady "
+              f"mean f−f* {summary['mean_error']:.4g}, mean ‖centroid − x*‖ "
+              f"{summary['mean_centroid_distance']:.3g}, min distance "
+              f"{summary['min_pairwise_distance']:.3g}, bound violations "
+              f"{summary['bound_violations']}; {folder}/summary.json, trajectories.png, "
+              "error.png, bag/", flush=True)
+    elif status == 130:
+        print(f"zo-launch: stopped; the bag in {folder / 'bag'} is closed", flush=True)
+    return status
+
+
+if __name__ == "__main__":
+    sys.exit(main())

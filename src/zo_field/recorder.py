@@ -1,0 +1,280 @@
+"""Crash-safe rosbag2 recorder: an unchunked MCAP file plus ``metadata.yaml``.
+
+The file is a rosbag2 MCAP bag (profile ``ros2``, schema encoding ``ros2msg``, message
+encoding ``cdr``) that ``ros2 bag``, Foxglove, rosbags' ``AnyReader`` and ``mcap`` read.
+
+Why not rosbags' own writer: it keeps a whole chunk in memory and loses the entire bag on
+SIGKILL. Here every message is written straight to the file (no chunks) and the file is
+flushed at least every ``flush_interval`` seconds, so a killed recorder leaves a truncated
+file from which :func:`recover` keeps every complete message. On :meth:`Recorder.close`
+(SIGINT, SIGTERM or the end of the run) the summary section and ``metadata.yaml`` are
+written and the bag is complete.
+
+This module does not import rclpy: it takes serialised CDR bytes.
+"""
+
+from __future__ import annotations
+
+import io
+import struct
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+from mcap.exceptions import McapError
+from mcap.records import Channel, Message, Schema
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
+from rosbags.typesys import Stores, get_typestore
+
+BAG_FILE = "bag.mcap"
+METADATA_FILE = "metadata.yaml"
+ROSBAG2_VERSION = 9
+DEFAULT_FLUSH_INTERVAL = 0.25
+
+_TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+
+
+class RecorderError(RuntimeError):
+    """The bag cannot be written (folder exists, unknown type, closed)."""
+
+
+@dataclass(frozen=True)
+class QosSpec:
+    """The offered QoS recorded with a topic (rosbag2 metadata form)."""
+
+    reliability: str = "reliable"
+    durability: str = "volatile"
+    history: str = "keep_last"
+    depth: int = 16
+
+    def as_dict(self) -> dict[str, Any]:
+        """The rosbag2 ``offered_qos_profiles`` entry (durations 0: the RMW default)."""
+        def zero() -> dict[str, int]:  # fresh dicts: no YAML anchors in the output
+            return {"sec": 0, "nsec": 0}
+        return {
+            "history": self.history, "depth": self.depth, "reliability": self.reliability,
+            "durability": self.durability, "deadline": zero(), "lifespan": zero(),
+            "liveliness": "automatic", "liveliness_lease_duration": zero(),
+            "avoid_ros_namespace_conventions": False,
+        }
+
+
+@dataclass
+class _Topic:
+    name: str
+    msgtype: str
+    qos: QosSpec
+    channel_id: int
+    count: int = 0
+
+
+def message_definition(msgtype: str) -> tuple[str, str]:
+    """(ros2msg definition text with dependencies, RIHS01 hash) of a Jazzy type.
+
+    Raises:
+        RecorderError: If the type is not in the Jazzy typestore.
+    """
+    try:
+        text, _ = _TYPESTORE.generate_msgdef(msgtype, ros_version=2)
+        return text, _TYPESTORE.hash_rihs01(msgtype)
+    except Exception as exc:  # rosbags raises its own TypesysError subclasses
+        raise RecorderError(f"message type {msgtype!r} is not a ROS 2 Jazzy type: {exc}") from exc
+
+
+@dataclass
+class Recorder:
+    """Writes one bag folder. Not thread-safe: call from one thread (the executor's).
+
+    Args:
+        folder: The bag folder to create; must not exist yet (nothing is overwritten).
+        flush_interval: Longest time, in seconds, a written message stays in the buffer.
+    """
+
+    folder: Path
+    flush_interval: float = DEFAULT_FLUSH_INTERVAL
+    _topics: dict[str, _Topic] = field(default_factory=dict)
+    _schemas: dict[str, int] = field(default_factory=dict)
+    _first: int | None = None
+    _last: int = 0
+    _last_flush: float = 0.0
+    _closed: bool = False
+
+    def __post_init__(self) -> None:
+        self.folder = Path(self.folder)
+        if self.folder.exists():
+            raise RecorderError(f"bag folder {str(self.folder)!r} exists; not overwriting it")
+        self.folder.mkdir(parents=True)
+        self._file = open(self.folder / BAG_FILE, "wb")
+        self._writer = Writer(self._file, use_chunking=False, compression=CompressionType.NONE)
+        self._writer.start(profile="ros2", library="zo-formation recorder")
+        self._last_flush = time.monotonic()
+        self._write_metadata()  # a provisional metadata.yaml, rewritten on close
+
+    @property
+    def path(self) -> Path:
+        return self.folder / BAG_FILE
+
+    def add_topic(self, name: str, msgtype: str, qos: QosSpec = QosSpec()) -> None:
+        """Register a topic before its first message (idempotent for the same type)."""
+        if self._closed:
+            raise RecorderError("recorder is closed")
+        if name in self._topics:
+            if self._topics[name].msgtype != msgtype:
+                raise RecorderError(f"topic {name!r} registered as {self._topics[name].msgtype}, "
+                                    f"not {msgtype}")
+            return
+        if msgtype not in self._schemas:
+            text, _ = message_definition(msgtype)
+            self._schemas[msgtype] = self._writer.register_schema(
+                name=msgtype, encoding="ros2msg", data=text.encode())
+        offered = yaml.safe_dump([qos.as_dict()], default_flow_style=False).strip()
+        cid = self._writer.register_channel(
+            topic=name, message_encoding="cdr", schema_id=self._schemas[msgtype],
+            metadata={"offered_qos_profiles": offered})
+        self._topics[name] = _Topic(name, msgtype, qos, cid)
+
+    def write(self, topic: str, data: bytes, log_time_ns: int | None = None,
+              publish_time_ns: int | None = None) -> None:
+        """Append one serialised (CDR) message.
+
+        Args:
+            topic: A registered topic.
+            data: The CDR bytes as received.
+            log_time_ns: Receive time (default: now, ns since the epoch).
+            publish_time_ns: Publish time (default: the receive time).
+        """
+        if self._closed:
+            raise RecorderError("recorder is closed")
+        t = self._topics.get(topic)
+        if t is None:
+            raise RecorderError(f"topic {topic!r} was not registered")
+        now = time.time_ns() if log_time_ns is None else log_time_ns
+        self._writer.add_message(channel_id=t.channel_id, log_time=now, data=bytes(data),
+                                 publish_time=now if publish_time_ns is None else publish_time_ns,
+                                 sequence=t.count)
+        t.count += 1
+        self._first = now if self._first is None else min(self._first, now)
+        self._last = max(self._last, now)
+        if time.monotonic() - self._last_flush >= self.flush_interval:
+            self.flush()
+
+    def flush(self) -> None:
+        """Push buffered bytes to the OS (they survive a SIGKILL of this process)."""
+        if not self._closed:
+            self._file.flush()
+            self._last_flush = time.monotonic()
+
+    def counts(self) -> dict[str, int]:
+        """Messages written per topic."""
+        return {t.name: t.count for t in self._topics.values()}
+
+    def close(self, custom_data: dict[str, str] | None = None) -> None:
+        """Write the summary and the final ``metadata.yaml``; idempotent."""
+        if self._closed:
+            return
+        self._writer.finish()
+        self._file.close()
+        self._closed = True
+        self._write_metadata(custom_data)
+
+    def _write_metadata(self, custom_data: dict[str, str] | None = None) -> None:
+        write_metadata(self.folder, [(t.name, t.msgtype, t.qos, t.count)
+                                     for t in self._topics.values()],
+                       self._first or 0, self._last, custom_data)
+
+
+def write_metadata(folder: Path, topics: list[tuple[str, str, QosSpec, int]], start_ns: int,
+                   end_ns: int, custom_data: dict[str, str] | None = None) -> None:
+    """Write a rosbag2 (version 9) ``metadata.yaml`` for ``folder/bag.mcap``, atomically."""
+    count = sum(c for *_, c in topics)
+    duration = max(0, end_ns - start_ns)
+    info = {
+        "version": ROSBAG2_VERSION,
+        "storage_identifier": "mcap",
+        "relative_file_paths": [BAG_FILE],
+        "duration": {"nanoseconds": duration},
+        "starting_time": {"nanoseconds_since_epoch": start_ns},
+        "message_count": count,
+        "topics_with_message_count": [
+            {"topic_metadata": {"name": name, "type": msgtype, "serialization_format": "cdr",
+                                "offered_qos_profiles": [qos.as_dict()],
+                                "type_description_hash": message_definition(msgtype)[1]},
+             "message_count": n}
+            for name, msgtype, qos, n in topics
+        ],
+        "compression_format": "",
+        "compression_mode": "",
+        "files": [{"path": BAG_FILE, "starting_time": {"nanoseconds_since_epoch": start_ns},
+                   "duration": {"nanoseconds": duration}, "message_count": count}],
+        "custom_data": custom_data or None,
+        "ros_distro": "jazzy",
+    }
+    tmp = folder / (METADATA_FILE + ".tmp")
+    tmp.write_text(yaml.safe_dump({"rosbag2_bagfile_information": info}, sort_keys=False))
+    tmp.replace(folder / METADATA_FILE)
+
+
+@dataclass(frozen=True)
+class Recovered:
+    """What :func:`recover` kept."""
+
+    messages: int
+    topics: dict[str, int]
+    truncated: bool
+
+
+def recover(src: Path, dst: Path) -> Recovered:
+    """Copy every complete message of a (possibly truncated) bag into a new, valid bag.
+
+    Reads ``src/bag.mcap`` record by record with mcap's stream reader until the data
+    ends or is cut off, and writes what it read into the new folder ``dst``.
+
+    Raises:
+        RecorderError: If ``src`` has no MCAP file or ``dst`` exists.
+    """
+    mcap_path = Path(src) / BAG_FILE
+    if not mcap_path.exists():
+        raise RecorderError(f"no {BAG_FILE} in {str(src)!r}")
+    data = mcap_path.read_bytes()
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    out = Recorder(Path(dst))
+    names: dict[int, str] = {}
+    truncated = False
+    kept = 0
+    qos_by_topic = _metadata_qos(Path(src))
+    try:
+        for rec in StreamReader(io.BytesIO(data), skip_magic=False).records:
+            if isinstance(rec, Schema):
+                schemas[rec.id] = rec
+            elif isinstance(rec, Channel):
+                channels[rec.id] = rec
+                msgtype = schemas[rec.schema_id].name
+                out.add_topic(rec.topic, msgtype, qos_by_topic.get(rec.topic, QosSpec()))
+                names[rec.id] = rec.topic
+            elif isinstance(rec, Message) and rec.channel_id in names:
+                out.write(names[rec.channel_id], rec.data, rec.log_time, rec.publish_time)
+                kept += 1
+    except (McapError, EOFError, ValueError, KeyError, AssertionError, struct.error):
+        truncated = True
+    out.close()
+    return Recovered(kept, out.counts(), truncated)
+
+
+def _metadata_qos(folder: Path) -> dict[str, QosSpec]:
+    try:
+        info = yaml.safe_load((folder / METADATA_FILE).read_text())["rosbag2_bagfile_information"]
+    except (OSError, KeyError, TypeError, yaml.YAMLError):
+        return {}
+    out = {}
+    for t in info.get("topics_with_message_count") or []:
+        meta = t["topic_metadata"]
+        q = (meta.get("offered_qos_profiles") or [{}])[0]
+        if isinstance(q, dict):
+            out[meta["name"]] = QosSpec(q.get("reliability", "reliable"),
+                                        q.get("durability", "volatile"),
+                                        q.get("history", "keep_last"), int(q.get("depth", 16)))
+    return out

@@ -1,0 +1,127 @@
+"""Plumbing every node process shares: the executor, the spin loop, readiness heartbeats.
+
+Executors (measured in this project's prototype, see issue #3): rclpy's
+``EventsExecutor`` is about 3× faster than ``SingleThreadedExecutor`` here, but in this
+build it can busy-loop and ignore SIGTERM when spun without a timeout while messages
+cross processes, so :func:`spin` always spins with a finite timeout and re-checks
+``rclpy.ok()`` and the caller's stop condition.
+
+Readiness: a node is ready when each of its publishers and subscriptions has matched the
+peers it expects (:meth:`Readiness.missing`). Until its first iteration it says so on
+``/diagnostics`` (a ``DiagnosticArray`` whose status ``name`` is the node's fully
+qualified name and ``message`` ``"ready"`` or ``"waiting: …"``); the hub starts iteration
+0 when every node has said ``ready``.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.clock import Clock as RosClock
+from rclpy.clock import ClockType
+from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy_impl
+from rclpy.node import Node
+from rclpy.publisher import Publisher
+from rclpy.subscription import Subscription
+from rclpy.timer import Timer
+
+#: Raised by rcl calls made on an invalidated context (publishing after SIGTERM).
+RCLError: type[Exception] = _rclpy_impl.RCLError
+READY = "ready"
+#: Spin timeout: how often the loop re-checks shutdown and the stop condition.
+SPIN_TIMEOUT = 0.05
+EXECUTORS = ("events", "single")
+
+
+def make_executor(kind: str | None = None) -> Executor:
+    """``events`` (default, env ``ZO_EXECUTOR``) or ``single``."""
+    kind = kind or os.environ.get("ZO_EXECUTOR", "events")
+    if kind == "events":
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor()
+    if kind == "single":
+        return SingleThreadedExecutor()
+    raise ValueError(f"executor {kind!r} is not one of {EXECUTORS}")
+
+
+def spin(executor: Executor, done: Callable[[], bool] = lambda: False) -> None:
+    """Spin with a finite timeout until shutdown or ``done()``."""
+    try:
+        while rclpy.ok(context=executor.context) and not done():
+            try:
+                executor.spin_once(timeout_sec=SPIN_TIMEOUT)
+            except RCLError:
+                # A callback published after SIGINT/SIGTERM invalidated the context.
+                if rclpy.ok(context=executor.context):
+                    raise
+                break
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+
+
+@dataclass
+class Readiness:
+    """Expected peer counts of a node's endpoints."""
+
+    publishers: list[tuple[Publisher, int]] = field(default_factory=list)
+    subscriptions: list[tuple[Subscription, int]] = field(default_factory=list)
+
+    def expect_subscribers(self, pub: Publisher, count: int) -> None:
+        self.publishers.append((pub, count))
+
+    def expect_publishers(self, sub: Subscription, count: int) -> None:
+        self.subscriptions.append((sub, count))
+
+    def missing(self) -> list[str]:
+        """Endpoints still short of their peers, as ``topic (have/need)``."""
+        out = []
+        for pub, need in self.publishers:
+            have = pub.get_subscription_count()
+            if have < need:
+                out.append(f"{pub.topic_name} subscribers {have}/{need}")
+        for sub, need in self.subscriptions:
+            have = sub.get_publisher_count()
+            if have < need:
+                out.append(f"{sub.topic_name} publishers {have}/{need}")
+        return out
+
+
+def status_array(node: Node, message: str, level: bytes = DiagnosticStatus.OK,
+                 values: dict[str, str] | None = None) -> DiagnosticArray:
+    """One DiagnosticStatus from ``node`` wrapped in an array, stamped with the node clock."""
+    arr = DiagnosticArray()
+    arr.header.stamp = node.get_clock().now().to_msg()
+    st = DiagnosticStatus()
+    st.level = level
+    st.name = node.get_fully_qualified_name()
+    st.message = message
+    st.hardware_id = str(os.getpid())
+    st.values = [KeyValue(key=k, value=v) for k, v in (values or {}).items()]
+    arr.status = [st]
+    return arr
+
+
+def steady_timer(node: Node, period: float, callback: Callable[[], None]) -> Timer:
+    """A timer on the steady clock: it fires even while sim time (use_sim_time and no
+    /clock yet) stands still, which a timer on the node's ROS clock would not."""
+    return node.create_timer(period, callback, clock=RosClock(clock_type=ClockType.STEADY_TIME))
+
+
+def shutdown(executor: Executor, nodes: list[Node]) -> None:
+    """Destroy nodes and shut the context down; never raises (runs in ``finally``)."""
+    for node in nodes:
+        try:
+            executor.remove_node(node)
+            node.destroy_node()
+        except Exception:
+            pass
+    try:
+        executor.shutdown(timeout_sec=1.0)
+    except Exception:
+        pass
+    rclpy.try_shutdown(context=executor.context)

@@ -1,0 +1,109 @@
+"""Helpers for multi-process tests: real node processes, real Fast DDS, an isolated domain.
+
+Each test gets its own ``ROS_DOMAIN_ID`` and localhost-only discovery; every process it
+starts is ended by PID (SIGINT, then SIGKILL) when the test ends.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import pytest
+
+_domains = itertools.count(120 + os.getpid() % 50)
+PROGRESS_RE = re.compile(r"PROGRESS k=(\d+)")
+
+
+def wait_for(predicate: Callable[[], bool], timeout: float, what: str,
+             period: float = 0.05) -> None:
+    """Poll ``predicate`` until it holds; fail naming ``what`` after ``timeout`` seconds."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return
+        time.sleep(period)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+def alive(pid: int) -> bool:
+    """Whether a process exists and is not a zombie."""
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+class LaunchedRun:
+    """A ``zo-launch`` process and its run folder."""
+
+    def __init__(self, runs: Path, name: str, domain: int, args: list[str]) -> None:
+        self.folder = runs / name
+        self.domain = domain
+        env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+                   PYTHONUNBUFFERED="1")
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "zo_field.launch", "--runs-dir", str(runs), "--name", name,
+             "--domain-id", str(domain), *args],
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env)
+        self.output = ""
+
+    def pids(self) -> dict[str, int]:
+        path = self.folder / "pids.json"
+        return json.loads(path.read_text()) if path.exists() else {}
+
+    def iteration(self) -> int:
+        log = self.folder / "logs" / "hub.log"
+        found = PROGRESS_RE.findall(log.read_text()) if log.exists() else []
+        return int(found[-1]) if found else -1
+
+    def wait(self, timeout: float) -> int:
+        try:
+            out, _ = self.proc.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            self.kill()
+            raise
+        self.output = out.decode(errors="replace")
+        return self.proc.returncode
+
+    def kill(self) -> None:
+        """End the launcher and every child it recorded, by PID."""
+        for pid in [self.proc.pid, *self.pids().values()]:
+            if alive(pid):
+                try:
+                    os.kill(pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+        try:
+            self.proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            pass
+
+
+@pytest.fixture
+def launched(tmp_path: Path) -> Iterator[Callable[..., LaunchedRun]]:
+    runs: list[LaunchedRun] = []
+
+    def start(*args: str, name: str = "run") -> LaunchedRun:
+        run = LaunchedRun(tmp_path / "runs", name, next(_domains), list(args))
+        runs.append(run)
+        return run
+
+    yield start
+    for run in runs:
+        if run.proc.poll() is None:
+            run.proc.send_signal(signal.SIGINT)
+            try:
+                run.proc.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                pass
+        run.kill()

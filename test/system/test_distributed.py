@@ -1,0 +1,211 @@
+"""The distributed system: real processes, real Fast DDS, an isolated domain (issue #3).
+
+1. The default scenario as 9 processes: every topic and iteration in the bag, and the
+   trajectory equal to the reference simulator's.
+2. Graph introspection: each agent subscribes to exactly its own and its neighbours'
+   pose and measurement topics, its range sensor and /clock.
+3. Parameters listed and read through a parameter client; bad values refused with a reason.
+4. SIGINT to the launcher mid-run: a complete, valid bag and no process left.
+5. SIGKILL to the hub mid-run: the bag is recoverable to within a second of the kill.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rclpy
+import yaml
+from mcap.reader import make_reader
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.parameter_client import AsyncParameterClient
+from rosbags.highlevel import AnyReader
+from rosbags.typesys import Stores, get_typestore
+
+from zo_field import scenario, sim
+from zo_field.bagdata import read_run
+from zo_field.recorder import recover
+from zo_msgs_py import topics
+
+from .conftest import alive, wait_for
+
+TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+DEFAULT = scenario.load(scenario.builtin("default"))
+LONG = "1000000"
+
+
+def _bag_counts(bag: Path) -> dict[str, int]:
+    with AnyReader([bag], default_typestore=TYPESTORE) as reader:
+        return {c.topic: c.msgcount for c in reader.connections}
+
+
+def test_default_scenario_as_nine_processes_matches_the_simulator(launched) -> None:
+    k_total = 220
+    run = launched("--iterations", str(k_total), name="default")
+    assert run.wait(timeout=180) == 0, run.output
+    pids = run.pids()
+    assert len(pids) == 9 and len(set(pids.values())) == 9  # field, hub, 7 agents
+    assert not any(alive(p) for p in pids.values())
+    bag = run.folder / "bag"
+    counts = _bag_counts(bag)
+    expected = topics.all_topics(DEFAULT.n)
+    assert set(counts) == set(expected)
+    for i in range(DEFAULT.n):
+        assert counts[topics.pose(i)] == k_total + 1
+        assert counts[topics.measurement(i)] == k_total + 1
+        assert counts[topics.proximity(i)] == k_total
+        assert counts[topics.command(i)] == k_total
+        assert counts[topics.telemetry(i)] == k_total
+    assert counts[topics.CLOCK] == k_total + 1
+    assert counts[topics.FIELD_MINIMISER] == k_total + 1
+    rec = read_run(bag, DEFAULT.n, DEFAULT.dimension, DEFAULT.dt)
+    assert rec.iterations == k_total
+    assert not np.isnan(rec.x).any() and not np.isnan(rec.u).any()
+    ref = sim.simulate(DEFAULT, iterations=k_total)
+    np.testing.assert_allclose(rec.x, ref.x, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(rec.telemetry["lambda"], ref.lam, rtol=0, atol=1e-9)
+    summary = json.loads((run.folder / "summary.json").read_text())
+    assert summary["iterations"] == k_total and summary["bound_violations"] == 0
+    for name in ("trajectories.png", "error.png"):
+        assert (run.folder / name).stat().st_size > 10_000
+    assert len(list((run.folder / "logs").glob("*.log"))) == 9
+
+
+@pytest.fixture
+def probe(launched):
+    """A long run, and an rclpy node of the test's own in the same domain."""
+    run = launched("--iterations", LONG, name="long")
+    wait_for(lambda: run.iteration() >= 20, 90, "the run to reach iteration 20")
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=run.domain)
+    node = Node("probe", context=ctx)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    yield run, node, ex
+    ex.remove_node(node)
+    node.destroy_node()
+    ex.shutdown()
+    rclpy.try_shutdown(context=ctx)
+
+
+def _spin_until(ex: SingleThreadedExecutor, predicate, timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        ex.spin_once(timeout_sec=0.05)
+        if predicate():
+            return
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+def _call(ex: SingleThreadedExecutor, future, timeout: float = 10.0):
+    ex.spin_until_future_complete(future, timeout_sec=timeout)
+    assert future.done(), "parameter service did not answer"
+    return future.result()
+
+
+def test_graph_parameters_and_sigint(probe) -> None:
+    run, node, ex = probe
+    # -- 2. graph introspection --------------------------------------------------------
+    ros_own = {"/parameter_events"}
+    for i in range(DEFAULT.n):
+        nbs = DEFAULT.formation.neighbours[i]
+        want = {topics.pose(i), topics.measurement(i), topics.proximity(i), topics.CLOCK}
+        want |= {topics.pose(j) for j in nbs} | {topics.measurement(j) for j in nbs}
+        got: set[str] = set()
+
+        def subscribed(i: int = i, want: set[str] = want) -> bool:
+            nonlocal got
+            try:
+                got = {t for t, _ in node.get_subscriber_names_and_types_by_node(
+                    topics.AGENT_NODE, topics.namespace(i))}
+            except Exception:
+                return False
+            return want <= got
+
+        _spin_until(ex, subscribed, 20, f"agent {i}'s subscriptions in the graph")
+        assert want <= got and got - want <= ros_own, (i, sorted(got - want))
+        non_neighbours = set(range(DEFAULT.n)) - set(nbs) - {i}
+        assert not any(topics.pose(j) in got for j in non_neighbours)
+
+    # -- 3. parameters ------------------------------------------------------------------
+    client = AsyncParameterClient(node, topics.agent_node_fqn(3))
+    assert client.wait_for_services(timeout_sec=15)
+    names = _call(ex, client.list_parameters()).result.names
+    for name in ("agent_id", "neighbours", "desired_displacements", "lambda0", "c", "use_sim_time"):
+        assert name in names
+    values = _call(ex, client.get_parameters(["neighbours", "lambda0", "use_sim_time"])).values
+    assert list(values[0].integer_array_value) == list(DEFAULT.formation.neighbours[3])
+    assert values[1].double_value == DEFAULT.agent.lambda0
+    assert values[2].bool_value is True
+    refused = _call(ex, client.set_parameters([Parameter("lambda0", value=2.0)])).results[0]
+    assert not refused.successful and "lambda0" in refused.reason and "2.0" in refused.reason
+    refused = _call(ex, client.set_parameters([Parameter("agent_id", value=5)])).results[0]
+    assert not refused.successful and "read-only" in refused.reason
+    ok = _call(ex, client.set_parameters([Parameter("c", value=50.0)])).results[0]
+    assert ok.successful
+    hub = AsyncParameterClient(node, "/" + topics.HUB_NODE)
+    assert hub.wait_for_services(timeout_sec=15)
+    refused = _call(ex, hub.set_parameters([Parameter("command_timeout", value=-1.0)])).results[0]
+    assert not refused.successful
+    assert "command_timeout" in refused.reason and "-1.0" in refused.reason
+
+    # -- 4. SIGINT to the launcher mid-run ----------------------------------------------
+    pids = run.pids()
+    run.proc.send_signal(signal.SIGINT)
+    assert run.wait(timeout=60) == 130, run.output
+    assert not any(alive(p) for p in pids.values()), "a node process was left running"
+    bag = run.folder / "bag"
+    with (bag / "bag.mcap").open("rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None, "bag has no summary: not closed"
+    meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert meta["message_count"] == summary.statistics.message_count
+    rec = read_run(bag, DEFAULT.n, DEFAULT.dimension, DEFAULT.dt)
+    assert rec.iterations >= 20
+    # Every iteration that has any command has all of them, and its poses.
+    assert not np.isnan(rec.u[:-1]).any() and not np.isnan(rec.x[:-1]).any()
+
+
+def test_sigkill_to_the_hub_leaves_a_recoverable_bag(launched, tmp_path: Path) -> None:
+    run = launched("--iterations", LONG, name="killed")
+    wait_for(lambda: run.iteration() >= 50, 90, "the run to reach iteration 50")
+    time.sleep(0.5)  # let the hub write for a while after its last progress line
+    pids = run.pids()
+    killed_at = time.time_ns()
+    os.kill(pids["hub"], signal.SIGKILL)
+    assert run.wait(timeout=60) == 1
+    assert "node hub exited" in run.output
+    assert not any(alive(p) for p in pids.values())
+    got = recover(run.folder / "bag", tmp_path / "recovered")
+    assert got.truncated and got.messages > 50 * 40
+    with AnyReader([tmp_path / "recovered"], default_typestore=TYPESTORE) as reader:
+        last = max(t for _, t, _ in reader.messages())
+    assert killed_at - last <= 1_000_000_000, f"lost {(killed_at - last) / 1e9:.2f} s"
+
+
+def test_several_agents_per_process_give_the_same_run(launched) -> None:
+    run = launched("--iterations", "60", "--agents-per-process", "4", "--no-report",
+                   name="grouped")
+    assert run.wait(timeout=120) == 0, run.output
+    assert sorted(run.pids()) == ["agents_0-3", "agents_4-6", "field", "hub"]
+    rec = read_run(run.folder / "bag", DEFAULT.n, DEFAULT.dimension, DEFAULT.dt)
+    np.testing.assert_allclose(rec.x, sim.simulate(DEFAULT, iterations=60).x, rtol=0, atol=1e-9)
+
+
+def test_bad_scenario_is_refused_before_any_process_starts(launched, tmp_path: Path) -> None:
+    bad = tmp_path / "bad.yaml"
+    doc = yaml.safe_load(scenario.builtin("default").read_text())
+    doc["algorithm"]["c"] = -100.0
+    bad.write_text(yaml.safe_dump(doc))
+    run = launched(str(bad), name="bad")
+    assert run.wait(timeout=60) == 2
+    assert "scenario key 'algorithm.c' must be > 0, got -100.0" in run.output
+    assert not run.folder.exists()

@@ -1,0 +1,82 @@
+"""The crash-safe MCAP recorder and salvage of a truncated bag."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+from rclpy.serialization import serialize_message
+from rosbags.highlevel import AnyReader
+from rosbags.typesys import Stores, get_typestore
+
+from zo_field.recorder import BAG_FILE, Recorder, RecorderError, recover
+from zo_msgs_py import convert, topics
+
+TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+
+
+def _bag(folder: Path, k_total: int = 50) -> list[int]:
+    """Write a bag of poses and clocks; return the file size after each message."""
+    rec = Recorder(folder)
+    rec.add_topic(topics.pose(0), topics.POSE_TYPE)
+    rec.add_topic(topics.CLOCK, topics.CLOCK_TYPE)
+    ends = []
+    for k in range(k_total):
+        rec.write(topics.pose(0), serialize_message(convert.point_msg([k, 1.0], k, 10**8)),
+                  log_time_ns=1_000 + k)
+        rec.flush()
+        ends.append(rec.path.stat().st_size)
+        rec.write(topics.CLOCK, serialize_message(convert.clock_msg(k, 10**8)),
+                  log_time_ns=1_000 + k)
+        rec.flush()
+        ends.append(rec.path.stat().st_size)
+    rec.close()
+    return ends
+
+
+def test_bag_reads_with_anyreader_and_mcap(tmp_path: Path) -> None:
+    _bag(tmp_path / "b")
+    with AnyReader([tmp_path / "b"], default_typestore=TYPESTORE) as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+        assert counts == {"/agent_0/pose": 50, "/clock": 50}
+        con, _, raw = next(iter(reader.messages()))
+        assert reader.deserialize(raw, con.msgtype).header.frame_id == "world"
+    with (tmp_path / "b" / BAG_FILE).open("rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics.message_count == 100
+        schema = next(iter(summary.schemas.values()))
+        assert schema.encoding == "ros2msg"
+        assert next(iter(summary.channels.values())).message_encoding == "cdr"
+
+
+def test_existing_folder_is_never_overwritten(tmp_path: Path) -> None:
+    (tmp_path / "b").mkdir()
+    with pytest.raises(RecorderError, match="exists; not overwriting"):
+        Recorder(tmp_path / "b")
+
+
+def test_unknown_type_and_topic_are_refused(tmp_path: Path) -> None:
+    rec = Recorder(tmp_path / "b")
+    with pytest.raises(RecorderError, match="not a ROS 2 Jazzy type"):
+        rec.add_topic("/x", "my_msgs/msg/Secret")
+    with pytest.raises(RecorderError, match="was not registered"):
+        rec.write("/y", b"")
+    rec.close()
+
+
+def test_recover_keeps_every_complete_message_at_any_cut(tmp_path: Path) -> None:
+    ends = _bag(tmp_path / "full")
+    data = (tmp_path / "full" / BAG_FILE).read_bytes()
+    for cut in (ends[0] - 1, ends[0], ends[7] + 5, ends[40], ends[-1] + 3, len(data) - 10):
+        src = tmp_path / f"cut{cut}"
+        src.mkdir()
+        (src / BAG_FILE).write_bytes(data[:cut])
+        shutil.copy(tmp_path / "full" / "metadata.yaml", src / "metadata.yaml")
+        got = recover(src, tmp_path / f"rec{cut}")
+        complete = sum(1 for e in ends if e <= cut)
+        assert got.messages == complete, cut
+        with AnyReader([tmp_path / f"rec{cut}"], default_typestore=TYPESTORE) as reader:
+            assert sum(1 for _ in reader.messages()) == complete
