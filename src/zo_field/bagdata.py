@@ -13,12 +13,14 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+import yaml
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
 from zo_agent.estimator import EstimateStatus
 from zo_agent.step import displacement
-from zo_field.scenario import Scenario
+from zo_field.recorder import SCENARIO_ATTACHMENT, read_attachments
+from zo_field.scenario import Scenario, ScenarioError, parse
 from zo_field.sim import SimResult, certified_bound
 from zo_msgs_py import topics
 
@@ -37,6 +39,8 @@ class RunRecord:
         telemetry: name → (K, n) array (see :func:`zo_msgs_py.topics.telemetry_names`).
         x_star: Ground-truth minimiser, (K + 1, d).
         f_star: Ground-truth minimum, (K + 1,).
+        proximity: (k, i) → range reading, (s, d) relative positions.
+        velocity: (k, i) → the recorded command's linear velocity, (d,).
         counts: Messages per topic.
         events: Diagnostic statuses of level WARN or above: (name, message).
     """
@@ -47,6 +51,8 @@ class RunRecord:
     telemetry: dict[str, FloatArray]
     x_star: FloatArray
     f_star: FloatArray
+    proximity: dict[tuple[int, int], FloatArray] = field(default_factory=dict)
+    velocity: dict[tuple[int, int], FloatArray] = field(default_factory=dict)
     counts: dict[str, int] = field(default_factory=dict)
     events: list[tuple[str, str]] = field(default_factory=list)
 
@@ -78,10 +84,13 @@ def read_run(bag: Path, n: int, d: int, dt: float) -> RunRecord:
     fs: dict[int, float] = {}
     counts: dict[str, int] = {}
     events: list[tuple[str, str]] = []
+    prox: dict[tuple[int, int], FloatArray] = {}
+    vel: dict[tuple[int, int], FloatArray] = {}
     agent_of = {}
     for i in range(n):
         for kind, name in (("pose", topics.pose(i)), ("meas", topics.measurement(i)),
-                           ("cmd", topics.command(i)), ("tel", topics.telemetry(i))):
+                           ("cmd", topics.command(i)), ("tel", topics.telemetry(i)),
+                           ("prox", topics.proximity(i))):
             agent_of[name] = (kind, i)
     with AnyReader([Path(bag)], default_typestore=_TYPESTORE) as reader:
         for con, _t, raw in reader.messages():
@@ -97,7 +106,11 @@ def read_run(bag: Path, n: int, d: int, dt: float) -> RunRecord:
                     meas[(k, i)] = float(msg.temperature)
                 elif kind == "cmd":
                     v = msg.twist.linear
-                    cmds[(k, i)] = displacement(np.array((v.x, v.y, v.z)[:d]), dt)
+                    vel[(k, i)] = np.array((v.x, v.y, v.z)[:d])
+                    cmds[(k, i)] = displacement(vel[(k, i)], dt)
+                elif kind == "prox":
+                    prox[(k, i)] = np.array([(p.position.x, p.position.y, p.position.z)[:d]
+                                             for p in msg.poses]).reshape(-1, d)
                 else:
                     tel[(k, i)] = dict(zip(msg.name, msg.position, strict=True))
             elif con.topic == topics.FIELD_MINIMISER:
@@ -138,7 +151,26 @@ def read_run(bag: Path, n: int, d: int, dt: float) -> RunRecord:
     for k, fv in fs.items():
         if k <= big_k:
             f_star[k] = fv
-    return RunRecord(x, y, u, telemetry, x_star, f_star, counts, events)
+    return RunRecord(x, y, u, telemetry, x_star, f_star, prox, vel, counts, events)
+
+
+def scenario_of(bag: Path) -> Scenario:
+    """The scenario a bag was recorded from (its ``scenario.yaml`` attachment).
+
+    Raises:
+        ScenarioError: If the bag carries no scenario or it is invalid.
+    """
+    data = read_attachments(Path(bag)).get(SCENARIO_ATTACHMENT)
+    if data is None:
+        raise ScenarioError(f"bag {str(bag)!r} carries no {SCENARIO_ATTACHMENT} attachment "
+                            "(not recorded by zo-hub)")
+    return parse(yaml.safe_load(data.decode()), source=f"{bag}:{SCENARIO_ATTACHMENT}")
+
+
+def load_run(bag: Path) -> tuple[Scenario, RunRecord]:
+    """The scenario and the run of a bag made by this project."""
+    sc = scenario_of(bag)
+    return sc, read_run(bag, sc.n, sc.dimension, sc.dt)
 
 
 def to_result(run: RunRecord, scenario: Scenario, method: str = "paper") -> SimResult:

@@ -28,6 +28,7 @@ from __future__ import annotations
 import math
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import rclpy
@@ -42,7 +43,7 @@ from sensor_msgs.msg import JointState, Temperature
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
-from zo_field.recorder import QosSpec, Recorder
+from zo_field.recorder import SCENARIO_ATTACHMENT, QosSpec, Recorder
 from zo_field.scenario import Scenario, ScenarioError, load
 from zo_field.sim import sensed_relative
 from zo_msgs_py import convert, qos, runtime, topics
@@ -95,7 +96,8 @@ class HubNode(Node):
         self.t_start = 0.0
         self.last_progress = 0.0
 
-        self.recorder = Recorder(bag)
+        scenario_text = Path(self.get_parameter("scenario").value).read_bytes()
+        self.recorder = Recorder(bag, attachments={SCENARIO_ATTACHMENT: scenario_text})
         self.ready = runtime.Readiness()
         self.clock_pub = self._pub(Clock, topics.CLOCK, qos.CLOCK, 0)
         self.marker_pub = self._pub(MarkerArray, topics.MARKERS, qos.MARKERS, 0)

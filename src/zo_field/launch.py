@@ -36,8 +36,9 @@ from typing import IO, Any
 import yaml
 
 from zo_agent.node import agent_parameters
-from zo_field import figures, paper, sim
-from zo_field.bagdata import read_run, to_result
+from zo_field import paper
+from zo_field.bagdata import load_run
+from zo_field.report import write_report
 from zo_field.scenario import Scenario, ScenarioError, load
 from zo_msgs_py import topics
 
@@ -181,18 +182,10 @@ def build_children(sc: Scenario, folder: Path, params: Path, agents_per_process:
     return out
 
 
-def summarise(sc: Scenario, folder: Path) -> dict[str, Any]:
-    """summary.json and the figures, from the bag alone (plus the scenario's field)."""
-    run = read_run(folder / "bag", sc.n, sc.dimension, sc.dt)
-    res = to_result(run, sc)
-    m = sim.metrics(res, sc)
-    m["messages"] = run.counts
-    m["events"] = [f"{n}: {msg}" for n, msg in run.events]
-    figures.trajectories(folder / "trajectories.png", res.x, res.x_star, sc.formation.edges(),
-                         f"{sc.name}: distributed run")
-    figures.error_vs_bound(folder / "error.png", res.error, res.bound,
-                           f"{sc.name}: each agent's error and its recursive bound")
-    return m
+def summarise(folder: Path) -> dict[str, Any]:
+    """``zo-report`` of the run's bag, into the run folder (summary.json, figures)."""
+    sc, run = load_run(folder / "bag")
+    return write_report(sc, run, folder, title=f"{sc.name} (distributed)")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -301,15 +294,15 @@ def main(argv: list[str] | None = None) -> int:
     if tty:
         print()
     if status == 0 and not args.no_report:
-        summary = summarise(sc, folder)
+        summary = summarise(folder)
         summary["wall_seconds"] = wall
         (folder / "summary.json").write_text(json.dumps(paper.clean_json(summary), indent=2))
         print(f"zo-launch: done in {wall:.1f} s: {summary['iterations']} iterations; steady "
               f"mean f−f* {summary['mean_error']:.4g}, mean ‖centroid − x*‖ "
               f"{summary['mean_centroid_distance']:.3g}, min distance "
               f"{summary['min_pairwise_distance']:.3g}, bound violations "
-              f"{summary['bound_violations']}; {folder}/summary.json, trajectories.png, "
-              "error.png, bag/", flush=True)
+              f"{summary['bound_violations']}; {folder}/report.md, summary.json, figures, bag/",
+              flush=True)
     elif status == 130:
         print(f"zo-launch: stopped; the bag in {folder / 'bag'} is closed", flush=True)
     return status

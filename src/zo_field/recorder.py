@@ -24,12 +24,14 @@ from typing import Any
 
 import yaml
 from mcap.exceptions import McapError
-from mcap.records import Channel, Message, Schema
+from mcap.records import Attachment, Channel, Message, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 from rosbags.typesys import Stores, get_typestore
 
 BAG_FILE = "bag.mcap"
+#: Name of the attachment holding the scenario YAML the run was made from.
+SCENARIO_ATTACHMENT = "scenario.yaml"
 METADATA_FILE = "metadata.yaml"
 ROSBAG2_VERSION = 9
 DEFAULT_FLUSH_INTERVAL = 0.25
@@ -91,10 +93,13 @@ class Recorder:
     Args:
         folder: The bag folder to create; must not exist yet (nothing is overwritten).
         flush_interval: Longest time, in seconds, a written message stays in the buffer.
+        attachments: Files stored at the start of the MCAP (name → bytes), e.g. the
+            scenario, so that tools can work from the bag alone, even a salvaged one.
     """
 
     folder: Path
     flush_interval: float = DEFAULT_FLUSH_INTERVAL
+    attachments: dict[str, bytes] = field(default_factory=dict)
     _topics: dict[str, _Topic] = field(default_factory=dict)
     _schemas: dict[str, int] = field(default_factory=dict)
     _first: int | None = None
@@ -110,6 +115,11 @@ class Recorder:
         self._file = open(self.folder / BAG_FILE, "wb")
         self._writer = Writer(self._file, use_chunking=False, compression=CompressionType.NONE)
         self._writer.start(profile="ros2", library="zo-formation recorder")
+        now = time.time_ns()
+        for name, data in self.attachments.items():
+            self._writer.add_attachment(create_time=now, log_time=now, name=name,
+                                        media_type=_media_type(name), data=data)
+        self._file.flush()
         self._last_flush = time.monotonic()
         self._write_metadata()  # a provisional metadata.yaml, rewritten on close
 
@@ -186,6 +196,26 @@ class Recorder:
                        self._first or 0, self._last, custom_data)
 
 
+def _media_type(name: str) -> str:
+    return "application/yaml" if name.endswith((".yaml", ".yml")) else "application/octet-stream"
+
+
+def read_attachments(bag: Path) -> dict[str, bytes]:
+    """The attachments of ``bag/bag.mcap`` (read record by record: works on truncated files)."""
+    path = Path(bag) / BAG_FILE if Path(bag).is_dir() else Path(bag)
+    out: dict[str, bytes] = {}
+    try:
+        with path.open("rb") as f:
+            for rec in StreamReader(f, skip_magic=False).records:
+                if isinstance(rec, Attachment):
+                    out[rec.name] = bytes(rec.data)
+                elif isinstance(rec, Message):
+                    break  # the recorder writes attachments before any message
+    except (OSError, McapError, EOFError, ValueError, struct.error):
+        pass
+    return out
+
+
 def write_metadata(folder: Path, topics: list[tuple[str, str, QosSpec, int]], start_ns: int,
                    end_ns: int, custom_data: dict[str, str] | None = None) -> None:
     """Write a rosbag2 (version 9) ``metadata.yaml`` for ``folder/bag.mcap``, atomically."""
@@ -238,16 +268,20 @@ def recover(src: Path, dst: Path) -> Recovered:
     mcap_path = Path(src) / BAG_FILE
     if not mcap_path.exists():
         raise RecorderError(f"no {BAG_FILE} in {str(src)!r}")
+    if Path(dst).exists():
+        raise RecorderError(f"bag folder {str(dst)!r} exists; not overwriting it")
     data = mcap_path.read_bytes()
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
-    out = Recorder(Path(dst))
+    out = Recorder(Path(dst), attachments=read_attachments(Path(src)))
     names: dict[int, str] = {}
     truncated = False
     kept = 0
     qos_by_topic = _metadata_qos(Path(src))
     try:
         for rec in StreamReader(io.BytesIO(data), skip_magic=False).records:
+            if isinstance(rec, Attachment):
+                continue  # copied above
             if isinstance(rec, Schema):
                 schemas[rec.id] = rec
             elif isinstance(rec, Channel):

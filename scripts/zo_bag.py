@@ -1,0 +1,9 @@
+#!/usr/bin/env python3
+"""``zo-bag info|recover BAG`` (see zo_field.bagtools)."""
+
+import sys
+
+from zo_field.bagtools import main
+
+if __name__ == "__main__":
+    sys.exit(main())

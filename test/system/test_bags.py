@@ -1,0 +1,191 @@
+"""Working with recorded runs (issue #4): info, recover, report, verify, replay.
+
+One real distributed run (real processes, real DDS) is recorded once for the module.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rclpy
+from geometry_msgs.msg import TwistStamped
+from mcap.reader import make_reader
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.serialization import deserialize_message, serialize_message
+from rosbags.highlevel import AnyReader
+from rosbags.rosbag2 import StoragePlugin
+from rosbags.rosbag2 import Writer as RosbagsWriter
+from rosbags.typesys import Stores, get_typestore
+
+from zo_field import bagtools, report, scenario, sim
+from zo_field.recorder import BAG_FILE, SCENARIO_ATTACHMENT, Recorder, read_attachments, recover
+from zo_msgs_py import topics
+
+TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+K = 120
+DEFAULT = scenario.load(scenario.builtin("default"))
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    runs = tmp_path_factory.mktemp("runs")
+    domain = 170 + os.getpid() % 40
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    out = subprocess.run([sys.executable, "-m", "zo_field.launch", "--runs-dir", str(runs),
+                          "--iterations", str(K), "--domain-id", str(domain)],
+                         env=env, capture_output=True, text=True, timeout=180)
+    assert out.returncode == 0, out.stdout + out.stderr
+    return runs / "default" / "bag"
+
+
+def test_info_gives_the_known_counts(recorded: Path) -> None:
+    facts = bagtools.info(recorded)
+    assert facts["iterations"] == K and facts["project_bag"]
+    assert facts["faults"] == []
+    for i in range(DEFAULT.n):
+        a = facts["agents"][str(i)]
+        assert (a["pose"], a["measurement"], a["proximity"], a["cmd_vel"], a["telemetry"]) == \
+            (K + 1, K + 1, K, K, K)
+    assert facts["topics"]["/clock"] == {"type": "rosgraph_msgs/msg/Clock", "count": K + 1}
+    text = bagtools.format_info(facts)
+    assert "iterations: 120" in text and "/agent_6/telemetry" in text
+
+
+def test_info_reads_any_rosbag2_mcap_bag(tmp_path: Path) -> None:
+    from rosbags.typesys.stores.ros2_jazzy import std_msgs__msg__String as String
+    bag = tmp_path / "foreign"
+    with RosbagsWriter(bag, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        con = w.add_connection("/chatter", String.__msgtype__, typestore=TYPESTORE)
+        for t in range(5):
+            data = TYPESTORE.serialize_cdr(String(data=f"hi {t}"), String.__msgtype__)
+            w.write(con, 1_000 + t, data)
+    facts = bagtools.info(bag)
+    assert facts["topics"] == {"/chatter": {"type": "std_msgs/msg/String", "count": 5}}
+    assert not facts["project_bag"] and "iterations" not in facts
+
+
+def test_recover_a_truncated_real_bag(recorded: Path, tmp_path: Path) -> None:
+    data = (recorded / BAG_FILE).read_bytes()
+    with AnyReader([recorded], default_typestore=TYPESTORE) as r:
+        total = sum(1 for _ in r.messages())
+    kept = []
+    for frac in (0.2, 0.5, 0.9):
+        src = tmp_path / f"cut{frac}"
+        src.mkdir()
+        (src / BAG_FILE).write_bytes(data[: int(len(data) * frac)])  # no metadata.yaml
+        got = recover(src, tmp_path / f"rec{frac}")
+        assert got.truncated
+        with AnyReader([tmp_path / f"rec{frac}"], default_typestore=TYPESTORE) as r:
+            assert sum(1 for _ in r.messages()) == got.messages
+        assert SCENARIO_ATTACHMENT in read_attachments(tmp_path / f"rec{frac}")
+        kept.append(got.messages)
+    assert kept == sorted(kept) and 0 < kept[0] and kept[-1] < total
+    # The bytes of a message are proportional to the file: 90 % keeps about 90 %.
+    assert kept[-1] >= 0.8 * total
+    out = subprocess.run([sys.executable, "-m", "zo_field.bagtools", "recover",
+                          str(tmp_path / "cut0.5"), "--out", str(tmp_path / "cli")],
+                         capture_output=True, text=True)
+    assert out.returncode == 0 and f"kept {kept[1]} messages" in out.stdout
+
+
+def test_report_makes_every_figure_and_agrees_with_the_simulator(recorded: Path,
+                                                                  tmp_path: Path) -> None:
+    out = subprocess.run([sys.executable, "-m", "zo_field.report", str(recorded), "--out",
+                          str(tmp_path / "rep")], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    for name in report.FIGURES:
+        data = (tmp_path / "rep" / name).read_bytes()
+        assert data[:4] == b"\x89PNG" and len(data) > 10_000, name
+    assert "| bound violations | 0 |" in (tmp_path / "rep" / "report.md").read_text()
+    import json
+    got = json.loads((tmp_path / "rep" / "summary.json").read_text())
+    ref = sim.metrics(sim.simulate(DEFAULT, iterations=K), DEFAULT)
+    for key in ("mean_error", "max_error", "mean_centroid_distance", "min_pairwise_distance",
+                "mean_potential"):
+        assert got[key] == pytest.approx(ref[key], rel=1e-9, abs=1e-9), key
+    assert got["formed_at"] == ref["formed_at"]
+
+
+def _altered_copy(src: Path, dst: Path, agent: int, iteration: int) -> None:
+    """Copy a bag, changing one recorded command."""
+    rec = Recorder(dst, attachments=read_attachments(src))
+    target = topics.command(agent)
+    with (src / BAG_FILE).open("rb") as f:
+        reader = make_reader(f)
+        for schema, channel, message in reader.iter_messages():
+            rec.add_topic(channel.topic, schema.name)
+            data = message.data
+            if channel.topic == target:
+                msg = deserialize_message(data, TwistStamped)
+                if msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec == iteration * 10**8:
+                    msg.twist.linear.x += 1e-6
+                    data = serialize_message(msg)
+            rec.write(channel.topic, data, message.log_time, message.publish_time)
+    rec.close()
+
+
+def test_verify_passes_on_a_real_run_and_names_an_altered_command(recorded: Path,
+                                                                  tmp_path: Path) -> None:
+    checked, bad = bagtools.verify(recorded)
+    assert checked == K * DEFAULT.n and bad == []
+    _altered_copy(recorded, tmp_path / "altered", agent=2, iteration=57)
+    out = subprocess.run([sys.executable, "-c", "import sys; from zo_field.bagtools import "
+                          "verify_main; sys.exit(verify_main())", str(tmp_path / "altered")],
+                         capture_output=True, text=True)
+    assert out.returncode == 1, out.stdout
+    assert "MISMATCH agent 2, iteration 57" in out.stdout
+    assert out.stdout.count("MISMATCH") == 1
+
+
+def test_replay_delivers_every_message_in_order_on_time(recorded: Path) -> None:
+    domain = 215 + os.getpid() % 15
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=domain)
+    node = Node("replay_probe", context=ctx)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    got: list[tuple[float, int]] = []
+    clocks: list[int] = []
+    from geometry_msgs.msg import PointStamped
+    from rosgraph_msgs.msg import Clock
+    node.create_subscription(PointStamped, topics.pose(3), lambda m: got.append(
+        (time.monotonic(), m.header.stamp.sec * 10**9 + m.header.stamp.nanosec)), 16)
+    node.create_subscription(Clock, topics.CLOCK, lambda m: clocks.append(
+        m.clock.sec * 10**9 + m.clock.nanosec), 16)
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
+    proc = subprocess.Popen([sys.executable, "-m", "zo_field.replay", str(recorded), "--clock",
+                             "--json"], env=env, stdout=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while proc.poll() is None and time.monotonic() < deadline:
+            ex.spin_once(timeout_sec=0.01)
+        end = time.monotonic() + 1.0
+        while time.monotonic() < end:
+            ex.spin_once(timeout_sec=0.01)
+        assert proc.wait(timeout=10) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+    import json
+    rep = json.loads(proc.stdout.read() if proc.stdout else "{}")
+    assert rep["sent"][topics.pose(3)] == K + 1
+    assert [s for _, s in got] == [k * 10**8 for k in range(K + 1)]  # all, in order
+    assert clocks == [k * 10**8 for k in range(K + 1)]
+    # Timing: arrival gaps follow the recorded gaps.
+    with AnyReader([recorded], default_typestore=TYPESTORE) as r:
+        con = [c for c in r.connections if c.topic == topics.pose(3)]
+        rec_t = np.array([t for _, t, _ in r.messages(connections=con)]) / 1e9
+    arr = np.array([t for t, _ in got])
+    err = np.abs(np.diff(arr) - np.diff(rec_t))
+    assert np.median(err) < 0.005 and np.max(err) < 0.1, (np.median(err), np.max(err))
+    assert rep["max_late_s"] < 0.1
