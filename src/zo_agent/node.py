@@ -19,19 +19,32 @@ Parameters (from the launcher's parameters file):
     ``lipschitz``, ``lipschitz_phi``, ``lambda0``, ``phi_bound``, ``sigma``, ``c``,
     ``potential``, ``r_safe``, ``barrier_margin``, ``barrier_offset``, ``sensing_radius``,
     ``step_fraction``, ``formation_control``, ``min_distance``, ``cond_limit``, which
-    can be changed at run time; a bad value is refused with a reason naming it.
+    can be changed at run time; a bad value is refused with a reason naming it;
+    ``neighbour_timeout`` (double, s): how long to wait for a silent neighbour.
+
+Faults (issue #6): the first message per iteration and source wins, duplicates and
+messages for finished iterations are ignored; a non-finite pose or reading is refused
+(counted in telemetry ``refused``) and that neighbour left out; when the agent's own
+inputs are complete but a neighbour stays silent for ``neighbour_timeout`` seconds, it
+acts without that neighbour (``timeouts``; formation-only while fewer than d remain) and
+says so on ``/diagnostics``. Once a second it checks the graph: an input topic with more
+than one publisher (a stray or rogue node) is flagged (``rogue_topics``, ``/diagnostics``).
+rclpy does not tell a message's publisher, so such messages cannot be told apart beyond
+first-wins per iteration.
 """
 
 from __future__ import annotations
 
 import argparse
 import functools
+import math
 import sys
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
 import rclpy
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PointStamped, PoseArray, TwistStamped
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.exceptions import ParameterException
@@ -44,6 +57,9 @@ from zo_agent.step import AgentParams, agent_step
 from zo_msgs_py import convert, qos, runtime, topics
 
 FloatArray = np.ndarray
+#: Messages more than this many iterations ahead of the last one acted on are refused
+#: (bounds the buffer against a flood of bogus stamps).
+MAX_AHEAD = 64
 
 #: Tunable constants: parameter name → (AgentParams or PotentialParams field, default).
 TUNABLE: dict[str, object] = {
@@ -96,6 +112,7 @@ class _Inputs:
 
     m: int
     d: int
+    since: float = field(default_factory=time.monotonic)
     x_self: FloatArray | None = None
     y_self: float | None = None
     proximity: FloatArray | None = None
@@ -131,6 +148,8 @@ class AgentNode(Node):
         for name, default in TUNABLE.items():
             self.declare_parameter(name, default, ParameterDescriptor(
                 description=f"algorithm constant {name}"))
+        self.declare_parameter("neighbour_timeout", 2.0, ParameterDescriptor(
+            description="seconds to wait for a silent neighbour before acting without it"))
         self.agent_id = int(self.get_parameter("agent_id").value)
         if self.agent_id != agent_id:
             raise ValueError(f"agent_id parameter {self.agent_id} does not match the node's "
@@ -154,6 +173,9 @@ class AgentNode(Node):
         self.pending: dict[int, _Inputs] = {}
         self.last_done = -1
         self.refused = 0
+        self.timeouts = 0
+        #: Input topic → number of publishers it must have (the hub's or the field's).
+        self.inputs: list[str] = []
 
         self.ready = runtime.Readiness()
         i = agent_id
@@ -180,7 +202,13 @@ class AgentNode(Node):
         self.ready.expect_subscribers(self.tel_pub, 1)
         self.diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS,
                                               qos.DIAGNOSTICS)
+        self.inputs = [topics.pose(i), topics.measurement(i), topics.proximity(i)]
+        self.inputs += [t for j in self.neighbours for t in (topics.pose(j),
+                                                             topics.measurement(j))]
         self.heartbeat = runtime.steady_timer(self, 0.2, self.on_heartbeat)
+        self.watchdog = runtime.steady_timer(self, 0.05, self.on_watchdog)
+        self.watch = runtime.PublisherWatch(self, self.inputs)
+        self.graph_check = runtime.steady_timer(self, 1.0, self.on_graph_check)
         self.add_on_set_parameters_callback(self.on_set_parameters)
 
     # -- parameters ---------------------------------------------------------------------
@@ -188,6 +216,11 @@ class AgentNode(Node):
     def on_set_parameters(self, changes: list[Parameter]) -> SetParametersResult:
         values = {n: self.get_parameter(n).value for n in TUNABLE}
         for p in changes:
+            if p.name == "neighbour_timeout" and not (
+                    isinstance(p.value, float) and math.isfinite(p.value) and p.value > 0):
+                return SetParametersResult(
+                    successful=False,
+                    reason=f"neighbour_timeout must be a number > 0, got {p.value!r}")
             if p.name in TUNABLE:
                 values[p.name] = p.value
         try:
@@ -202,6 +235,9 @@ class AgentNode(Node):
     def _inputs(self, k: int) -> _Inputs | None:
         if k <= self.last_done:
             return None  # stale or duplicate: that iteration is done
+        if self.last_done >= 0 and k > self.last_done + MAX_AHEAD:
+            self._refuse(f"message for iteration {k}, {k - self.last_done} ahead")
+            return None
         got = self.pending.get(k)
         if got is None:
             got = self.pending[k] = _Inputs(len(self.neighbours), self.d)
@@ -215,16 +251,27 @@ class AgentNode(Node):
             self.get_logger().warning(f"{what} refused: {exc}")
             return None
 
+    def _refuse(self, what: str) -> None:
+        self.refused += 1
+        self.get_logger().warning(f"refused {what}", throttle_duration_sec=5.0)
+
     def on_pose(self, j: int, msg: PointStamped) -> None:
         k = self._iteration(msg.header.stamp, f"pose of agent {j}")
         got = None if k is None else self._inputs(k)
         if got is None:
             return
         x = convert.point_array(msg, self.d)
+        if not np.all(np.isfinite(x)):
+            self._refuse(f"non-finite pose of agent {j} at iteration {k}: {x.tolist()}")
+            x = np.full(self.d, np.nan)  # heard, but unusable: do not wait for it
         if j == self.agent_id:
+            if got.x_self is not None:
+                return  # first wins
             got.x_self = x
         else:
             s = self.slot[j]
+            if got.have_x[s]:
+                return
             got.x_nb[s] = x
             got.have_x[s] = True
         self._maybe_act(k)  # type: ignore[arg-type]
@@ -235,10 +282,17 @@ class AgentNode(Node):
         if got is None:
             return
         y = convert.scalar_value(msg)
+        if not math.isfinite(y):
+            self._refuse(f"non-finite measurement of agent {j} at iteration {k}: {y}")
+            y = math.nan
         if j == self.agent_id:
+            if got.y_self is not None:
+                return
             got.y_self = y
         else:
             s = self.slot[j]
+            if got.have_y[s]:
+                return
             got.y_nb[s] = y
             got.have_y[s] = True
         self._maybe_act(k)  # type: ignore[arg-type]
@@ -246,16 +300,48 @@ class AgentNode(Node):
     def on_proximity(self, msg: PoseArray) -> None:
         k = self._iteration(msg.header.stamp, "range reading")
         got = None if k is None else self._inputs(k)
-        if got is None:
+        if got is None or got.proximity is not None:
             return
-        got.proximity = convert.proximity_array(msg, self.d)
+        rel = convert.proximity_array(msg, self.d)
+        if not np.all(np.isfinite(rel)):
+            self._refuse(f"non-finite range reading at iteration {k}")
+            rel = rel[np.all(np.isfinite(rel), axis=1)]
+        got.proximity = rel
         self._maybe_act(k)  # type: ignore[arg-type]
+
+    def on_watchdog(self) -> None:
+        """Act without neighbours that stay silent for ``neighbour_timeout`` seconds."""
+        if not self.pending:
+            return
+        k = min(self.pending)
+        got = self.pending[k]
+        if got.x_self is None or got.y_self is None or got.proximity is None:
+            return
+        timeout = float(self.get_parameter("neighbour_timeout").value)
+        if time.monotonic() - got.since < timeout:
+            return
+        silent = [j for j, s in self.slot.items() if not (got.have_x[s] and got.have_y[s])]
+        self.timeouts += 1
+        msg = (f"iteration {k}: no pose or measurement from neighbours {silent} within "
+               f"{timeout:g} s; acting without them")
+        self.get_logger().warning(msg, throttle_duration_sec=5.0)
+        self.diag_pub.publish(runtime.status_array(
+            self, msg, DiagnosticStatus.WARN, {"iteration": str(k),
+                                               "neighbours": ",".join(map(str, silent))}))
+        self._maybe_act(k, force=True)
+
+    def on_graph_check(self) -> None:
+        """Flag input topics with more than their one legitimate publisher."""
+        for topic, msg in self.watch.check():
+            self.get_logger().error(msg)
+            self.diag_pub.publish(runtime.status_array(self, msg, DiagnosticStatus.ERROR,
+                                                       {"topic": topic}))
 
     # -- the step -----------------------------------------------------------------------
 
-    def _maybe_act(self, k: int) -> None:
+    def _maybe_act(self, k: int, force: bool = False) -> None:
         got = self.pending[k]
-        if not got.complete():
+        if not (got.complete() or force):
             return
         assert got.x_self is not None and got.y_self is not None and got.proximity is not None
         r = agent_step(got.x_self, got.y_self, got.x_nb, got.y_nb, self.c_nb, got.proximity,
@@ -265,11 +351,16 @@ class AgentNode(Node):
             del self.pending[old]
         values = {"lambda": r.lam, "alpha": r.alpha, "alpha_eff": r.alpha_eff, "phi": r.phi,
                   "delta": r.delta, "delta_bar": r.delta_bar, "status": float(int(r.status)),
-                  "n_used": float(r.n_used)}
+                  "n_used": float(r.n_used), "refused": float(self.refused),
+                  "timeouts": float(self.timeouts), "rogue_topics": float(len(self.watch.flagged))}
         # Telemetry first: it is on its way before the command that may end the run.
         self.tel_pub.publish(convert.telemetry_msg(values, r.grad_est, r.grad_phi, k,
                                                    self.dt_ns, self.agent_id))
         self.cmd_pub.publish(convert.command_msg(r.u, k, self.dt, self.dt_ns))
+        # An iteration that became complete while this one waited is acted on now.
+        nxt = min(self.pending, default=None)
+        if nxt is not None and self.pending[nxt].complete():
+            self._maybe_act(nxt)
 
     def on_heartbeat(self) -> None:
         if self.last_done >= 0:

@@ -10,7 +10,10 @@ Parameters:
     ``scenario`` (string, read-only): path of the scenario YAML (field, formation, dt).
     ``use_sim_time`` (bool): true (set by the launcher).
 
-A pose with a non-finite position gets no measurement (it is counted and logged).
+A pose with a non-finite position gets no measurement (it is counted, logged and
+reported on ``/diagnostics``); each agent's pose is answered once per iteration (first
+wins: duplicates and older iterations are ignored). Once a second the node checks that each
+``/agent_i/pose`` has exactly one publisher (the hub) and flags any other.
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ import sys
 
 import numpy as np
 import rclpy
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PointStamped
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
@@ -46,6 +49,7 @@ class FieldNode(Node):
         self.announced = -1
         self.started = False
         self.refused = 0
+        self.answered = [-1] * sc.n
         self.meas_pubs = []
         self.ready = runtime.Readiness()
         for i in range(sc.n):
@@ -62,6 +66,8 @@ class FieldNode(Node):
         self.diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS,
                                               qos.DIAGNOSTICS)
         self.heartbeat = runtime.steady_timer(self, 0.2, self.on_heartbeat)
+        self.watch = runtime.PublisherWatch(self, [topics.pose(i) for i in range(sc.n)])
+        self.graph_timer = runtime.steady_timer(self, 1.0, self.on_graph_check)
         self.add_on_set_parameters_callback(self.on_set_parameters)
 
     def on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
@@ -79,6 +85,12 @@ class FieldNode(Node):
         msg = runtime.READY if not missing else "waiting: " + "; ".join(missing)
         self.diag_pub.publish(runtime.status_array(self, msg))
 
+    def on_graph_check(self) -> None:
+        for topic, text in self.watch.check():
+            self.get_logger().error(text)
+            self.diag_pub.publish(runtime.status_array(self, text, DiagnosticStatus.ERROR,
+                                                       {"topic": topic}))
+
     def on_pose(self, i: int, msg: PointStamped) -> None:
         self.started = True
         try:
@@ -87,11 +99,17 @@ class FieldNode(Node):
             self.refused += 1
             self.get_logger().warning(f"pose of agent {i} refused: {exc}")
             return
+        if k <= self.answered[i]:
+            return  # duplicate or stale
         x = convert.point_array(msg, self.scenario.dimension)
         if not np.all(np.isfinite(x)):
             self.refused += 1
-            self.get_logger().warning(f"pose of agent {i} at iteration {k} is not finite: {x}")
+            text = f"pose of agent {i} at iteration {k} is not finite: {x.tolist()}; refused"
+            self.get_logger().warning(text)
+            self.diag_pub.publish(runtime.status_array(
+                self, text, DiagnosticStatus.WARN, {"refused": str(self.refused)}))
             return
+        self.answered[i] = k
         f = self.scenario.field
         y = float(f.value(x, k)[0])
         self.meas_pubs[i].publish(convert.scalar_msg(y, k, self.dt_ns))

@@ -21,6 +21,15 @@ Parameters:
     ``command_timeout`` (double, s, > 0): how long to wait for the commands of one iteration.
     ``marker_every`` (int, ≥ 1): publish /markers every this many iterations.
     ``progress_period`` (double, s, > 0): how often a ``PROGRESS`` line is printed.
+    ``max_step`` (double, read-only): largest accepted ‖u‖; 0 = the agents' own step cap
+    step_fraction · (sensing_radius − r_safe).
+
+Faults (issue #6): an agent that misses ``command_timeout`` becomes *absent*: it is held
+in place and the hub no longer waits for it, until any command of it arrives again (it
+rejoins at the current iteration). Each change is a WARN status on ``/diagnostics`` (so in
+the bag). A command that is not finite or longer than ``max_step`` is refused and the agent
+held for that iteration. Once a second the hub checks that each ``/agent_i/cmd_vel`` has
+one publisher and flags any other on ``/diagnostics``.
 """
 
 from __future__ import annotations
@@ -69,6 +78,7 @@ class HubNode(Node):
         self.declare_parameter("command_timeout", 5.0)
         self.declare_parameter("marker_every", 1)
         self.declare_parameter("progress_period", 1.0)
+        self.declare_parameter("max_step", 0.0, ro)
         self.add_on_set_parameters_callback(self.on_set_parameters)
         self.scenario: Scenario = load(self.get_parameter("scenario").value)
         sc = self.scenario
@@ -93,6 +103,11 @@ class HubNode(Node):
             "/" + topics.FIELD_NODE}
         self.x_star: np.ndarray | None = None
         self.held = 0
+        self.refused = 0
+        self.absent: set[int] = set()
+        #: Seconds spent recording (serialising own messages and writing the bag).
+        self.record_seconds = 0.0
+        self.cpu_at_start = 0.0
         self.t_start = 0.0
         self.last_progress = 0.0
 
@@ -116,7 +131,14 @@ class HubNode(Node):
         self._raw(topics.FIELD_MIN_VALUE, Temperature, topics.MEASUREMENT_TYPE)
         self._raw(topics.DIAGNOSTICS, DiagnosticArray, topics.DIAGNOSTICS_TYPE,
                   self.on_diagnostics, qos.DIAGNOSTICS, expect=0)
+        ag = sc.agent
+        default_max = (ag.step_fraction * (ag.sensing_radius - ag.potential.r_safe)
+                       if ag.step_fraction > 0 else math.inf)
+        given = float(self.get_parameter("max_step").value)
+        self.max_step = given if given > 0 else default_max * (1 + 1e-9)
         self.timer = self.create_timer(0.02, self.on_timer)
+        self.watch = runtime.PublisherWatch(self, [topics.command(i) for i in range(self.n)])
+        self.graph_timer = self.create_timer(1.0, self.on_graph_check)
 
     # -- plumbing -----------------------------------------------------------------------
 
@@ -134,7 +156,9 @@ class HubNode(Node):
         def on_raw(data: bytes, topic: str = topic) -> None:
             now = time.time_ns()
             if not self.finished:
+                t = time.perf_counter()
                 self.recorder.write(topic, data, now)
+                self.record_seconds += time.perf_counter() - t
             if handler is not None:
                 handler(data, now)
 
@@ -145,7 +169,9 @@ class HubNode(Node):
     def _send(self, pub, msg: object) -> None:  # type: ignore[no-untyped-def]
         pub.publish(msg)
         if not self.finished:
+            t = time.perf_counter()
             self.recorder.write(pub.topic_name, serialize_message(msg))
+            self.record_seconds += time.perf_counter() - t
 
     def on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
         for p in params:
@@ -179,13 +205,33 @@ class HubNode(Node):
         try:
             k = convert.iteration_of(msg.header.stamp, self.dt_ns)
         except convert.ConversionError:
+            self.refused += 1
             return
+        if i in self.absent:
+            # Alive again: wait for it from the next iteration on (or use it now).
+            self.absent.discard(i)
+            self.report(DiagnosticStatus.WARN, f"agent {i} is back at iteration {self.k}",
+                        {"iteration": str(self.k), "agent": str(i), "event": "rejoined"})
         if k != self.k or self.have[i]:
             return  # stale, early or duplicate: never double-counted
-        self.u[i] = convert.command_step(msg, self.dt, self.d)
+        u = convert.command_step(msg, self.dt, self.d)
+        norm = float(np.linalg.norm(u))
+        if not (math.isfinite(norm) and norm <= self.max_step):
+            self.refused += 1
+            self.report(DiagnosticStatus.WARN,
+                        f"iteration {k}: command of agent {i} refused: |u| = {norm:.6g} "
+                        f"(max {self.max_step:.6g}); held in place",
+                        {"iteration": str(k), "agent": str(i), "event": "refused"})
+            u = np.zeros(self.d)
+        self.u[i] = u
         self.have[i] = True
-        if self.have.all():
+        if all(self.have[j] or j in self.absent for j in range(self.n)):
             self.advance()
+
+    def on_graph_check(self) -> None:
+        for topic, text in self.watch.check():
+            self.report(DiagnosticStatus.ERROR, text, {"topic": topic,
+                                                       "event": "rogue_publisher"})
 
     def on_timer(self) -> None:
         if self.finished:
@@ -198,19 +244,19 @@ class HubNode(Node):
         if self.k < 0:
             if self.ready_nodes >= self.expected and not self.ready.missing():
                 self.t_start = now
+                self.cpu_at_start = time.process_time()
                 self.get_logger().info(f"all {len(self.expected)} nodes ready; iteration 0")
                 self.publish_iteration(0)
             return
         timeout = float(self.get_parameter("command_timeout").value)
         if now - self.sent_at > timeout:
-            silent = [i for i in range(self.n) if not self.have[i]]
-            self.held += len(silent)
+            silent = [i for i in range(self.n) if not self.have[i] and i not in self.absent]
+            self.absent.update(silent)
             self.report(DiagnosticStatus.WARN,
                         f"iteration {self.k}: no command from agents {silent} within "
-                        f"{timeout:g} s; held in place",
-                        {"iteration": str(self.k), "agents": ",".join(map(str, silent))})
-            for i in silent:
-                self.u[i] = 0.0
+                        f"{timeout:g} s; held in place until they are heard again",
+                        {"iteration": str(self.k), "agents": ",".join(map(str, silent)),
+                         "event": "absent"})
             self.advance()
         if now - self.last_progress >= float(self.get_parameter("progress_period").value):
             self.progress(now)
@@ -218,6 +264,9 @@ class HubNode(Node):
     # -- the lockstep ---------------------------------------------------------------------
 
     def advance(self) -> None:
+        held = [i for i in range(self.n) if not self.have[i]]
+        self.held += len(held)
+        self.u[held] = 0.0
         self.x = self.x + self.u
         nxt = self.k + 1
         if nxt >= self.iterations:
@@ -301,7 +350,9 @@ class HubNode(Node):
         self.recorder.close({"iterations": str(self.iterations), "held": str(self.held),
                              "seconds": f"{elapsed:.3f}", "scenario": self.scenario.name})
         self.finished = True
-        print(f"DONE k={self.iterations} seconds={elapsed:.3f} held={self.held}", flush=True)
+        cpu = time.process_time() - self.cpu_at_start
+        print(f"DONE k={self.iterations} seconds={elapsed:.3f} held={self.held} "
+              f"cpu_s={cpu:.3f} record_s={self.record_seconds:.3f}", flush=True)
 
     def close(self) -> None:
         """Close the bag if the run was interrupted (SIGINT/SIGTERM)."""

@@ -15,6 +15,11 @@
   node's name and the tail of its log). Children get SIGKILL if the launcher itself dies
   (``PR_SET_PDEATHSIG``), so no orphan is left.
 * ``--agents-per-process K`` hosts K agent nodes per process (one executor), same topics.
+* ``--on-agent-death stop|continue|respawn``: when an agent process dies the run stops
+  (default), goes on without it (the hub holds it in place, its neighbours use what they
+  still hear), or restarts it (``--respawn`` for short; at most ``--max-respawns`` times
+  each) so that it rejoins at the current iteration from the hub's pose. When the field or
+  the hub dies the run always stops.
 """
 
 from __future__ import annotations
@@ -63,7 +68,7 @@ def run_folder(runs: Path, name: str) -> Path:
 
 
 def node_parameters(sc: Scenario, scenario_path: Path, bag: Path, iterations: int,
-                    command_timeout: float) -> dict[str, Any]:
+                    command_timeout: float, neighbour_timeout: float = 2.0) -> dict[str, Any]:
     """The standard ROS 2 parameters file content for every node of the run."""
     out: dict[str, Any] = {
         "/" + topics.HUB_NODE: {"ros__parameters": {
@@ -76,7 +81,8 @@ def node_parameters(sc: Scenario, scenario_path: Path, bag: Path, iterations: in
         c = sc.formation.displacements(i)
         params = {"agent_id": i, "neighbours": list(sc.formation.neighbours[i]),
                   "desired_displacements": [float(v) for v in c.reshape(-1)],
-                  "dimension": sc.dimension, "dt": sc.dt, "use_sim_time": True}
+                  "dimension": sc.dimension, "dt": sc.dt, "use_sim_time": True,
+                  "neighbour_timeout": neighbour_timeout}
         params.update(agent_parameters(sc.agent))
         out[topics.agent_node_fqn(i)] = {"ros__parameters": params}
     return out
@@ -112,9 +118,12 @@ class Child:
     log_path: Path
     proc: subprocess.Popen[bytes] | None = None
     log: IO[bytes] | None = None
+    respawns: int = 0
 
     def start(self, env: dict[str, str]) -> None:
-        self.log = open(self.log_path, "wb")
+        if self.log is not None:
+            self.log.close()
+        self.log = open(self.log_path, "ab")  # appends across respawns
         self.proc = subprocess.Popen(self.argv, stdout=self.log, stderr=subprocess.STDOUT,
                                      stdin=subprocess.DEVNULL, env=env, start_new_session=True,
                                      preexec_fn=_die_with_parent)
@@ -143,6 +152,8 @@ class Launch:
 
     children: list[Child] = field(default_factory=list)
     interrupted: bool = False
+    #: Agent processes that died and are left dead (--on-agent-death continue).
+    lost: list[Child] = field(default_factory=list)
 
     def stop(self, grace: float = DEFAULT_GRACE) -> None:
         """SIGINT, then SIGTERM, then SIGKILL; waits for every child."""
@@ -202,10 +213,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--peers", default=None, help="ROS_STATIC_PEERS for a multi-host run")
     p.add_argument("--agents-per-process", type=int, default=1)
     p.add_argument("--executor", choices=["events", "single"], default="events")
-    p.add_argument("--command-timeout", type=float, default=5.0)
+    p.add_argument("--command-timeout", type=float, default=5.0,
+                   help="seconds the hub waits for an agent's command before holding it")
+    p.add_argument("--neighbour-timeout", type=float, default=2.0,
+                   help="seconds an agent waits for a silent neighbour")
     p.add_argument("--grace", type=float, default=DEFAULT_GRACE,
                    help="seconds between SIGINT and SIGTERM when stopping")
     p.add_argument("--no-report", action="store_true", help="skip summary.json and figures")
+    p.add_argument("--on-agent-death", choices=["stop", "continue", "respawn"], default="stop",
+                   help="what to do when an agent process dies (default stop)")
+    p.add_argument("--respawn", action="store_true", help="same as --on-agent-death respawn")
+    p.add_argument("--max-respawns", type=int, default=5)
     args = p.parse_args(argv)
 
     def bad(msg: str) -> int:
@@ -218,6 +236,12 @@ def main(argv: list[str] | None = None) -> int:
         return bad(f"--iterations must be ≥ 0, got {args.iterations}")
     if not args.command_timeout > 0:
         return bad(f"--command-timeout must be > 0, got {args.command_timeout}")
+    if not args.neighbour_timeout > 0:
+        return bad(f"--neighbour-timeout must be > 0, got {args.neighbour_timeout}")
+    if args.respawn:
+        args.on_agent_death = "respawn"
+    if args.max_respawns < 0:
+        return bad(f"--max-respawns must be ≥ 0, got {args.max_respawns}")
     domain = default_domain_id() if args.domain_id is None else args.domain_id
     if not 0 <= domain <= 232:
         return bad(f"--domain-id must be in 0..232, got {domain}")
@@ -237,7 +261,8 @@ def main(argv: list[str] | None = None) -> int:
     params = folder / "params.yaml"
     params.write_text(yaml.safe_dump(node_parameters(sc, scenario_copy.resolve(),
                                                      (folder / "bag").resolve(), iterations,
-                                                     args.command_timeout), sort_keys=False))
+                                                     args.command_timeout,
+                                                     args.neighbour_timeout), sort_keys=False))
     launch = Launch(build_children(sc, folder, params, args.agents_per_process, args.executor))
     env = ros_env(domain, args.discovery, args.peers)
 
@@ -267,6 +292,28 @@ def main(argv: list[str] | None = None) -> int:
             dead = [c for c in launch.children if not c.alive()]
             if hub in dead and hub.proc is not None and hub.proc.returncode == 0:
                 break
+            revived = []
+            for c in dead:
+                if not c.name.startswith("agent") or c in launch.lost:
+                    continue
+                if args.on_agent_death == "continue":
+                    code = c.proc.returncode if c.proc is not None else None
+                    print(f"\nzo-launch: node {c.name} exited with status {code}; going on "
+                          "without it", flush=True)
+                    launch.lost.append(c)
+                elif args.on_agent_death == "respawn" and c.respawns < args.max_respawns:
+                    code = c.proc.returncode if c.proc is not None else None
+                    c.respawns += 1
+                    print(f"\nzo-launch: node {c.name} exited with status {code}; restarting it "
+                          f"({c.respawns}/{args.max_respawns})", flush=True)
+                    c.start(env)
+                    revived.append(c)
+            if revived:
+                (folder / "pids.json").write_text(json.dumps(
+                    {c.name: c.proc.pid for c in launch.children if c.proc is not None},
+                    indent=2))
+                dead = [c for c in dead if c not in revived]
+            dead = [c for c in dead if c not in launch.lost]
             if dead:
                 c = dead[0]
                 code = c.proc.returncode if c.proc is not None else None

@@ -16,6 +16,7 @@ qualified name and ``message`` ``"ready"`` or ``"waiting: …"``); the hub start
 from __future__ import annotations
 
 import os
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -50,7 +51,28 @@ def make_executor(kind: str | None = None) -> Executor:
 
 
 def spin(executor: Executor, done: Callable[[], bool] = lambda: False) -> None:
-    """Spin with a finite timeout until shutdown or ``done()``."""
+    """Spin with a finite timeout until shutdown or ``done()``.
+
+    With ``ZO_PROFILE=DIR`` in the environment the loop runs under cProfile and the
+    statistics go to ``DIR/<pid>.prof`` (used by the benchmarks to say where time goes).
+    """
+    folder = os.environ.get("ZO_PROFILE")
+    if folder:
+        import cProfile
+
+        prof = cProfile.Profile(time.process_time)  # CPU time, not wall time
+        prof.enable()
+        try:
+            _spin(executor, done)
+        finally:
+            prof.disable()
+            os.makedirs(folder, exist_ok=True)
+            prof.dump_stats(os.path.join(folder, f"{os.getpid()}.prof"))
+        return
+    _spin(executor, done)
+
+
+def _spin(executor: Executor, done: Callable[[], bool]) -> None:
     try:
         while rclpy.ok(context=executor.context) and not done():
             try:
@@ -88,6 +110,51 @@ class Readiness:
             have = sub.get_publisher_count()
             if have < need:
                 out.append(f"{sub.topic_name} publishers {have}/{need}")
+        return out
+
+
+#: A publisher endpoint without a node name may be the stale endpoint of a killed
+#: process, which DDS keeps until its lease (about 20 s) expires: flag it only after this.
+STALE_GRACE = 30.0
+UNKNOWN_NODE = "_NODE_NAME_UNKNOWN_"
+
+
+class PublisherWatch:
+    """Flags topics that have more publishers than the one that may write them.
+
+    Call :meth:`check` periodically; it returns the newly flagged topics with a message
+    naming the publishers. An extra publisher whose node is unknown (possibly the stale
+    endpoint of a killed process) is flagged only if it is still there after
+    :data:`STALE_GRACE` seconds.
+    """
+
+    def __init__(self, node: Node, watched: list[str], expected: int = 1) -> None:
+        self.node = node
+        self.watched = watched
+        self.expected = expected
+        self.flagged: set[str] = set()
+        self.unknown_since: dict[str, float] = {}
+
+    def check(self) -> list[tuple[str, str]]:
+        out = []
+        now = time.monotonic()
+        for topic in self.watched:
+            infos = self.node.get_publishers_info_by_topic(topic)
+            if len(infos) <= self.expected:
+                self.flagged.discard(topic)
+                self.unknown_since.pop(topic, None)
+                continue
+            if topic in self.flagged:
+                continue
+            names = sorted({f"{p.node_namespace.rstrip('/')}/{p.node_name}" for p in infos})
+            known = [p for p in infos if p.node_name != UNKNOWN_NODE]
+            if len(known) <= self.expected:
+                first = self.unknown_since.setdefault(topic, now)
+                if now - first < STALE_GRACE:
+                    continue
+            self.flagged.add(topic)
+            out.append((topic, f"topic {topic} has {len(infos)} publishers, expected "
+                               f"{self.expected}: {names}"))
         return out
 
 

@@ -62,7 +62,7 @@ HUB_NODE = "hub"
 #: Scalar telemetry values, in order, followed by Λ and ∇φ components (see
 #: :func:`telemetry_names`).
 TELEMETRY_SCALARS = ("lambda", "alpha", "alpha_eff", "phi", "delta", "delta_bar", "status",
-                     "n_used")
+                     "n_used", "refused", "timeouts", "rogue_topics")
 
 
 def namespace(agent: int) -> str:

@@ -1,0 +1,146 @@
+"""Faults with real processes (issue #6): agents killed, the field killed, bad input."""
+
+from __future__ import annotations
+
+import os
+import signal
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from mcap.reader import make_reader
+
+from zo_field import scenario
+from zo_field.bagdata import read_run
+from zo_field.bagtools import info
+from zo_field.launch import main as launch_main
+
+from .conftest import alive, wait_for
+
+DEFAULT = scenario.load(scenario.builtin("default"))
+
+
+@pytest.mark.parametrize("run_index", range(10))
+def test_an_agent_killed_at_a_random_iteration(launched, run_index: int) -> None:
+    """Even runs restart the agent (--respawn), odd runs leave it dead."""
+    rng = np.random.default_rng(run_index)
+    victim = int(rng.integers(DEFAULT.n))
+    at = int(rng.integers(15, 70))
+    respawn = run_index % 2 == 0
+    # Progress lines come once a second, so the kill lands up to a second after `at`; a
+    # restarted agent needs a few seconds more to rejoin.
+    k_total = 400 if respawn else 300
+    args = ["--iterations", str(k_total), "--command-timeout", "0.5", "--no-report"]
+    run = launched(*args, "--on-agent-death", "respawn" if respawn else "continue",
+                   name=f"kill{run_index}")
+    wait_for(lambda: run.iteration() >= 0, 60, "the run to start")
+    before = run.pids()
+    wait_for(lambda: _hub_k(run.folder) >= at, 60, f"iteration {at}")
+    os.kill(before[f"agent_{victim}"], signal.SIGKILL)
+    assert run.wait(timeout=180) == 0, run.output
+    after = run.pids()
+    for name, pid in before.items():  # no other node crashed or was restarted
+        if name != f"agent_{victim}":
+            assert after[name] == pid, name
+    assert ("restarting it" in run.output) == respawn
+    assert ("going on without it" in run.output) == (not respawn)
+    assert not any(alive(p) for p in after.values())
+    bag = run.folder / "bag"
+    with (bag / "bag.mcap").open("rb") as f:
+        assert make_reader(f).get_summary() is not None  # valid, closed bag
+    facts = info(bag)
+    assert any(f"no command from agents [{victim}]" in e for e in facts["faults"])
+    if respawn:
+        assert any(f"agent {victim} is back" in e for e in facts["faults"])
+    rec = read_run(bag, DEFAULT.n, DEFAULT.dimension, DEFAULT.dt)
+    assert not np.isnan(rec.x).any()  # every iteration recorded, for every agent
+    for i in range(DEFAULT.n):
+        n_cmd = facts["agents"][str(i)]["cmd_vel"]
+        assert n_cmd == k_total if i != victim else n_cmd < k_total
+    # The dead agent is held in place: its pose does not change while it is silent.
+    silent = np.isnan(rec.u[:, victim, 0])
+    k_silent = np.flatnonzero(silent)
+    assert k_silent.size > 0
+    np.testing.assert_array_equal(rec.x[k_silent + 1, victim], rec.x[k_silent, victim])
+
+
+def _hub_k(folder: Path) -> int:
+    import re
+    log = folder / "logs" / "hub.log"
+    text = log.read_text() if log.exists() else ""
+    found = re.findall(r"PROGRESS k=(\d+)", text)
+    return int(found[-1]) if found else -1
+
+
+def test_the_field_killed_ends_the_run_naming_it_with_a_valid_bag(launched) -> None:
+    run = launched("--iterations", "1000000", name="field")
+    wait_for(lambda: run.iteration() >= 20, 60, "iteration 20")
+    pids = run.pids()
+    os.kill(pids["field"], signal.SIGKILL)
+    assert run.wait(timeout=60) == 1
+    assert "node field exited with status -9" in run.output
+    assert not any(alive(p) for p in pids.values())
+    with (run.folder / "bag" / "bag.mcap").open("rb") as f:
+        assert make_reader(f).get_summary() is not None
+
+
+def test_children_run_isolated_on_localhost_with_the_runs_domain(launched) -> None:
+    run = launched("--iterations", "1000000", name="env")
+    wait_for(lambda: run.iteration() >= 0, 60, "the run to start")
+    for name, pid in run.pids().items():
+        env = dict(kv.split("=", 1) for kv in
+                   Path(f"/proc/{pid}/environ").read_text().split("\0") if "=" in kv)
+        assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST", name
+        assert env["ROS_DOMAIN_ID"] == str(run.domain), name
+        assert "ROS_STATIC_PEERS" not in env
+
+
+_scalars = st.one_of(st.none(), st.booleans(), st.integers(-3, 3), st.floats(allow_nan=True),
+                     st.text(max_size=4), st.lists(st.integers(-2, 2), max_size=3))
+_keys = st.sampled_from(["dimension", "agents", "iterations", "seed", "formation.shape",
+                         "formation.side", "field.Q", "field.kind", "field.path.radius",
+                         "algorithm.c", "algorithm.r_safe", "algorithm.lambda0",
+                         "algorithm.sensing_radius", "initial.low", "initial.kind", "bogus"])
+
+
+@settings(max_examples=40, deadline=None)
+@given(key=_keys, value=_scalars)
+def test_bad_scenarios_are_refused_before_any_process(tmp_path_factory, key, value) -> None:
+    doc = yaml.safe_load(scenario.builtin("default").read_text())
+    *parents, last = key.split(".")
+    node = doc
+    for p in parents:
+        node = node[p]
+    node[last] = value
+    try:
+        scenario.parse(doc)
+        return  # a valid variation: nothing to refuse
+    except scenario.ScenarioError:
+        pass
+    tmp = tmp_path_factory.mktemp("bad")
+    path = tmp / "s.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    assert launch_main([str(path), "--runs-dir", str(tmp / "runs")]) == 2
+    assert not (tmp / "runs").exists()
+
+
+@pytest.mark.parametrize(("edit", "message"), [
+    (lambda d: d.update(agents=6), "'agents' = 6 but formation"),
+    (lambda d: d.update(formation={"shape": "custom", "positions": [[0, 0], [4, 0], [8, 0]],
+                                   "edges": [[0, 1], [1, 2]]}), "agent 0 has 1 neighbours"),
+    (lambda d: d["field"].update(Q=[[1.0, 2.0], [2.0, 1.0]]), "positive definite"),
+    (lambda d: d["algorithm"].update(c=-1.0), "'algorithm.c' must be > 0, got -1.0"),
+    (lambda d: d.update(iterations="ten"), "'iterations' must be an integer, got 'ten'"),
+])
+def test_hand_written_bad_scenarios_exit_2_naming_the_key(tmp_path: Path, capsys, edit,
+                                                          message: str) -> None:
+    doc = yaml.safe_load(scenario.builtin("default").read_text())
+    edit(doc)
+    path = tmp_path / "s.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    assert launch_main([str(path), "--runs-dir", str(tmp_path / "runs")]) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "runs").exists()

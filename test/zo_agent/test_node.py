@@ -1,0 +1,196 @@
+"""The agent node with injected messages (real rclpy, real DDS, an isolated domain).
+
+Late, duplicated, reordered and stale messages; non-finite readings; a silent neighbour;
+a second publisher on an input topic (issue #6, items 3 and 5).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PointStamped, PoseArray, TwistStamped
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState, Temperature
+
+from zo_agent.node import AgentNode, agent_parameters
+from zo_agent.step import agent_step, velocity_command
+from zo_field import scenario
+from zo_msgs_py import convert, qos, topics
+
+SC = scenario.load(scenario.builtin("default"))
+AGENT = 1  # a ring agent: neighbours 0, 2, 6
+NB = list(SC.formation.neighbours[AGENT])
+DT_NS = convert.dt_nanoseconds(SC.dt)
+_domain = [230 - os.getpid() % 20]
+
+
+class World:
+    """Stands in for the hub and the field, and listens to the agent."""
+
+    def __init__(self, timeout: float = 0.4) -> None:
+        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+        _domain[0] -= 1
+        self.ctx = rclpy.Context()
+        rclpy.init(context=self.ctx, domain_id=_domain[0])
+        params = {"agent_id": AGENT, "neighbours": NB, "dimension": 2, "dt": SC.dt,
+                  "desired_displacements": [float(v) for v in
+                                            SC.formation.displacements(AGENT).reshape(-1)],
+                  "neighbour_timeout": timeout, **agent_parameters(SC.agent)}
+        self.agent = AgentNode(AGENT, context=self.ctx, parameter_overrides=[
+            Parameter(k, value=v) for k, v in params.items()])
+        self.node = Node("world", context=self.ctx)
+        self.ex = SingleThreadedExecutor(context=self.ctx)
+        self.ex.add_node(self.agent)
+        self.ex.add_node(self.node)
+        ids = [AGENT, *NB]
+        self.pose = {j: self.node.create_publisher(PointStamped, topics.pose(j), qos.LOCKSTEP)
+                     for j in ids}
+        self.meas = {j: self.node.create_publisher(Temperature, topics.measurement(j),
+                                                   qos.LOCKSTEP) for j in ids}
+        self.prox = self.node.create_publisher(PoseArray, topics.proximity(AGENT), qos.LOCKSTEP)
+        self.cmds: list[TwistStamped] = []
+        self.tel: list[JointState] = []
+        self.diag: list[str] = []
+        self.node.create_subscription(TwistStamped, topics.command(AGENT), self.cmds.append,
+                                      qos.LOCKSTEP)
+        self.node.create_subscription(JointState, topics.telemetry(AGENT), self.tel.append,
+                                      qos.LOCKSTEP)
+        self.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, lambda m:
+                                      self.diag.extend(s.message for s in m.status),
+                                      qos.DIAGNOSTICS)
+        self.spin_until(lambda: not self.agent.ready.missing(), 15, "the agent's endpoints")
+        self.spin_until(lambda: self.node.count_subscribers(topics.pose(AGENT)) >= 1 and all(
+            p.get_subscription_count() >= 1 for p in [*self.pose.values(), *self.meas.values()])
+                        and self.node.count_publishers(topics.command(AGENT)) >= 1, 15,
+                        "the world's endpoints")
+
+    def spin_until(self, pred, timeout: float, what: str) -> None:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            self.ex.spin_once(timeout_sec=0.02)
+            if pred():
+                return
+        raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+    def close(self) -> None:
+        self.ex.shutdown()
+        self.agent.destroy_node()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.ctx)
+
+    # inputs of iteration k
+    def inputs(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        x = SC.initial + 0.01 * k
+        y = SC.field.value(x, k)
+        from zo_field.sim import sensed_relative
+        return x, y, sensed_relative(x, AGENT, SC.agent.sensing_radius)
+
+    def send(self, k: int, x: np.ndarray, y: np.ndarray, rel: np.ndarray,
+             skip: tuple[int, ...] = ()) -> None:
+        for j in [AGENT, *NB]:
+            if j in skip:
+                continue
+            self.pose[j].publish(convert.point_msg(x[j], k, DT_NS))
+            self.meas[j].publish(convert.scalar_msg(float(y[j]), k, DT_NS))
+        self.prox.publish(convert.proximity_msg(rel, k, DT_NS, AGENT))
+
+    def expected(self, x: np.ndarray, y: np.ndarray, rel: np.ndarray) -> np.ndarray:
+        r = agent_step(x[AGENT], float(y[AGENT]), x[NB], y[NB],
+                       SC.formation.displacements(AGENT), rel, SC.agent)
+        return velocity_command(r.u, SC.dt)
+
+
+@pytest.fixture
+def world() -> Iterator[World]:
+    w = World()
+    yield w
+    w.close()
+
+
+def _vel(msg: TwistStamped) -> np.ndarray:
+    return np.array([msg.twist.linear.x, msg.twist.linear.y])
+
+
+def _k(msg: TwistStamped) -> int:
+    return convert.iteration_of(msg.header.stamp, DT_NS)
+
+
+def test_reordered_iterations_newest_complete_wins_older_are_stale(world: World) -> None:
+    """The hub never sends k + 1 before k is over, so once k + 1 is complete, k is stale."""
+    in0, in1, in2 = world.inputs(0), world.inputs(1), world.inputs(2)
+    world.send(0, *in0, skip=(NB[1],))  # iteration 0 incomplete ...
+    world.send(1, *in1)  # ... iteration 1 complete: acted on
+    world.spin_until(lambda: len(world.cmds) >= 1, 10, "the command of iteration 1")
+    world.send(0, *in0)  # the rest of iteration 0 arrives late: ignored
+    world.send(2, *in2)
+    world.spin_until(lambda: len(world.cmds) >= 2, 10, "the command of iteration 2")
+    assert [_k(c) for c in world.cmds] == [1, 2]
+    np.testing.assert_array_equal(_vel(world.cmds[0]), world.expected(*in1))
+    np.testing.assert_array_equal(_vel(world.cmds[1]), world.expected(*in2))
+
+
+def test_duplicates_first_wins_and_stale_messages_are_ignored(world: World) -> None:
+    x, y, rel = world.inputs(0)
+    world.send(0, x, y, rel, skip=(NB[0],))
+    bad_x = x.copy()
+    bad_x[AGENT] += 5.0  # a conflicting duplicate of the agent's own pose
+    world.pose[AGENT].publish(convert.point_msg(bad_x[AGENT], 0, DT_NS))
+    world.spin_until(lambda: world.agent.pending.get(0) is not None, 5, "pending iteration")
+    world.pose[NB[0]].publish(convert.point_msg(x[NB[0]], 0, DT_NS))
+    world.meas[NB[0]].publish(convert.scalar_msg(float(y[NB[0]]), 0, DT_NS))
+    world.spin_until(lambda: len(world.cmds) >= 1, 10, "the command")
+    np.testing.assert_array_equal(_vel(world.cmds[0]), world.expected(x, y, rel))
+    world.send(0, *world.inputs(0))  # the whole iteration again, after it is done
+    end = time.monotonic() + 0.5
+    while time.monotonic() < end:
+        world.ex.spin_once(timeout_sec=0.02)
+    assert len(world.cmds) == 1
+
+
+def test_non_finite_reading_is_refused_and_counted(world: World) -> None:
+    x, y, rel = world.inputs(0)
+    y_bad = y.copy()
+    y_bad[NB[1]] = float("nan")
+    world.send(0, x, y_bad, rel)
+    world.spin_until(lambda: len(world.cmds) >= 1 and len(world.tel) >= 1, 10, "the command")
+    np.testing.assert_array_equal(_vel(world.cmds[0]), world.expected(x, y_bad, rel))
+    assert np.all(np.isfinite(_vel(world.cmds[0])))
+    assert convert.telemetry_values(world.tel[0])["refused"] == 1.0
+
+
+def test_silent_neighbour_is_left_out_after_the_timeout(world: World) -> None:
+    x, y, rel = world.inputs(0)
+    world.send(0, x, y, rel, skip=(NB[2],))
+    t0 = time.monotonic()
+    world.spin_until(lambda: len(world.cmds) >= 1, 10, "a command without the neighbour")
+    assert time.monotonic() - t0 >= 0.35  # waited for neighbour_timeout = 0.4 s
+    x_missing, y_missing = x.copy(), y.copy()
+    x_missing[NB[2]] = np.nan
+    y_missing[NB[2]] = np.nan
+    np.testing.assert_array_equal(_vel(world.cmds[0]), world.expected(x_missing, y_missing, rel))
+    world.spin_until(lambda: any("acting without them" in d for d in world.diag), 5,
+                     "the timeout on /diagnostics")
+    assert convert.telemetry_values(world.tel[0])["timeouts"] == 1.0
+
+
+def test_second_publisher_on_an_input_topic_is_flagged(world: World) -> None:
+    rogue = world.node.create_publisher(Temperature, topics.measurement(NB[0]), qos.LOCKSTEP)
+    world.spin_until(lambda: any(f"{topics.measurement(NB[0])} has 2 publishers" in d
+                                 for d in world.diag), 10, "the rogue publisher flagged")
+    world.node.destroy_publisher(rogue)
+    world.send(0, *world.inputs(0))
+    world.spin_until(lambda: len(world.tel) >= 1, 10, "telemetry")
+    assert convert.telemetry_values(world.tel[0])["rogue_topics"] >= 1.0
+
+
+def test_bad_neighbour_timeout_is_refused(world: World) -> None:
+    res = world.agent.set_parameters([Parameter("neighbour_timeout", value=-1.0)])[0]
+    assert not res.successful and "neighbour_timeout" in res.reason and "-1.0" in res.reason

@@ -1,0 +1,93 @@
+"""The hub's command validation and absent-agent logic, on a real HubNode (no peers)."""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rclpy
+from rclpy.parameter import Parameter
+from rclpy.serialization import serialize_message
+
+from zo_field import scenario
+from zo_field.hub import HubNode
+from zo_msgs_py import convert
+
+SC = scenario.load(scenario.builtin("default"))
+DT_NS = convert.dt_nanoseconds(SC.dt)
+
+
+@pytest.fixture
+def hub(tmp_path: Path) -> Iterator[HubNode]:
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=231 - os.getpid() % 10)
+    node = HubNode(context=ctx, parameter_overrides=[
+        Parameter("scenario", value=str(scenario.builtin("default"))),
+        Parameter("bag", value=str(tmp_path / "bag"))])
+    node.publish_iteration(0)  # as if every node were ready
+    yield node
+    node.close()
+    node.destroy_node()
+    rclpy.try_shutdown(context=ctx)
+
+
+def _cmd(u: list[float], k: int) -> bytes:
+    return serialize_message(convert.command_msg(np.array(u), k, SC.dt, DT_NS))
+
+
+def test_commands_advance_the_iteration_and_duplicates_are_ignored(hub: HubNode) -> None:
+    x0 = hub.x.copy()
+    for i in range(SC.n - 1):
+        hub.on_command(i, _cmd([0.1, 0.0], 0), 0)
+        hub.on_command(i, _cmd([0.3, 0.0], 0), 0)  # duplicate: ignored
+    assert hub.k == 0
+    hub.on_command(SC.n - 1, _cmd([0.1, 0.0], 0), 0)
+    assert hub.k == 1
+    np.testing.assert_allclose(hub.x - x0, [[0.1, 0.0]] * SC.n, rtol=1e-12)
+    hub.on_command(0, _cmd([0.2, 0.0], 0), 0)  # stale
+    assert not hub.have[0]
+
+
+@pytest.mark.parametrize("u", [[math.nan, 0.0], [math.inf, 0.0], [50.0, 0.0]])
+def test_non_finite_or_absurd_commands_are_refused_and_the_agent_held(hub: HubNode,
+                                                                      u: list[float]) -> None:
+    x0 = hub.x.copy()
+    hub.on_command(2, _cmd(u, 0), 0)
+    assert hub.refused == 1
+    for i in range(SC.n):
+        if i != 2:
+            hub.on_command(i, _cmd([0.1, 0.0], 0), 0)
+    assert hub.k == 1
+    np.testing.assert_array_equal(hub.x[2], x0[2])  # held in place
+    assert np.all(np.isfinite(hub.x))
+
+
+def test_silent_agent_becomes_absent_then_rejoins(hub: HubNode) -> None:
+    hub.set_parameters([Parameter("command_timeout", value=0.01)])
+    for i in range(SC.n):
+        if i != 4:
+            hub.on_command(i, _cmd([0.0, 0.1], 0), 0)
+    hub.sent_at -= 1.0
+    hub.on_timer()  # timeout: agent 4 absent, iteration 1 starts
+    assert hub.k == 1 and hub.absent == {4} and hub.held == 1
+    for i in range(SC.n):
+        if i != 4:
+            hub.on_command(i, _cmd([0.0, 0.1], 1), 0)
+    assert hub.k == 2  # no waiting for the absent agent
+    hub.on_command(4, _cmd([0.0, 0.1], 1), 0)  # late, but alive: present again
+    assert hub.absent == set()
+    for i in range(SC.n):
+        hub.on_command(i, _cmd([0.0, 0.1], 2), 0)
+    assert hub.k == 3
+
+
+def test_run_time_parameters_are_validated(hub: HubNode) -> None:
+    res = hub.set_parameters([Parameter("marker_every", value=0)])[0]
+    assert not res.successful and "marker_every" in res.reason and "0" in res.reason
+    res = hub.set_parameters([Parameter("scenario", value="x")])[0]
+    assert not res.successful
