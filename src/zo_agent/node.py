@@ -57,9 +57,9 @@ from zo_agent.step import AgentParams, agent_step
 from zo_msgs_py import convert, qos, runtime, topics
 
 FloatArray = np.ndarray
-#: Messages more than this many iterations ahead of the last one acted on are refused
-#: (bounds the buffer against a flood of bogus stamps).
-MAX_AHEAD = 64
+#: Iterations buffered at most (bounds memory against a flood of bogus stamps); the
+#: oldest is dropped first. A run that jumps ahead (after a link cut) is still followed.
+MAX_PENDING = 64
 
 #: Tunable constants: parameter name → (AgentParams or PotentialParams field, default).
 TUNABLE: dict[str, object] = {
@@ -235,11 +235,10 @@ class AgentNode(Node):
     def _inputs(self, k: int) -> _Inputs | None:
         if k <= self.last_done:
             return None  # stale or duplicate: that iteration is done
-        if self.last_done >= 0 and k > self.last_done + MAX_AHEAD:
-            self._refuse(f"message for iteration {k}, {k - self.last_done} ahead")
-            return None
         got = self.pending.get(k)
         if got is None:
+            if len(self.pending) >= MAX_PENDING:
+                del self.pending[min(self.pending)]  # bounded: the oldest goes first
             got = self.pending[k] = _Inputs(len(self.neighbours), self.d)
         return got
 
