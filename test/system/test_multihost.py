@@ -118,7 +118,7 @@ def test_agents_on_three_hosts_survive_link_cuts(hosts: dict[str, str], tmp_path
             time.sleep(cut)  # the cut itself is the point of the test
             assert k() > k_cut, f"the run stopped during a {cut:g} s cut"
             _link("b", up=True)
-            wait_for(lambda: hub_log().count("agent 3 is back") > rejoined, 60,
+            wait_for(lambda before=rejoined: hub_log().count("agent 3 is back") > before, 60,
                      f"agents 3-4 to rejoin after a {cut:g} s cut")
             assert all(p.poll() is None for p in procs.values()), "a node died"
         assert "no command from agents [3, 4]" in hub_log()
