@@ -153,30 +153,81 @@ def expected_messages(sc: scenario.Scenario, k: int) -> int:
     return per_iteration * k + final
 
 
-def profile_split(folder: Path, pids: dict[str, int] | None = None) -> dict[str, float]:
+PROFILE_CATEGORIES = (
+    ("rclpy executor in C++: wait, take, deserialise (inside spin_once)", "spin_once"),
+    ("DDS write (publish)", "publish>"),
+    ("CDR serialisation", "rclpy_serialize"),
+    ("CDR deserialisation (raw subscriptions)", "rclpy_deserialize"),
+)
+
+
+def profile_split(folder: Path) -> dict[str, float]:
     """CPU seconds by category over every profiled process (cProfile on process time)."""
-    cats = {"rclpy executor, DDS take and deserialisation": 0.0, "DDS publish": 0.0,
-            "serialisation for recording": 0.0, "message construction (Python)": 0.0,
-            "math (zo_agent core, fields)": 0.0, "recording (mcap writer)": 0.0, "other": 0.0}
+    cats = {name: 0.0 for name, _ in PROFILE_CATEGORIES}
+    cats |= {"message objects and conversion (Python)": 0.0, "math (core, fields)": 0.0,
+             "recording (mcap writer)": 0.0, "node callbacks (Python)": 0.0,
+             "rclpy Python layer": 0.0, "other": 0.0}
     for f in folder.glob("*.prof"):
         st = pstats.Stats(str(f))
         for (file, _line, func), (_cc, _nc, tt, _ct, _callers) in st.stats.items():  # type: ignore[attr-defined]
-            if func == "spin_once" or "rclpy/executors" in file or "take" in func:
-                cats["rclpy executor, DDS take and deserialisation"] += tt
-            elif func == "publish" and "~" in file:
-                cats["DDS publish"] += tt
-            elif func in ("rclpy_serialize",):
-                cats["serialisation for recording"] += tt
-            elif "/msg/_" in file:
-                cats["message construction (Python)"] += tt
-            elif "zo_agent/" in file or "zo_field/fields" in file or "numpy" in file or \
-                    (file == "~" and "numpy" in func):
-                cats["math (zo_agent core, fields)"] += tt
+            if file == "~":
+                for name, key in PROFILE_CATEGORIES:
+                    if key in func:
+                        cats[name] += tt
+                        break
+                else:
+                    cats["math (core, fields)" if "numpy" in func or "linalg" in func
+                         else "other"] += tt
+            elif "/msg/_" in file or "zo_msgs_py/convert" in file:
+                cats["message objects and conversion (Python)"] += tt
+            elif any(m in file for m in ("zo_agent/estimator", "zo_agent/formation",
+                                         "zo_agent/step", "zo_field/fields", "zo_field/sim",
+                                         "numpy/")):
+                cats["math (core, fields)"] += tt
             elif "mcap/" in file or "recorder.py" in file:
                 cats["recording (mcap writer)"] += tt
+            elif any(m in file for m in ("zo_agent/node", "zo_field/hub", "zo_field/field_node",
+                                         "zo_msgs_py/runtime")):
+                cats["node callbacks (Python)"] += tt
+            elif "rclpy/" in file:
+                cats["rclpy Python layer"] += tt
             else:
                 cats["other"] += tt
     return cats
+
+
+def _cpu(pid: int) -> float:
+    f = Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()
+    return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def cpu_per_iteration(doc: dict[str, Any], seconds: float = 8.0) -> dict[str, float]:
+    """CPU milliseconds per iteration of each process, from /proc (no profiler), measured
+    over ``seconds`` of a running default-scenario run."""
+    with tempfile.TemporaryDirectory() as tmp:
+        src = Path(tmp) / "scenario.yaml"
+        src.write_text(yaml.safe_dump(doc))
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "zo_field.launch", str(src), "--runs-dir", tmp, "--name", "c",
+             "--iterations", "1000000", "--no-report", "--domain-id", str(DOMAIN)],
+            env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        folder = Path(tmp) / "c"
+        try:
+            def k() -> int:
+                log = folder / "logs" / "hub.log"
+                found = re.findall(r"PROGRESS k=(\d+)", log.read_text()) if log.exists() else []
+                return int(found[-1]) if found else 0
+            deadline = time.monotonic() + 120
+            while k() < 50 and time.monotonic() < deadline:
+                time.sleep(0.1)
+            pids = json.loads((folder / "pids.json").read_text())
+            k0, c0 = k(), {n: _cpu(p) for n, p in pids.items()}
+            time.sleep(seconds)
+            k1, c1 = k(), {n: _cpu(p) for n, p in pids.items()}
+        finally:
+            proc.send_signal(2)
+            proc.wait(timeout=60)
+    return {n: (c1[n] - c0[n]) / max(k1 - k0, 1) * 1e3 for n in pids}
 
 
 # --------------------------------------------------------------------- 5. the simulator
@@ -302,31 +353,48 @@ def run(quick: bool) -> str:
         launch(DEFAULT_DOC, 300, profile=Path(prof))
         split = profile_split(Path(prof))
     total = sum(split.values())
+    cpu_ms = cpu_per_iteration(DEFAULT_DOC)
+    agents = [v for n, v in cpu_ms.items() if n.startswith("agent")]
     lines += ["### Where the time goes", "",
-              "CPU time (cProfile on process time, all 9 processes, 300 iterations; the "
-              "profiler itself inflates Python-level costs):", "",
+              "CPU per iteration of each process, from `/proc` while the default run goes "
+              "(no profiler):", "",
+              "| process | CPU ms / iteration |", "|---|---|",
+              f"| hub | {cpu_ms['hub']:.2f} |", f"| field | {cpu_ms['field']:.2f} |",
+              f"| each agent (mean of {len(agents)}) | {statistics.mean(agents):.2f} |",
+              f"| **all** | **{sum(cpu_ms.values()):.2f}** |", "",
+              f"Two cores give at most {2e3 / sum(cpu_ms.values()):.0f} iterations per second at "
+              "this cost: the lockstep is CPU-bound, as the issue expected.", "",
+              "Split by kind (cProfile on process time, all 9 processes, 300 iterations; the "
+              "profiler inflates the Python-level rows):", "",
               "| category | CPU s | share |", "|---|---|---|"]
     lines += [f"| {k} | {v:.2f} | {v / total:.0%} |" for k, v in
-              sorted(split.items(), key=lambda kv: -kv[1])]
+              sorted(split.items(), key=lambda kv: -kv[1]) if v > 0]
     lines += [""]
 
     # 3: scale
     log("scale")
     lines += ["## 3. Scale", "", "| n | processes | iterations | ms / iteration | "
-              "µs / agent-iteration | start-up + discovery s | messages / iteration | "
-              "median RSS / process MiB |",
-              "|---|---|---|---|---|---|---|---|"]
+              "µs / agent-iteration | start-up + discovery s | messages published / iteration "
+              "| deliveries / iteration | median RSS / process MiB |",
+              "|---|---|---|---|---|---|---|---|---|"]
     for rings, per, k in ((1, 1, 200), (2, 5, 100), (3, 10, 60), (4, 16, 40)):
         if quick and rings > 2:
             break
         doc = lattice_doc(rings)
         r = launch(doc, k, per_process=per, sample_rss=True)
         mem = statistics.median(r["rss_mib"].values()) if r["rss_mib"] else float("nan")
+        form = scenario.parse(doc).formation
+        deliveries = 8 * form.n + 4 * len(form.edges()) + 3
         lines.append(f"| {r['n']} | {r['processes']} | {k} | {1e3 / r['ips']:.1f} | "
                      f"{1e6 / r['ips'] / r['n']:.0f} | {r['startup_s']:.1f} | "
-                     f"{r['messages'] / k:.0f} | {mem:.0f} |")
+                     f"{r['messages'] / k:.0f} | {deliveries} | {mem:.0f} |")
     lines += ["", "n = 7 is the hexagon with centre (one agent per process); 19, 37, 61 are "
-              "hexagonal lattices with 5, 10, 16 agents per process.", ""]
+              "hexagonal lattices with 5, 10, 16 agents per process. Deliveries per iteration "
+              "(subscriber callbacks) are 8n + 4|E| + 3: each pose goes to the field, its agent "
+              "and its neighbours; each reading to its agent, its neighbours and the recorder; "
+              "range reading, command and telemetry once; /clock to n + 1 nodes; ground truth "
+              "twice. They grow linearly in n (|E| ≤ 3n on a lattice), and so does the time: "
+              "the time per agent-iteration stays flat.", ""]
 
     # 4: recording
     r = lock["events"][0]

@@ -167,10 +167,12 @@ class HubNode(Node):
             self.ready.expect_publishers(sub, expect)
 
     def _send(self, pub, msg: object) -> None:  # type: ignore[no-untyped-def]
-        pub.publish(msg)
+        """Serialise once; publish those CDR bytes and record the same bytes."""
+        data = serialize_message(msg)
+        pub.publish(data)
         if not self.finished:
             t = time.perf_counter()
-            self.recorder.write(pub.topic_name, serialize_message(msg))
+            self.recorder.write(pub.topic_name, data)
             self.record_seconds += time.perf_counter() - t
 
     def on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
@@ -279,13 +281,16 @@ class HubNode(Node):
         self.k = k
         self.u[:] = 0.0
         self.have[:] = False
-        self._send(self.clock_pub, convert.clock_msg(k, self.dt_ns))
-        radius = self.scenario.agent.sensing_radius
+        # Poses first: the field answers them, which is the next hop of the critical path;
+        # the range readings, /clock and the markers follow while it does.
         for i in range(self.n):
-            if not final:
+            self._send(self.pose_pubs[i], convert.point_msg(self.x[i], k, self.dt_ns))
+        if not final:
+            radius = self.scenario.agent.sensing_radius
+            for i in range(self.n):
                 self._send(self.prox_pubs[i], convert.proximity_msg(
                     sensed_relative(self.x, i, radius), k, self.dt_ns, i))
-            self._send(self.pose_pubs[i], convert.point_msg(self.x[i], k, self.dt_ns))
+        self._send(self.clock_pub, convert.clock_msg(k, self.dt_ns))
         if final or k % int(self.get_parameter("marker_every").value) == 0:
             self._send(self.marker_pub, self.markers(k))
         self.sent_at = time.monotonic()

@@ -88,9 +88,11 @@ def node_parameters(sc: Scenario, scenario_path: Path, bag: Path, iterations: in
     return out
 
 
-def ros_env(domain_id: int, discovery: str, peers: str | None) -> dict[str, str]:
-    """The environment of every child: isolated DDS, unbuffered output."""
+def ros_env(domain_id: int, discovery: str, peers: str | None,
+            executor: str = "events") -> dict[str, str]:
+    """The environment of every child: isolated DDS, the executor, unbuffered output."""
     env = dict(os.environ)
+    env["ZO_EXECUTOR"] = executor
     env["ROS_DOMAIN_ID"] = str(domain_id)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = discovery.upper()
     if peers:
@@ -175,8 +177,8 @@ class Launch:
                 c.log.close()
 
 
-def build_children(sc: Scenario, folder: Path, params: Path, agents_per_process: int,
-                   executor: str) -> list[Child]:
+def build_children(sc: Scenario, folder: Path, params: Path,
+                   agents_per_process: int) -> list[Child]:
     py = [sys.executable, "-m"]
     ros = ["--ros-args", "--params-file", str(params)]
     logs = folder / "logs"
@@ -189,7 +191,6 @@ def build_children(sc: Scenario, folder: Path, params: Path, agents_per_process:
         name = f"agent_{group[0]}" if len(group) == 1 else f"agents_{group[0]}-{group[-1]}"
         out.append(Child(name, [*py, "zo_agent.node", "--ids", ",".join(map(str, group)), *ros],
                          logs / f"{name}.log"))
-    os.environ["ZO_EXECUTOR"] = executor
     return out
 
 
@@ -263,8 +264,8 @@ def main(argv: list[str] | None = None) -> int:
                                                      (folder / "bag").resolve(), iterations,
                                                      args.command_timeout,
                                                      args.neighbour_timeout), sort_keys=False))
-    launch = Launch(build_children(sc, folder, params, args.agents_per_process, args.executor))
-    env = ros_env(domain, args.discovery, args.peers)
+    launch = Launch(build_children(sc, folder, params, args.agents_per_process))
+    env = ros_env(domain, args.discovery, args.peers, args.executor)
 
     def on_signal(signum: int, _frame: object) -> None:
         launch.interrupted = True

@@ -6,9 +6,6 @@ convert exactly through integer nanoseconds, so dt = 0.1 gives k · 100 000 000 
 
 from __future__ import annotations
 
-import math
-from collections.abc import Sequence
-
 import numpy as np
 import numpy.typing as npt
 from builtin_interfaces.msg import Time
@@ -157,7 +154,3 @@ def telemetry_values(msg: JointState) -> dict[str, float]:
     """Telemetry as a name → value mapping."""
     return dict(zip(msg.name, (float(v) for v in msg.position), strict=True))
 
-
-def finite(values: Sequence[float]) -> bool:
-    """True when every value is finite."""
-    return all(math.isfinite(v) for v in values)
