@@ -384,22 +384,7 @@ def main(args: list[str] | None = None) -> int:
     except ValueError:
         print(f"zo-agent: --ids must be integers, got {opts.ids!r}", file=sys.stderr)
         return 2
-    rclpy.init(args=argv)
-    executor = runtime.make_executor()
-    nodes: list[Node] = []
-    try:
-        for i in ids:
-            try:
-                node = AgentNode(i)
-            except ValueError as exc:
-                print(f"zo-agent: {exc}", file=sys.stderr)
-                return 2
-            nodes.append(node)
-            executor.add_node(node)
-        runtime.spin(executor)
-    finally:
-        runtime.shutdown(executor, nodes)
-    return 0
+    return runtime.run("zo-agent", argv, lambda: (AgentNode(i) for i in ids))
 
 
 if __name__ == "__main__":

@@ -33,6 +33,8 @@ from zo_field import paper, scenario, sim
 
 DOMAIN = 200 + os.getpid() % 30
 DONE_RE = re.compile(r"DONE k=(\d+) seconds=([\d.]+) held=(\d+) cpu_s=([\d.]+) record_s=([\d.]+)")
+#: Lockstep rate as a fraction of the 3-process ring rate that issue #5 asks for.
+GOAL = 0.12
 DEFAULT_DOC: dict[str, Any] = yaml.safe_load(scenario.builtin("default").read_text())
 
 
@@ -338,14 +340,21 @@ def run(quick: bool) -> str:
         log(f"ring, {ex}")
         two = ring(2, ex)
         three = ring(3, ex)
+        if ex == "events":
+            three_events = three
         log(f"lockstep, {ex}")
         lock[ex] = [launch(DEFAULT_DOC, k_lock, executor=ex) for _ in range(runs_n)]
         med = statistics.median(r["ips"] for r in lock[ex])
         each = ", ".join(f"{r['ips']:.1f}" for r in lock[ex])
         lines.append(f"| {ex} | {1e6 / two / 2:.0f} µs | {three:.0f} | {med:.1f} | {each} | "
                      f"{med / three:.3f} |")
+    ratio = statistics.median(r["ips"] for r in lock["events"]) / three_events
     lines += ["", f"Lockstep: the default scenario (7 agents, 9 processes, recording on), "
-              f"{k_lock} iterations per run.", ""]
+              f"{k_lock} iterations per run. Goal (issue #5): at least {GOAL:.2f} of the ring "
+              f"rate with the same executor; measured {ratio:.3f} with the events executor: "
+              f"{'met' if ratio >= GOAL else 'not met'}. The ring rate itself varies between "
+              "runs on this machine (a shared virtual machine), so compare ratios taken in one "
+              "run.", ""]
 
     # profile
     log("profile")

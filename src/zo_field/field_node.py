@@ -23,7 +23,6 @@ import math
 import sys
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PointStamped
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
@@ -122,21 +121,8 @@ class FieldNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    rclpy.init(args=args)
-    executor = runtime.make_executor()
-    nodes: list[Node] = []
-    try:
-        try:
-            node = FieldNode()
-        except ScenarioError as exc:
-            print(f"zo-field: {exc}", file=sys.stderr)
-            return 2
-        nodes.append(node)
-        executor.add_node(node)
-        runtime.spin(executor)
-    finally:
-        runtime.shutdown(executor, nodes)
-    return 0
+    return runtime.run("zo-field", args, lambda: iter([FieldNode()]),
+                       errors=(ScenarioError, ValueError))
 
 
 if __name__ == "__main__":

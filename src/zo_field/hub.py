@@ -40,7 +40,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Point, PointStamped, PoseArray, TwistStamped
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
@@ -373,24 +372,16 @@ def _type_name(msg_type: type) -> str:
 
 
 def main(args: list[str] | None = None) -> int:
-    rclpy.init(args=sys.argv if args is None else args)
-    executor = runtime.make_executor()
-    nodes: list[Node] = []
-    hub: HubNode | None = None
-    try:
-        try:
-            hub = HubNode()
-        except (ScenarioError, ValueError) as exc:
-            print(f"zo-hub: {exc}", file=sys.stderr)
-            return 2
-        nodes.append(hub)
-        executor.add_node(hub)
-        runtime.spin(executor, done=lambda: hub is not None and hub.finished)
-    finally:
-        if hub is not None:
-            hub.close()
-        runtime.shutdown(executor, nodes)
-    return 0
+    def close(nodes: list[Node]) -> None:
+        for node in nodes:
+            if isinstance(node, HubNode):
+                node.close()
+
+    return runtime.run("zo-hub", sys.argv if args is None else args, lambda: iter([HubNode()]),
+                       errors=(ScenarioError, ValueError),
+                       done=lambda nodes: bool(nodes) and all(
+                           isinstance(n, HubNode) and n.finished for n in nodes),
+                       before_shutdown=close)
 
 
 if __name__ == "__main__":

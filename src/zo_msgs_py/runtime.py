@@ -16,8 +16,9 @@ qualified name and ``message`` ``"ready"`` or ``"waiting: …"``); the hub start
 from __future__ import annotations
 
 import os
+import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
 import rclpy
@@ -177,6 +178,42 @@ def steady_timer(node: Node, period: float, callback: Callable[[], None]) -> Tim
     """A timer on the steady clock: it fires even while sim time (use_sim_time and no
     /clock yet) stands still, which a timer on the node's ROS clock would not."""
     return node.create_timer(period, callback, clock=RosClock(clock_type=ClockType.STEADY_TIME))
+
+
+def run(prog: str, args: list[str] | None, make_nodes: Callable[[], Iterator[Node]], *,
+        errors: tuple[type[Exception], ...] = (ValueError,),
+        done: Callable[[list[Node]], bool] | None = None,
+        before_shutdown: Callable[[list[Node]], None] | None = None) -> int:
+    """A node process's whole life: init, create the nodes, spin, clean up.
+
+    Args:
+        prog: Name for error messages.
+        args: Command line (with ``--ros-args``).
+        make_nodes: Yields the nodes to host; one of ``errors`` while creating them (a bad
+            parameter or scenario) exits with status 2 and a message.
+        done: Stops spinning when it returns True (the hub, after its last iteration).
+        before_shutdown: Runs before the nodes are destroyed (the hub closes its bag).
+
+    Returns:
+        The exit status.
+    """
+    rclpy.init(args=args)
+    executor = make_executor()
+    nodes: list[Node] = []
+    try:
+        try:
+            for node in make_nodes():
+                nodes.append(node)
+                executor.add_node(node)
+        except errors as exc:
+            print(f"{prog}: {exc}", file=sys.stderr)
+            return 2
+        spin(executor, (lambda: done(nodes)) if done is not None else (lambda: False))
+    finally:
+        if before_shutdown is not None:
+            before_shutdown(nodes)
+        shutdown(executor, nodes)
+    return 0
 
 
 def shutdown(executor: Executor, nodes: list[Node]) -> None:
