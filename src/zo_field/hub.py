@@ -59,10 +59,10 @@ from zo_msgs_py import convert, qos, runtime, topics
 #: Longest wait, after the last iteration, for messages still in flight.
 DRAIN_TIMEOUT = 2.0
 
-_QOS_SPEC = {id(qos.LOCKSTEP): QosSpec(depth=qos.LOCKSTEP.depth),
-             id(qos.CLOCK): QosSpec(depth=qos.CLOCK.depth),
-             id(qos.MARKERS): QosSpec(depth=qos.MARKERS.depth),
-             id(qos.DIAGNOSTICS): QosSpec(depth=qos.DIAGNOSTICS.depth)}
+
+def _spec(profile: object) -> QosSpec:
+    """The recorded form of one of :mod:`zo_msgs_py.qos`'s (reliable, volatile) profiles."""
+    return QosSpec(depth=int(profile.depth))  # type: ignore[attr-defined]
 
 
 class HubNode(Node):
@@ -143,14 +143,14 @@ class HubNode(Node):
 
     def _pub(self, msg_type: type, topic: str, profile: object, expect: int):  # type: ignore[no-untyped-def]
         pub = self.create_publisher(msg_type, topic, profile)  # type: ignore[arg-type]
-        self.recorder.add_topic(topic, _type_name(msg_type), _QOS_SPEC[id(profile)])
+        self.recorder.add_topic(topic, _type_name(msg_type), _spec(profile))
         if expect:
             self.ready.expect_subscribers(pub, expect)
         return pub
 
     def _raw(self, topic: str, msg_type: type, type_name: str, handler=None,  # type: ignore[no-untyped-def]
              profile: object = qos.LOCKSTEP, expect: int = 1) -> None:
-        self.recorder.add_topic(topic, type_name, _QOS_SPEC[id(profile)])
+        self.recorder.add_topic(topic, type_name, _spec(profile))
 
         def on_raw(data: bytes, topic: str = topic) -> None:
             now = time.time_ns()

@@ -277,7 +277,7 @@ def recover(src: Path, dst: Path) -> Recovered:
     names: dict[int, str] = {}
     truncated = False
     kept = 0
-    qos_by_topic = _metadata_qos(Path(src))
+    qos_by_topic = metadata_qos(Path(src))
     try:
         for rec in StreamReader(io.BytesIO(data), skip_magic=False).records:
             if isinstance(rec, Attachment):
@@ -298,7 +298,12 @@ def recover(src: Path, dst: Path) -> Recovered:
     return Recovered(kept, out.counts(), truncated)
 
 
-def _metadata_qos(folder: Path) -> dict[str, QosSpec]:
+def metadata_qos(folder: Path) -> dict[str, QosSpec]:
+    """The offered QoS of each topic in a bag's ``metadata.yaml`` (none: empty).
+
+    Reads both forms rosbag2 writes: a list of mappings (version 9) or a YAML string
+    (version 8).
+    """
     try:
         info = yaml.safe_load((folder / METADATA_FILE).read_text())["rosbag2_bagfile_information"]
     except (OSError, KeyError, TypeError, yaml.YAMLError):
@@ -306,9 +311,13 @@ def _metadata_qos(folder: Path) -> dict[str, QosSpec]:
     out = {}
     for t in info.get("topics_with_message_count") or []:
         meta = t["topic_metadata"]
-        q = (meta.get("offered_qos_profiles") or [{}])[0]
+        profiles = meta.get("offered_qos_profiles") or []
+        if isinstance(profiles, str):
+            profiles = yaml.safe_load(profiles) or []
+        q = profiles[0] if profiles else None
         if isinstance(q, dict):
-            out[meta["name"]] = QosSpec(q.get("reliability", "reliable"),
-                                        q.get("durability", "volatile"),
-                                        q.get("history", "keep_last"), int(q.get("depth", 16)))
+            out[meta["name"]] = QosSpec(str(q.get("reliability", "reliable")).lower(),
+                                        str(q.get("durability", "volatile")).lower(),
+                                        str(q.get("history", "keep_last")).lower(),
+                                        max(1, int(q.get("depth", 16))))
     return out

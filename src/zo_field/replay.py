@@ -25,13 +25,12 @@ from pathlib import Path
 from typing import Any
 
 import rclpy
-import yaml
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
-from zo_field.recorder import METADATA_FILE
+from zo_field.recorder import metadata_qos
 from zo_msgs_py import topics
 
 _TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
@@ -51,28 +50,16 @@ def message_class(msgtype: str) -> type:
 
 
 def recorded_qos(bag: Path) -> dict[str, QoSProfile]:
-    """The offered QoS of each topic from ``metadata.yaml`` (missing file: empty)."""
-    try:
-        info = yaml.safe_load((bag / METADATA_FILE).read_text())["rosbag2_bagfile_information"]
-    except (OSError, KeyError, TypeError, yaml.YAMLError):
-        return {}
-    out = {}
-    for t in info.get("topics_with_message_count") or []:
-        meta = t["topic_metadata"]
-        q = meta.get("offered_qos_profiles") or []
-        if isinstance(q, str):
-            q = yaml.safe_load(q) or []
-        if q and isinstance(q[0], dict):
-            q0 = q[0]
-            out[meta["name"]] = QoSProfile(
-                history=HistoryPolicy.KEEP_LAST, depth=max(1, int(q0.get("depth", 16))),
-                reliability=(ReliabilityPolicy.BEST_EFFORT
-                             if str(q0.get("reliability")).lower() == "best_effort"
-                             else ReliabilityPolicy.RELIABLE),
-                durability=(DurabilityPolicy.TRANSIENT_LOCAL
-                            if str(q0.get("durability")).lower() == "transient_local"
-                            else DurabilityPolicy.VOLATILE))
-    return out
+    """The offered QoS of each topic, as rclpy profiles (from ``metadata.yaml``)."""
+    return {
+        topic: QoSProfile(
+            history=HistoryPolicy.KEEP_LAST, depth=spec.depth,
+            reliability=(ReliabilityPolicy.BEST_EFFORT if spec.reliability == "best_effort"
+                         else ReliabilityPolicy.RELIABLE),
+            durability=(DurabilityPolicy.TRANSIENT_LOCAL
+                        if spec.durability == "transient_local" else DurabilityPolicy.VOLATILE))
+        for topic, spec in metadata_qos(bag).items()
+    }
 
 
 @dataclass
