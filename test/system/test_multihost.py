@@ -121,7 +121,9 @@ def test_agents_on_three_hosts_survive_link_cuts(hosts: dict[str, str], tmp_path
             wait_for(lambda before=rejoined: hub_log().count("agent 3 is back") > before, 60,
                      f"agents 3-4 to rejoin after a {cut:g} s cut")
             assert all(p.poll() is None for p in procs.values()), "a node died"
-        assert "no command from agents [3, 4]" in hub_log()
+        absent = {int(a) for group in re.findall(r"no command from agents \[([\d, ]*)\]",
+                                                 hub_log()) for a in group.split(",") if a}
+        assert {3, 4} <= absent, absent  # the cut-off agents were held, maybe one at a time
     finally:
         for p in procs.values():
             if p.poll() is None:
