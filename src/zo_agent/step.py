@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
+from zo_agent.certificates import delta_bar
 from zo_agent.estimator import (
     DEFAULT_COND_LIMIT,
     DEFAULT_MIN_DISTANCE,
@@ -251,6 +252,6 @@ def agent_step(
     elif certify and ok and estimator is None:
         delta = slab_bound(xi, y_i, xn, yn, params.lipschitz, grad_est,
                            min_distance=params.min_distance).bound
-    delta_bar = delta + (1.0 - lam) * float(np.linalg.norm(grad_est - grad_phi))
+    dbar = delta_bar(delta, lam, grad_est, grad_phi)
     return StepResult(u, grad_est, grad_phi, p, lam, alpha, alpha_eff, pot.value, delta,
-                      delta_bar, est.status, int(np.count_nonzero(est.used)))
+                      dbar, est.status, int(np.count_nonzero(est.used)))

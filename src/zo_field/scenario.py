@@ -389,10 +389,3 @@ def builtin(name: str = "default") -> FsPath:
     """Path of a scenario shipped with the package (``src/zo_field/scenarios``)."""
     ref = resources.files("zo_field") / "scenarios" / f"{name}.yaml"
     return FsPath(str(ref))
-
-
-def with_overrides(data: dict[str, Any], **top_level: Any) -> dict[str, Any]:
-    """A copy of a scenario document with top-level keys replaced (e.g. seed)."""
-    out = dict(data)
-    out.update(top_level)
-    return out
