@@ -25,6 +25,7 @@ Paper: "Optimization with Zeroth-Order Oracles in Formation" (Michael et al.).
 from __future__ import annotations
 
 import enum
+import functools
 import itertools
 from dataclasses import dataclass
 
@@ -212,6 +213,22 @@ class SlabBound:
     feasible: bool
 
 
+@functools.cache
+def _subsets(m: int, d: int) -> npt.NDArray[np.intp]:
+    """Every d-subset of range(m), one per row (cached: the same few (m, d) recur)."""
+    out = np.array(list(itertools.combinations(range(m), d)), dtype=np.intp).reshape(-1, d)
+    out.flags.writeable = False
+    return out
+
+
+@functools.cache
+def _signs(d: int) -> FloatArray:
+    """The 2^d sign vectors (±1, …, ±1), one per row."""
+    out = np.array(list(itertools.product((-1.0, 1.0), repeat=d)))
+    out.flags.writeable = False
+    return out
+
+
 def slab_bound(
     x_i: npt.ArrayLike,
     y_i: float,
@@ -253,8 +270,8 @@ def slab_bound(
     q = (yn[used] - y_i) / dist
     a = 0.5 * lipschitz * dist
 
-    subsets = np.array(list(itertools.combinations(range(m), d)), dtype=np.intp)  # (S, d)
-    signs = np.array(list(itertools.product((-1.0, 1.0), repeat=d)))  # (2^d, d)
+    subsets = _subsets(m, d)  # (S, d)
+    signs = _signs(d)  # (2^d, d)
     mats = v[subsets]  # (S, d, d)
     dets = np.abs(np.linalg.det(mats))
     # Normalised volume: |det| of unit rows is in [0, 1]; reject near-parallel subsets.
