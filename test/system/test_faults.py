@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import signal
 from pathlib import Path
 
@@ -52,9 +53,10 @@ def test_an_agent_killed_at_a_random_iteration(launched, run_index: int) -> None
     with (bag / "bag.mcap").open("rb") as f:
         assert make_reader(f).get_summary() is not None  # valid, closed bag
     facts = info(bag)
-    assert any(f"no command from agents [{victim}]" in e for e in facts["faults"])
+    # Under load another agent may miss the 0.5 s too and be reported (and rejoin) with it.
+    assert victim in _reported_absent(facts["faults"]), facts
     if respawn:
-        assert any(f"agent {victim} is back" in e for e in facts["faults"])
+        assert any(f"agent {victim} is back" in e for e in facts["faults"]), facts
     rec = read_run(bag, DEFAULT.n, DEFAULT.dimension, DEFAULT.dt)
     assert not np.isnan(rec.x).any()  # every iteration recorded, for every agent
     for i in range(DEFAULT.n):
@@ -65,6 +67,16 @@ def test_an_agent_killed_at_a_random_iteration(launched, run_index: int) -> None
     k_silent = np.flatnonzero(silent)
     assert k_silent.size > 0
     np.testing.assert_array_equal(rec.x[k_silent + 1, victim], rec.x[k_silent, victim])
+
+
+def _reported_absent(faults: list[str]) -> set[int]:
+    """Agents named in the hub's "no command from agents [...]" events."""
+    out: set[int] = set()
+    for text in faults:
+        m = re.search(r"no command from agents \[([\d, ]+)\]", text)
+        if m:
+            out.update(int(a) for a in m.group(1).split(","))
+    return out
 
 
 def _hub_k(folder: Path) -> int:
