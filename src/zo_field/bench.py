@@ -61,8 +61,9 @@ def machine() -> str:
 # --------------------------------------------------------------------------- 1. the limit
 
 
-def ring(n_roles: int, executor: str, seconds: float = 3.0) -> float:
-    """Rounds per second of a closed ring of ``n_roles`` processes."""
+def ring(n_roles: int, executor: str, seconds: float = 3.0) -> tuple[float, float]:
+    """Rounds per second of a closed ring of ``n_roles`` processes, and the CPU seconds
+    one process spends per hop (receive, callback, publish)."""
     env = _env(ZO_EXECUTOR=executor)
     cmd = [sys.executable, "-m", "zo_field.bench_ring"]
     others = [subprocess.Popen([*cmd, str(r), str(n_roles), "1000"], env=env,
@@ -79,10 +80,11 @@ def ring(n_roles: int, executor: str, seconds: float = 3.0) -> float:
                 p.wait(timeout=10)
             except subprocess.TimeoutExpired:
                 p.kill()
-    m = re.search(r"RING rounds=(\d+) seconds=([\d.]+)", out)
+    m = re.search(r"RING rounds=(\d+) seconds=([\d.]+) cpu_s=([\d.]+)", out)
     if not m:
         raise RuntimeError(f"ring benchmark printed no result: {out!r}")
-    return int(m.group(1)) / float(m.group(2))
+    rounds = int(m.group(1))
+    return rounds / float(m.group(2)), float(m.group(3)) / max(rounds, 1)
 
 
 # --------------------------------------------------------------------- 2.–4. the system
@@ -332,22 +334,22 @@ def run(quick: bool) -> str:
               "system's QoS; a lockstep iteration needs at least three sequential hops (pose → "
               "measurement → command), so the 3-process ring rate is the ceiling. One-hop "
               "latency = half a 2-process ping-pong round.", "",
-              "| executor | one-hop latency | 3-ring rounds/s | lockstep it/s (median) | runs | "
-              "ratio to ring |", "|---|---|---|---|---|---|"]
+              "| executor | one-hop latency | 3-ring rounds/s | CPU per ring hop | lockstep it/s "
+              "(median) | runs | ratio to ring |", "|---|---|---|---|---|---|---|"]
     runs_n, k_lock = (2, 300) if quick else (3, 600)
     lock: dict[str, list[dict[str, Any]]] = {}
     for ex in ("events", "single"):
         log(f"ring, {ex}")
-        two = ring(2, ex)
-        three = ring(3, ex)
+        two, _ = ring(2, ex)
+        three, hop_cpu = ring(3, ex)
         if ex == "events":
-            three_events = three
+            three_events, hop_events = three, hop_cpu
         log(f"lockstep, {ex}")
         lock[ex] = [launch(DEFAULT_DOC, k_lock, executor=ex) for _ in range(runs_n)]
         med = statistics.median(r["ips"] for r in lock[ex])
         each = ", ".join(f"{r['ips']:.1f}" for r in lock[ex])
-        lines.append(f"| {ex} | {1e6 / two / 2:.0f} µs | {three:.0f} | {med:.1f} | {each} | "
-                     f"{med / three:.3f} |")
+        lines.append(f"| {ex} | {1e6 / two / 2:.0f} µs | {three:.0f} | {hop_cpu * 1e6:.0f} µs "
+                     f"| {med:.1f} | {each} | {med / three:.3f} |")
     ratio = statistics.median(r["ips"] for r in lock["events"]) / three_events
     lines += ["", f"Lockstep: the default scenario (7 agents, 9 processes, recording on), "
               f"{k_lock} iterations per run. Goal (issue #5): at least {GOAL:.2f} of the ring "
@@ -355,6 +357,21 @@ def run(quick: bool) -> str:
               f"{'met' if ratio >= GOAL else 'not met'}. The ring rate itself varies between "
               "runs on this machine (a shared virtual machine), so compare ratios taken in one "
               "run.", ""]
+    form = scenario.parse(DEFAULT_DOC).formation
+    deliveries = 8 * form.n + 4 * len(form.edges()) + 3
+    floor_ms = deliveries * hop_events * 1e3
+    cores = os.cpu_count() or 1
+    best = cores * 1e3 / floor_ms
+    lines += [f"Why: a ring hop (one take, one Python callback, one publish) costs "
+              f"{hop_events * 1e6:.0f} µs of CPU here, while one lockstep iteration of the "
+              f"default scenario has {deliveries} deliveries (section 3 counts them), each a "
+              f"take and a callback in the receiving process. At the ring's cost per hop that "
+              f"is {floor_ms:.1f} ms of CPU per iteration, so {cores} cores allow about "
+              f"{best:.0f} it/s, {best / three_events:.3f} of the ring rate, before any "
+              f"computation: the ring is bound by latency with cores idle, the lockstep by "
+              f"CPU. {GOAL:.2f} would need each delivery to cost about "
+              f"{hop_events * best / three_events / GOAL * 1e6:.0f} µs, "
+              f"{best / three_events / GOAL:.0%} of a bare ring hop.", ""]
 
     # profile
     log("profile")

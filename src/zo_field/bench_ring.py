@@ -3,7 +3,9 @@
 ``python -m zo_field.bench_ring ROLE N_ROLES SECONDS`` — role 0 starts a token on
 ``/ring/hop_0``; role r forwards what arrives on ``/ring/hop_r`` to
 ``/ring/hop_(r+1 mod N)``; role 0
-counts the rounds for SECONDS and prints ``RING rounds=R seconds=S``. With N = 2 a round
+counts the rounds for SECONDS and prints ``RING rounds=R seconds=S cpu_s=C``, where C is
+role 0's CPU time (all its threads) over those seconds: one take, one callback and one
+publish per round, the cost of one hop. With N = 2 a round
 is a ping-pong, so half its period is the one-hop pub→sub latency. Same message type
 (``PointStamped``), QoS (:data:`zo_msgs_py.qos.LOCKSTEP`) and executor as the system.
 """
@@ -27,7 +29,7 @@ def main(argv: list[str] | None = None) -> int:
     executor = runtime.make_executor()
     node = Node(f"ring_{role}")
     out = node.create_publisher(PointStamped, f"/ring/hop_{(role + 1) % n_roles}", qos.LOCKSTEP)
-    state = {"rounds": 0, "t0": 0.0, "done": False}
+    state = {"rounds": 0, "t0": 0.0, "cpu0": 0.0, "done": False}
 
     def on_msg(msg: PointStamped) -> None:
         if role == 0:
@@ -57,10 +59,12 @@ def main(argv: list[str] | None = None) -> int:
             # Drain duplicate tokens: keep exactly one in flight from now on.
             state["rounds"] = 0
             state["t0"] = time.monotonic()
+            state["cpu0"] = time.process_time()
         runtime.spin(executor, done=lambda: bool(state["done"]))
         if role == 0:
             dt = time.monotonic() - float(state["t0"])
-            print(f"RING rounds={state['rounds']} seconds={dt:.3f}", flush=True)
+            cpu = time.process_time() - float(state["cpu0"])
+            print(f"RING rounds={state['rounds']} seconds={dt:.3f} cpu_s={cpu:.3f}", flush=True)
     finally:
         runtime.shutdown(executor, [node])
     return 0
