@@ -179,22 +179,19 @@ class AgentNode(Node):
 
         self.ready = runtime.Readiness()
         i = agent_id
-        own = self.create_subscription(PointStamped, topics.pose(i),
-                                       functools.partial(self.on_pose, i), qos.LOCKSTEP)
-        self.ready.expect_publishers(own, 1)
-        meas = self.create_subscription(Temperature, topics.measurement(i),
-                                        functools.partial(self.on_measurement, i), qos.LOCKSTEP)
-        self.ready.expect_publishers(meas, 1)
-        for j in self.neighbours:
+        # Raw subscriptions: the callbacks decode the CDR bytes (zo_msgs_py.convert, faster
+        # than rclpy's message objects).
+        for j in (i, *self.neighbours):
             s1 = self.create_subscription(PointStamped, topics.pose(j),
-                                          functools.partial(self.on_pose, j), qos.LOCKSTEP)
+                                          functools.partial(self.on_pose, j), qos.LOCKSTEP,
+                                          raw=True)
             s2 = self.create_subscription(Temperature, topics.measurement(j),
                                           functools.partial(self.on_measurement, j),
-                                          qos.LOCKSTEP)
+                                          qos.LOCKSTEP, raw=True)
             self.ready.expect_publishers(s1, 1)
             self.ready.expect_publishers(s2, 1)
         prox = self.create_subscription(PoseArray, topics.proximity(i), self.on_proximity,
-                                        qos.LOCKSTEP)
+                                        qos.LOCKSTEP, raw=True)
         self.ready.expect_publishers(prox, 1)
         self.cmd_pub = self.create_publisher(TwistStamped, topics.command(i), qos.LOCKSTEP)
         self.tel_pub = self.create_publisher(JointState, topics.telemetry(i), qos.LOCKSTEP)
@@ -242,24 +239,19 @@ class AgentNode(Node):
             got = self.pending[k] = _Inputs(len(self.neighbours), self.d)
         return got
 
-    def _iteration(self, stamp: object, what: str) -> int | None:
-        try:
-            return convert.iteration_of(stamp, self.dt_ns)  # type: ignore[arg-type]
-        except convert.ConversionError as exc:
-            self.refused += 1
-            self.get_logger().warning(f"{what} refused: {exc}")
-            return None
-
     def _refuse(self, what: str) -> None:
         self.refused += 1
         self.get_logger().warning(f"refused {what}", throttle_duration_sec=5.0)
 
-    def on_pose(self, j: int, msg: PointStamped) -> None:
-        k = self._iteration(msg.header.stamp, f"pose of agent {j}")
-        got = None if k is None else self._inputs(k)
+    def on_pose(self, j: int, raw: bytes) -> None:
+        try:
+            k, x = convert.decode_point(raw, self.d, self.dt_ns)
+        except convert.ConversionError as exc:
+            self._refuse(f"pose of agent {j}: {exc}")
+            return
+        got = self._inputs(k)
         if got is None:
             return
-        x = convert.point_array(msg, self.d)
         if not np.all(np.isfinite(x)):
             self._refuse(f"non-finite pose of agent {j} at iteration {k}: {x.tolist()}")
             x = np.full(self.d, np.nan)  # heard, but unusable: do not wait for it
@@ -273,14 +265,17 @@ class AgentNode(Node):
                 return
             got.x_nb[s] = x
             got.have_x[s] = True
-        self._maybe_act(k)  # type: ignore[arg-type]
+        self._maybe_act(k)
 
-    def on_measurement(self, j: int, msg: Temperature) -> None:
-        k = self._iteration(msg.header.stamp, f"measurement of agent {j}")
-        got = None if k is None else self._inputs(k)
+    def on_measurement(self, j: int, raw: bytes) -> None:
+        try:
+            k, y = convert.decode_scalar(raw, self.dt_ns)
+        except convert.ConversionError as exc:
+            self._refuse(f"measurement of agent {j}: {exc}")
+            return
+        got = self._inputs(k)
         if got is None:
             return
-        y = convert.scalar_value(msg)
         if not math.isfinite(y):
             self._refuse(f"non-finite measurement of agent {j} at iteration {k}: {y}")
             y = math.nan
@@ -294,19 +289,22 @@ class AgentNode(Node):
                 return
             got.y_nb[s] = y
             got.have_y[s] = True
-        self._maybe_act(k)  # type: ignore[arg-type]
+        self._maybe_act(k)
 
-    def on_proximity(self, msg: PoseArray) -> None:
-        k = self._iteration(msg.header.stamp, "range reading")
-        got = None if k is None else self._inputs(k)
+    def on_proximity(self, raw: bytes) -> None:
+        try:
+            k, rel = convert.decode_proximity(raw, self.d, self.dt_ns)
+        except convert.ConversionError as exc:
+            self._refuse(f"range reading: {exc}")
+            return
+        got = self._inputs(k)
         if got is None or got.proximity is not None:
             return
-        rel = convert.proximity_array(msg, self.d)
         if not np.all(np.isfinite(rel)):
             self._refuse(f"non-finite range reading at iteration {k}")
             rel = rel[np.all(np.isfinite(rel), axis=1)]
         got.proximity = rel
-        self._maybe_act(k)  # type: ignore[arg-type]
+        self._maybe_act(k)
 
     def on_watchdog(self) -> None:
         """Act without neighbours that stay silent for ``neighbour_timeout`` seconds."""
@@ -353,9 +351,9 @@ class AgentNode(Node):
                   "n_used": float(r.n_used), "refused": float(self.refused),
                   "timeouts": float(self.timeouts), "rogue_topics": float(len(self.watch.flagged))}
         # Telemetry first: it is on its way before the command that may end the run.
-        self.tel_pub.publish(convert.telemetry_msg(values, r.grad_est, r.grad_phi, k,
-                                                   self.dt_ns, self.agent_id))
-        self.cmd_pub.publish(convert.command_msg(r.u, k, self.dt, self.dt_ns))
+        self.tel_pub.publish(convert.encode_telemetry(values, r.grad_est, r.grad_phi, k,
+                                                      self.dt_ns, self.agent_id))
+        self.cmd_pub.publish(convert.encode_command(r.u, k, self.dt, self.dt_ns))
         # An iteration that became complete while this one waited is acted on now.
         nxt = min(self.pending, default=None)
         if nxt is not None and self.pending[nxt].complete():

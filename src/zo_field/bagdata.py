@@ -15,7 +15,6 @@ import numpy as np
 import numpy.typing as npt
 import yaml
 from rosbags.highlevel import AnyReader
-from rosbags.typesys import Stores, get_typestore
 
 from zo_agent.estimator import EstimateStatus
 from zo_agent.step import displacement
@@ -23,9 +22,9 @@ from zo_field.recorder import SCENARIO_ATTACHMENT, read_attachments
 from zo_field.scenario import Scenario, ScenarioError, parse
 from zo_field.sim import SimResult, certified_bound
 from zo_msgs_py import topics
+from zo_msgs_py.convert import TYPESTORE
 
 FloatArray = npt.NDArray[np.float64]
-_TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 
 
 @dataclass
@@ -92,7 +91,7 @@ def read_run(bag: Path, n: int, d: int, dt: float) -> RunRecord:
                            ("cmd", topics.command(i)), ("tel", topics.telemetry(i)),
                            ("prox", topics.proximity(i))):
             agent_of[name] = (kind, i)
-    with AnyReader([Path(bag)], default_typestore=_TYPESTORE) as reader:
+    with AnyReader([Path(bag)], default_typestore=TYPESTORE) as reader:
         for con, _t, raw in reader.messages():
             counts[con.topic] = counts.get(con.topic, 0) + 1
             msg: Any = reader.deserialize(raw, con.msgtype)

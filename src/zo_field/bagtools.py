@@ -23,7 +23,6 @@ from typing import Any
 
 import numpy as np
 from rosbags.highlevel import AnyReader
-from rosbags.typesys import Stores, get_typestore
 
 from zo_agent.step import agent_step, velocity_command
 from zo_field.bagdata import load_run
@@ -36,15 +35,15 @@ from zo_field.recorder import (
 )
 from zo_field.scenario import ScenarioError
 from zo_msgs_py import topics
+from zo_msgs_py.convert import TYPESTORE
 
-_TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 _AGENT_TOPIC = re.compile(r"^/agent_(\d+)/(\w+)$")
 
 
 def info(bag: Path) -> dict[str, Any]:
     """Facts about a bag (see the module docstring)."""
     bag = Path(bag)
-    with AnyReader([bag], default_typestore=_TYPESTORE) as reader:
+    with AnyReader([bag], default_typestore=TYPESTORE) as reader:
         conns = {c.topic: (c.msgtype, c.msgcount) for c in reader.connections}
         start, end = reader.start_time, reader.end_time
         faults: list[str] = []

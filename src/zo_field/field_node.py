@@ -57,7 +57,8 @@ class FieldNode(Node):
             self.ready.expect_subscribers(pub, 2 + len(sc.formation.neighbours[i]))
             self.meas_pubs.append(pub)
             sub = self.create_subscription(PointStamped, topics.pose(i),
-                                           functools.partial(self.on_pose, i), qos.LOCKSTEP)
+                                           functools.partial(self.on_pose, i), qos.LOCKSTEP,
+                                           raw=True)
             self.ready.expect_publishers(sub, 1)
         self.min_pub = self.create_publisher(PointStamped, topics.FIELD_MINIMISER, qos.LOCKSTEP)
         self.val_pub = self.create_publisher(Temperature, topics.FIELD_MIN_VALUE, qos.LOCKSTEP)
@@ -90,17 +91,16 @@ class FieldNode(Node):
             self.diag_pub.publish(runtime.status_array(self, text, DiagnosticStatus.ERROR,
                                                        {"topic": topic}))
 
-    def on_pose(self, i: int, msg: PointStamped) -> None:
+    def on_pose(self, i: int, raw: bytes) -> None:
         self.started = True
         try:
-            k = convert.iteration_of(msg.header.stamp, self.dt_ns)
+            k, x = convert.decode_point(raw, self.scenario.dimension, self.dt_ns)
         except convert.ConversionError as exc:
             self.refused += 1
             self.get_logger().warning(f"pose of agent {i} refused: {exc}")
             return
         if k <= self.answered[i]:
             return  # duplicate or stale
-        x = convert.point_array(msg, self.scenario.dimension)
         if not np.all(np.isfinite(x)):
             self.refused += 1
             text = f"pose of agent {i} at iteration {k} is not finite: {x.tolist()}; refused"
@@ -111,13 +111,13 @@ class FieldNode(Node):
         self.answered[i] = k
         f = self.scenario.field
         y = float(f.value(x, k)[0])
-        self.meas_pubs[i].publish(convert.scalar_msg(y, k, self.dt_ns))
+        self.meas_pubs[i].publish(convert.encode_scalar(y, k, self.dt_ns))
         if k > self.announced:
             self.announced = k
-            self.min_pub.publish(convert.point_msg(f.minimiser(k), k, self.dt_ns))
+            self.min_pub.publish(convert.encode_point(f.minimiser(k), k, self.dt_ns))
             fstar = f.min_value(k)
-            self.val_pub.publish(convert.scalar_msg(fstar if math.isfinite(fstar) else math.nan,
-                                                    k, self.dt_ns))
+            self.val_pub.publish(convert.encode_scalar(
+                fstar if math.isfinite(fstar) else math.nan, k, self.dt_ns))
 
 
 def main(args: list[str] | None = None) -> int:

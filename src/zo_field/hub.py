@@ -11,8 +11,7 @@ Iteration 0 starts only when every agent and the field have reported ``ready`` o
 
 Recording: every topic of the run goes into a rosbag2 MCAP bag (:mod:`zo_field.recorder`).
 Topics published by other nodes are recorded from raw subscriptions, as received; the
-hub's own messages are recorded from ``serialize_message``, which gives the same CDR bytes
-it sends.
+hub's own messages are recorded as the very CDR bytes it publishes.
 
 Parameters:
     ``scenario`` (string, read-only): the scenario YAML.
@@ -165,9 +164,8 @@ class HubNode(Node):
         if expect:
             self.ready.expect_publishers(sub, expect)
 
-    def _send(self, pub, msg: object) -> None:  # type: ignore[no-untyped-def]
-        """Serialise once; publish those CDR bytes and record the same bytes."""
-        data = serialize_message(msg)
+    def _send(self, pub, data: bytes) -> None:  # type: ignore[no-untyped-def]
+        """Publish CDR bytes and record the same bytes."""
         pub.publish(data)
         if not self.finished:
             t = time.perf_counter()
@@ -196,15 +194,16 @@ class HubNode(Node):
                 self.ready_nodes.add(st.name)
 
     def on_minimiser(self, data: bytes, _t: int) -> None:
-        msg = deserialize_message(data, PointStamped)
-        self.x_star = convert.point_array(msg, self.d)
+        try:
+            _, self.x_star = convert.decode_point(data, self.d, self.dt_ns)
+        except convert.ConversionError as exc:
+            self.get_logger().warning(f"minimiser refused: {exc}")
 
     def on_command(self, i: int, data: bytes, _t: int) -> None:
         if self.k < 0 or self.finished or self.draining_since is not None:
             return
-        msg = deserialize_message(data, TwistStamped)
         try:
-            k = convert.iteration_of(msg.header.stamp, self.dt_ns)
+            k, u = convert.decode_command(data, self.d, self.dt, self.dt_ns)
         except convert.ConversionError:
             self.refused += 1
             return
@@ -215,7 +214,6 @@ class HubNode(Node):
                         {"iteration": str(self.k), "agent": str(i), "event": "rejoined"})
         if k != self.k or self.have[i]:
             return  # stale, early or duplicate: never double-counted
-        u = convert.command_step(msg, self.dt, self.d)
         norm = float(np.linalg.norm(u))
         if not (math.isfinite(norm) and norm <= self.max_step):
             self.refused += 1
@@ -283,15 +281,15 @@ class HubNode(Node):
         # Poses first: the field answers them, which is the next hop of the critical path;
         # the range readings, /clock and the markers follow while it does.
         for i in range(self.n):
-            self._send(self.pose_pubs[i], convert.point_msg(self.x[i], k, self.dt_ns))
+            self._send(self.pose_pubs[i], convert.encode_point(self.x[i], k, self.dt_ns))
         if not final:
             radius = self.scenario.agent.sensing_radius
             for i in range(self.n):
-                self._send(self.prox_pubs[i], convert.proximity_msg(
+                self._send(self.prox_pubs[i], convert.encode_proximity(
                     sensed_relative(self.x, i, radius), k, self.dt_ns, i))
-        self._send(self.clock_pub, convert.clock_msg(k, self.dt_ns))
+        self._send(self.clock_pub, convert.encode_clock(k, self.dt_ns))
         if final or k % int(self.get_parameter("marker_every").value) == 0:
-            self._send(self.marker_pub, self.markers(k))
+            self._send(self.marker_pub, serialize_message(self.markers(k)))
         self.sent_at = time.monotonic()
 
     def markers(self, k: int) -> MarkerArray:

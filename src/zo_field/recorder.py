@@ -27,7 +27,8 @@ from mcap.exceptions import McapError
 from mcap.records import Attachment, Channel, Message, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
-from rosbags.typesys import Stores, get_typestore
+
+from zo_msgs_py.convert import TYPESTORE
 
 BAG_FILE = "bag.mcap"
 #: Name of the attachment holding the scenario YAML the run was made from.
@@ -35,8 +36,6 @@ SCENARIO_ATTACHMENT = "scenario.yaml"
 METADATA_FILE = "metadata.yaml"
 ROSBAG2_VERSION = 9
 DEFAULT_FLUSH_INTERVAL = 0.25
-
-_TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 
 
 class RecorderError(RuntimeError):
@@ -80,8 +79,8 @@ def message_definition(msgtype: str) -> tuple[str, str]:
         RecorderError: If the type is not in the Jazzy typestore.
     """
     try:
-        text, _ = _TYPESTORE.generate_msgdef(msgtype, ros_version=2)
-        return text, _TYPESTORE.hash_rihs01(msgtype)
+        text, _ = TYPESTORE.generate_msgdef(msgtype, ros_version=2)
+        return text, TYPESTORE.hash_rihs01(msgtype)
     except Exception as exc:  # rosbags raises its own TypesysError subclasses
         raise RecorderError(f"message type {msgtype!r} is not a ROS 2 Jazzy type: {exc}") from exc
 

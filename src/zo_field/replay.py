@@ -28,12 +28,10 @@ import rclpy
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.highlevel import AnyReader
-from rosbags.typesys import Stores, get_typestore
 
 from zo_field.recorder import metadata_qos
 from zo_msgs_py import topics
-
-_TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+from zo_msgs_py.convert import TYPESTORE
 
 
 def message_class(msgtype: str) -> type:
@@ -100,7 +98,7 @@ def replay(node: Node, bag: Path, *, rate: float = 1.0, start: float = 0.0,
         raise ValueError(f"need 0 ≤ start < end, got start {start}, end {end}")
     qos = recorded_qos(bag)
     report = ReplayReport()
-    with AnyReader([bag], default_typestore=_TYPESTORE) as reader:
+    with AnyReader([bag], default_typestore=TYPESTORE) as reader:
         conns = [c for c in reader.connections if selected(c.topic, include, exclude or [], clock)]
         if not conns:
             return report

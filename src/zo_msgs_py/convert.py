@@ -1,26 +1,51 @@
-"""Typed converters between messages and numpy arrays (no rclpy.init needed).
+"""Converters between the lockstep messages, as CDR bytes, and numpy arrays.
+
+The nodes publish and subscribe the lockstep topics raw (``create_subscription(...,
+raw=True)``, ``publish(bytes)``) and encode and decode them here with rosbags' typestore,
+for speed: a PointStamped decodes in about 2.6 µs this way against 10 µs through rclpy's
+message objects, a 4-pose PoseArray in 9.6 µs against 31 µs (``python scripts/bench.py``,
+docs/benchmarks.md). The bytes are the standard CDR of the common_interfaces types, so
+``ros2 topic echo`` and every other node read them as usual; the tests check each encoder
+against rclpy's own ``deserialize_message`` and each decoder against ``serialize_message``.
+No rclpy.init is needed.
 
 Simulated time: iteration k is stamped k · dt; :func:`stamp_of` and :func:`iteration_of`
 convert exactly through integer nanoseconds, so dt = 0.1 gives k · 100 000 000 ns.
+Decoders return the iteration and raise :class:`ConversionError` for a stamp that is not
+one, or for bytes that are not the message they should be.
 """
 
 from __future__ import annotations
 
+from typing import Any, Protocol
+
 import numpy as np
 import numpy.typing as npt
 from builtin_interfaces.msg import Time
-from geometry_msgs.msg import Point, PointStamped, Pose, PoseArray, TwistStamped, Vector3
-from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import JointState, Temperature
+from rosbags.typesys import Stores, get_typestore
 
 from zo_agent.step import displacement, velocity_command
 from zo_msgs_py import topics
 
 FloatArray = npt.NDArray[np.float64]
 
+#: The message definitions of ROS 2 Jazzy, for every raw (de)serialisation of the project.
+TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+_T = TYPESTORE.types
+_Time, _Header = _T["builtin_interfaces/msg/Time"], _T["std_msgs/msg/Header"]
+_Point, _Vector3 = _T["geometry_msgs/msg/Point"], _T["geometry_msgs/msg/Vector3"]
+_Pose, _Quaternion = _T["geometry_msgs/msg/Pose"], _T["geometry_msgs/msg/Quaternion"]
+_IDENTITY = _Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
+_ZERO = _Vector3(x=0.0, y=0.0, z=0.0)
+
 
 class ConversionError(ValueError):
-    """A message cannot be converted (wrong dimension, bad stamp)."""
+    """A message cannot be converted (wrong dimension, bad stamp, malformed bytes)."""
+
+
+class _Stamp(Protocol):
+    sec: int
+    nanosec: int
 
 
 def dt_nanoseconds(dt: float) -> int:
@@ -31,16 +56,20 @@ def dt_nanoseconds(dt: float) -> int:
     return ns
 
 
-def stamp_of(k: int, dt_ns: int) -> Time:
-    """The stamp of iteration k: k · dt."""
+def _stamp_parts(k: int, dt_ns: int) -> tuple[int, int]:
     if k < 0:
         raise ConversionError(f"iteration must be ≥ 0, got {k}")
-    total = k * dt_ns
-    return Time(sec=total // 1_000_000_000, nanosec=total % 1_000_000_000)
+    return divmod(k * dt_ns, 1_000_000_000)
 
 
-def iteration_of(stamp: Time, dt_ns: int) -> int:
-    """The iteration a stamp belongs to.
+def stamp_of(k: int, dt_ns: int) -> Time:
+    """The stamp of iteration k, k · dt, as an rclpy message."""
+    sec, nanosec = _stamp_parts(k, dt_ns)
+    return Time(sec=sec, nanosec=nanosec)
+
+
+def iteration_of(stamp: _Stamp, dt_ns: int) -> int:
+    """The iteration a stamp (rclpy's or rosbags' Time) belongs to.
 
     Raises:
         ConversionError: If the stamp is not a whole number of dt.
@@ -53,6 +82,22 @@ def iteration_of(stamp: Time, dt_ns: int) -> int:
     return int(k)
 
 
+def _header(k: int, dt_ns: int, frame: str) -> Any:
+    sec, nanosec = _stamp_parts(k, dt_ns)
+    return _Header(stamp=_Time(sec=sec, nanosec=nanosec), frame_id=frame)
+
+
+def _encode(msg: object, type_name: str) -> bytes:
+    return bytes(TYPESTORE.serialize_cdr(msg, type_name))
+
+
+def _decode(raw: bytes, type_name: str) -> Any:
+    try:
+        return TYPESTORE.deserialize_cdr(raw, type_name)
+    except Exception as exc:  # rosbags raises several kinds for truncated or bad bytes
+        raise ConversionError(f"{len(raw)} bytes are not a {type_name}: {exc}") from exc
+
+
 def _xyz(v: FloatArray) -> tuple[float, float, float]:
     d = v.shape[0]
     if d not in (2, 3):
@@ -60,97 +105,105 @@ def _xyz(v: FloatArray) -> tuple[float, float, float]:
     return float(v[0]), float(v[1]), float(v[2]) if d == 3 else 0.0
 
 
-def point_msg(x: npt.ArrayLike, k: int, dt_ns: int,
-              frame: str = topics.WORLD_FRAME) -> PointStamped:
+def _point(v: FloatArray) -> Any:
+    a, b, c = _xyz(v)
+    return _Point(x=a, y=b, z=c)
+
+
+# -- /agent_i/pose, /field/minimiser: geometry_msgs/msg/PointStamped ---------------------
+
+def encode_point(x: npt.ArrayLike, k: int, dt_ns: int, frame: str = topics.WORLD_FRAME) -> bytes:
     """A position of iteration k as PointStamped (z = 0 in 2-D)."""
-    a, b, c = _xyz(np.asarray(x, dtype=np.float64).reshape(-1))
-    msg = PointStamped()
-    msg.header.stamp = stamp_of(k, dt_ns)
-    msg.header.frame_id = frame
-    msg.point = Point(x=a, y=b, z=c)
-    return msg
+    point = _point(np.asarray(x, dtype=np.float64).reshape(-1))
+    return _encode(_T[topics.POSE_TYPE](header=_header(k, dt_ns, frame), point=point),
+                   topics.POSE_TYPE)
 
 
-def point_array(msg: PointStamped, dimension: int) -> FloatArray:
-    """The first ``dimension`` coordinates of a PointStamped."""
+def decode_point(raw: bytes, dimension: int, dt_ns: int) -> tuple[int, FloatArray]:
+    """(iteration, first ``dimension`` coordinates) of a PointStamped."""
+    msg = _decode(raw, topics.POSE_TYPE)
     p = msg.point
-    return np.array((p.x, p.y, p.z)[:dimension], dtype=np.float64)
+    return iteration_of(msg.header.stamp, dt_ns), np.array((p.x, p.y, p.z)[:dimension])
 
 
-def scalar_msg(value: float, k: int, dt_ns: int, frame: str = topics.WORLD_FRAME) -> Temperature:
-    """A stamped scalar (measurement or f*_k) as sensor_msgs/Temperature."""
-    msg = Temperature()
-    msg.header.stamp = stamp_of(k, dt_ns)
-    msg.header.frame_id = frame
-    msg.temperature = float(value)
-    msg.variance = 0.0
-    return msg
+# -- /agent_i/measurement, /field/min_value: sensor_msgs/msg/Temperature -----------------
+
+def encode_scalar(value: float, k: int, dt_ns: int, frame: str = topics.WORLD_FRAME) -> bytes:
+    """A stamped scalar (measurement or f*_k) as Temperature, variance 0."""
+    msg = _T[topics.MEASUREMENT_TYPE](header=_header(k, dt_ns, frame),
+                                      temperature=float(value), variance=0.0)
+    return _encode(msg, topics.MEASUREMENT_TYPE)
 
 
-def scalar_value(msg: Temperature) -> float:
-    return float(msg.temperature)
+def decode_scalar(raw: bytes, dt_ns: int) -> tuple[int, float]:
+    """(iteration, value) of a Temperature."""
+    msg = _decode(raw, topics.MEASUREMENT_TYPE)
+    return iteration_of(msg.header.stamp, dt_ns), float(msg.temperature)
 
 
-def proximity_msg(rel: npt.ArrayLike, k: int, dt_ns: int, agent: int) -> PoseArray:
-    """Range reading: relative positions (s, d) as a PoseArray in frame ``agent_i``."""
+# -- /agent_i/proximity: geometry_msgs/msg/PoseArray --------------------------------------
+
+def encode_proximity(rel: npt.ArrayLike, k: int, dt_ns: int, agent: int) -> bytes:
+    """Range reading: relative positions (s, d) as a PoseArray in frame ``agent_i``,
+    orientations the identity."""
     arr = np.asarray(rel, dtype=np.float64)
-    msg = PoseArray()
-    msg.header.stamp = stamp_of(k, dt_ns)
-    msg.header.frame_id = topics.agent_frame(agent)
-    poses = []
-    for row in (arr.reshape(-1, arr.shape[-1]) if arr.size else ()):
-        a, b, c = _xyz(row)
-        pose = Pose()
-        pose.position = Point(x=a, y=b, z=c)
-        poses.append(pose)  # orientation stays the identity quaternion
-    msg.poses = poses
-    return msg
+    rows = arr.reshape(-1, arr.shape[-1]) if arr.size else ()
+    poses = [_Pose(position=_point(row), orientation=_IDENTITY) for row in rows]
+    msg = _T[topics.PROXIMITY_TYPE](header=_header(k, dt_ns, topics.agent_frame(agent)),
+                                    poses=poses)
+    return _encode(msg, topics.PROXIMITY_TYPE)
 
 
-def proximity_array(msg: PoseArray, dimension: int) -> FloatArray:
-    """Relative positions (s, d) from a range reading."""
-    out = np.empty((len(msg.poses), dimension))
-    for r, pose in enumerate(msg.poses):
-        p = pose.position
-        out[r] = (p.x, p.y, p.z)[:dimension]
-    return out
+def decode_proximity(raw: bytes, dimension: int, dt_ns: int) -> tuple[int, FloatArray]:
+    """(iteration, relative positions (s, d)) of a range reading."""
+    msg = _decode(raw, topics.PROXIMITY_TYPE)
+    rel = np.array([(p.position.x, p.position.y, p.position.z)[:dimension]
+                    for p in msg.poses], dtype=np.float64).reshape(-1, dimension)
+    return iteration_of(msg.header.stamp, dt_ns), rel
 
 
-def command_msg(u: npt.ArrayLike, k: int, dt: float, dt_ns: int) -> TwistStamped:
+# -- /agent_i/cmd_vel: geometry_msgs/msg/TwistStamped -------------------------------------
+
+def encode_command(u: npt.ArrayLike, k: int, dt: float, dt_ns: int) -> bytes:
     """The command u_k as TwistStamped with linear = u / dt, in frame ``world``."""
     a, b, c = _xyz(velocity_command(np.asarray(u, dtype=np.float64).reshape(-1), dt))
-    msg = TwistStamped()
-    msg.header.stamp = stamp_of(k, dt_ns)
-    msg.header.frame_id = topics.WORLD_FRAME
-    msg.twist.linear = Vector3(x=a, y=b, z=c)
-    return msg
+    twist = _T["geometry_msgs/msg/Twist"](linear=_Vector3(x=a, y=b, z=c), angular=_ZERO)
+    msg = _T[topics.COMMAND_TYPE](header=_header(k, dt_ns, topics.WORLD_FRAME), twist=twist)
+    return _encode(msg, topics.COMMAND_TYPE)
 
 
-def command_step(msg: TwistStamped, dt: float, dimension: int) -> FloatArray:
-    """The displacement u_k = linear · dt of a command."""
+def decode_command(raw: bytes, dimension: int, dt: float, dt_ns: int) -> tuple[int, FloatArray]:
+    """(iteration, displacement u_k = linear · dt) of a command."""
+    msg = _decode(raw, topics.COMMAND_TYPE)
     v = msg.twist.linear
-    return displacement(np.array((v.x, v.y, v.z)[:dimension], dtype=np.float64), dt)
+    return (iteration_of(msg.header.stamp, dt_ns),
+            displacement(np.array((v.x, v.y, v.z)[:dimension]), dt))
 
 
-def clock_msg(k: int, dt_ns: int) -> Clock:
-    return Clock(clock=stamp_of(k, dt_ns))
+# -- /clock: rosgraph_msgs/msg/Clock -------------------------------------------------------
+
+def encode_clock(k: int, dt_ns: int) -> bytes:
+    sec, nanosec = _stamp_parts(k, dt_ns)
+    return _encode(_T[topics.CLOCK_TYPE](clock=_Time(sec=sec, nanosec=nanosec)),
+                   topics.CLOCK_TYPE)
 
 
-def telemetry_msg(values: dict[str, float], grad_est: npt.ArrayLike, grad_phi: npt.ArrayLike,
-                  k: int, dt_ns: int, agent: int) -> JointState:
-    """Telemetry of one step as a JointState (names: :func:`topics.telemetry_names`)."""
+# -- /agent_i/telemetry: sensor_msgs/msg/JointState ----------------------------------------
+
+def encode_telemetry(values: dict[str, float], grad_est: npt.ArrayLike,
+                     grad_phi: npt.ArrayLike, k: int, dt_ns: int, agent: int) -> bytes:
+    """Telemetry of one step as a JointState (names: :func:`topics.telemetry_names`, in
+    ``position``; ``velocity`` and ``effort`` empty)."""
     ge = np.asarray(grad_est, dtype=np.float64).reshape(-1)
     gp = np.asarray(grad_phi, dtype=np.float64).reshape(-1)
-    msg = JointState()
-    msg.header.stamp = stamp_of(k, dt_ns)
-    msg.header.frame_id = topics.agent_frame(agent)
-    msg.name = topics.telemetry_names(ge.shape[0])
-    msg.position = [float(values[n]) for n in topics.TELEMETRY_SCALARS] + [
-        float(v) for v in (*ge, *gp)]
-    return msg
+    position = np.array([float(values[n]) for n in topics.TELEMETRY_SCALARS] + [*ge, *gp])
+    empty = np.zeros(0)
+    msg = _T[topics.TELEMETRY_TYPE](header=_header(k, dt_ns, topics.agent_frame(agent)),
+                                    name=topics.telemetry_names(ge.shape[0]),
+                                    position=position, velocity=empty, effort=empty)
+    return _encode(msg, topics.TELEMETRY_TYPE)
 
 
-def telemetry_values(msg: JointState) -> dict[str, float]:
-    """Telemetry as a name → value mapping."""
+def telemetry_values(msg: Any) -> dict[str, float]:
+    """Telemetry as name → value, from a decoded JointState (rclpy's or rosbags')."""
     return dict(zip(msg.name, (float(v) for v in msg.position), strict=True))
-

@@ -98,9 +98,9 @@ class World:
         for j in [AGENT, *NB]:
             if j in skip:
                 continue
-            self.pose[j].publish(convert.point_msg(x[j], k, DT_NS))
-            self.meas[j].publish(convert.scalar_msg(float(y[j]), k, DT_NS))
-        self.prox.publish(convert.proximity_msg(rel, k, DT_NS, AGENT))
+            self.pose[j].publish(convert.encode_point(x[j], k, DT_NS))
+            self.meas[j].publish(convert.encode_scalar(float(y[j]), k, DT_NS))
+        self.prox.publish(convert.encode_proximity(rel, k, DT_NS, AGENT))
 
     def expected(self, x: np.ndarray, y: np.ndarray, rel: np.ndarray) -> np.ndarray:
         r = agent_step(x[AGENT], float(y[AGENT]), x[NB], y[NB],
@@ -142,10 +142,10 @@ def test_duplicates_first_wins_and_stale_messages_are_ignored(world: World) -> N
     world.send(0, x, y, rel, skip=(NB[0],))
     bad_x = x.copy()
     bad_x[AGENT] += 5.0  # a conflicting duplicate of the agent's own pose
-    world.pose[AGENT].publish(convert.point_msg(bad_x[AGENT], 0, DT_NS))
+    world.pose[AGENT].publish(convert.encode_point(bad_x[AGENT], 0, DT_NS))
     world.spin_until(lambda: world.agent.pending.get(0) is not None, 5, "pending iteration")
-    world.pose[NB[0]].publish(convert.point_msg(x[NB[0]], 0, DT_NS))
-    world.meas[NB[0]].publish(convert.scalar_msg(float(y[NB[0]]), 0, DT_NS))
+    world.pose[NB[0]].publish(convert.encode_point(x[NB[0]], 0, DT_NS))
+    world.meas[NB[0]].publish(convert.encode_scalar(float(y[NB[0]]), 0, DT_NS))
     world.spin_until(lambda: len(world.cmds) >= 1, 10, "the command")
     np.testing.assert_array_equal(_vel(world.cmds[0]), world.expected(x, y, rel))
     world.send(0, *world.inputs(0))  # the whole iteration again, after it is done

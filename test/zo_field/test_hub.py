@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 import rclpy
 from rclpy.parameter import Parameter
-from rclpy.serialization import serialize_message
 
 from zo_field import scenario
 from zo_field.hub import HubNode
@@ -37,7 +36,7 @@ def hub(tmp_path: Path) -> Iterator[HubNode]:
 
 
 def _cmd(u: list[float], k: int) -> bytes:
-    return serialize_message(convert.command_msg(np.array(u), k, SC.dt, DT_NS))
+    return convert.encode_command(np.array(u), k, SC.dt, DT_NS)
 
 
 def test_commands_advance_the_iteration_and_duplicates_are_ignored(hub: HubNode) -> None:

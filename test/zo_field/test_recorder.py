@@ -7,7 +7,6 @@ from pathlib import Path
 
 import pytest
 from mcap.reader import make_reader
-from rclpy.serialization import serialize_message
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
@@ -24,11 +23,11 @@ def _bag(folder: Path, k_total: int = 50) -> list[int]:
     rec.add_topic(topics.CLOCK, topics.CLOCK_TYPE)
     ends = []
     for k in range(k_total):
-        rec.write(topics.pose(0), serialize_message(convert.point_msg([k, 1.0], k, 10**8)),
+        rec.write(topics.pose(0), convert.encode_point([k, 1.0], k, 10**8),
                   log_time_ns=1_000 + k)
         rec.flush()
         ends.append(rec.path.stat().st_size)
-        rec.write(topics.CLOCK, serialize_message(convert.clock_msg(k, 10**8)),
+        rec.write(topics.CLOCK, convert.encode_clock(k, 10**8),
                   log_time_ns=1_000 + k)
         rec.flush()
         ends.append(rec.path.stat().st_size)

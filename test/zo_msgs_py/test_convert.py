@@ -1,15 +1,19 @@
-"""Converters and interface constants, tested by building messages directly (no rclpy.init)."""
+"""Converters and interface constants (no rclpy.init): every encoder is read back by rclpy's
+own deserialiser, every decoder reads what rclpy's serialiser writes."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 from builtin_interfaces.msg import Time
+from geometry_msgs.msg import PointStamped, PoseArray, TwistStamped
 from hypothesis import given
 from hypothesis import strategies as st
 from rclpy.qos import ReliabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
-from sensor_msgs.msg import JointState
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState, Temperature
+from std_msgs.msg import Header
 
 from zo_msgs_py import convert, qos, topics
 
@@ -29,42 +33,75 @@ def test_stamp_between_iterations_is_refused() -> None:
         convert.dt_nanoseconds(0.0)
 
 
-@pytest.mark.parametrize("d", [2, 3])
-def test_messages_round_trip_through_cdr(d: int) -> None:
-    rng = np.random.default_rng(d)
-    ns = convert.dt_nanoseconds(0.1)
-    x = rng.normal(size=d)
-    msg = deserialize_message(serialize_message(convert.point_msg(x, 7, ns)),
-                              type(convert.point_msg(x, 7, ns)))
-    assert np.array_equal(convert.point_array(msg, d), x)
-    assert convert.iteration_of(msg.header.stamp, ns) == 7
-    rel = rng.normal(size=(4, d))
-    prox = convert.proximity_msg(rel, 3, ns, agent=2)
-    assert prox.header.frame_id == "agent_2"
-    assert np.array_equal(convert.proximity_array(prox, d), rel)
-    assert convert.proximity_array(convert.proximity_msg(np.zeros((0, d)), 3, ns, 2), d).shape \
-        == (0, d)
+finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
+NS = convert.dt_nanoseconds(0.1)
+
+
+@given(d=st.sampled_from([2, 3]), k=st.integers(0, 10**6), data=st.data())
+def test_point_and_scalar_cdr_match_rclpy(d: int, k: int, data: st.DataObject) -> None:
+    x = np.array(data.draw(st.lists(finite, min_size=d, max_size=d)))
+    raw = convert.encode_point(x, k, NS)
+    msg = deserialize_message(raw, PointStamped)  # rclpy reads our bytes
+    assert msg.header.frame_id == "world" and convert.iteration_of(msg.header.stamp, NS) == k
+    assert [msg.point.x, msg.point.y, msg.point.z] == [*x, *([0.0] if d == 2 else [])]
+    got_k, got_x = convert.decode_point(serialize_message(msg), d, NS)  # we read rclpy's
+    assert got_k == k and np.array_equal(got_x, x)
+
+    y = data.draw(finite)
+    tmsg = deserialize_message(convert.encode_scalar(y, k, NS), Temperature)
+    assert tmsg.temperature == y and tmsg.variance == 0.0
+    assert convert.decode_scalar(serialize_message(tmsg), NS) == (k, y)
+
+
+@given(d=st.sampled_from([2, 3]), s=st.integers(0, 8), seed=st.integers(0, 2**32 - 1))
+def test_proximity_and_command_cdr_match_rclpy(d: int, s: int, seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    rel = rng.normal(size=(s, d))
+    msg = deserialize_message(convert.encode_proximity(rel, 3, NS, agent=2), PoseArray)
+    assert msg.header.frame_id == "agent_2" and len(msg.poses) == s
+    assert all(p.orientation.w == 1.0 for p in msg.poses)
+    k, got = convert.decode_proximity(serialize_message(msg), d, NS)
+    assert k == 3 and got.shape == (s, d) and np.array_equal(got, rel)
+
     u = rng.normal(size=d)
-    cmd = convert.command_msg(u, 5, 0.1, ns)
-    np.testing.assert_allclose(cmd.twist.linear.x, u[0] / 0.1)
-    np.testing.assert_allclose(convert.command_step(cmd, 0.1, d), u, rtol=1e-15)
-    y = convert.scalar_msg(-3.25, 9, ns)
-    assert convert.scalar_value(y) == -3.25 and y.variance == 0.0
+    cmd = deserialize_message(convert.encode_command(u, 5, 0.1, NS), TwistStamped)
+    assert cmd.twist.linear.x == u[0] / 0.1 and cmd.twist.angular.z == 0.0
+    k, step = convert.decode_command(serialize_message(cmd), d, 0.1, NS)
+    np.testing.assert_allclose(step, u, rtol=1e-15)
+    assert k == 5
+
+
+def test_clock_cdr_matches_rclpy() -> None:
+    msg = deserialize_message(convert.encode_clock(25, NS), Clock)
+    assert (msg.clock.sec, msg.clock.nanosec) == (2, 500_000_000)
+
+
+def test_decoders_refuse_bad_bytes_and_stamps() -> None:
+    with pytest.raises(convert.ConversionError, match="3 bytes are not a geometry_msgs/msg/Poin"):
+        convert.decode_point(b"abc", 2, NS)
+    truncated = convert.encode_proximity(np.ones((3, 2)), 1, NS, 0)[:-9]
+    with pytest.raises(convert.ConversionError, match="not a geometry_msgs/msg/PoseArray"):
+        convert.decode_proximity(truncated, 2, NS)
+    between = serialize_message(Temperature(header=Header(stamp=Time(sec=0,
+                                                                     nanosec=150_000_000))))
+    with pytest.raises(convert.ConversionError, match=r"0\.150000000 is not an iteration"):
+        convert.decode_scalar(between, NS)
 
 
 def test_telemetry_is_named_and_plottable() -> None:
     values = {name: float(i) for i, name in enumerate(topics.TELEMETRY_SCALARS)}
-    msg = convert.telemetry_msg(values, [1.0, 2.0], [3.0, 4.0], 2, 10**8, agent=1)
-    assert isinstance(msg, JointState)
+    msg = deserialize_message(convert.encode_telemetry(values, [1.0, 2.0], [3.0, 4.0], 2,
+                                                       10**8, agent=1), JointState)
     got = convert.telemetry_values(msg)
     assert got["lambda"] == 0.0 and got["n_used"] == 7.0
     assert got["grad_est_y"] == 2.0 and got["grad_phi_x"] == 3.0
     assert list(msg.name) == topics.telemetry_names(2)
+    assert msg.header.frame_id == "agent_1" and len(msg.velocity) == len(msg.effort) == 0
 
 
 def test_geometry_messages_need_two_or_three_dimensions() -> None:
     with pytest.raises(convert.ConversionError, match="d = 4"):
-        convert.point_msg(np.zeros(4), 0, 10**8)
+        convert.encode_point(np.zeros(4), 0, 10**8)
 
 
 def test_topic_names_and_types() -> None:
