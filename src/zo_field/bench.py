@@ -159,16 +159,17 @@ def expected_messages(sc: scenario.Scenario, k: int) -> int:
 
 PROFILE_CATEGORIES = (
     ("rclpy executor in C++: wait, take, deserialise (inside spin_once)", "spin_once"),
-    ("DDS write (publish)", "publish>"),
-    ("CDR serialisation", "rclpy_serialize"),
-    ("CDR deserialisation (raw subscriptions)", "rclpy_deserialize"),
+    ("DDS write (publish)", "publish"),
+    ("CDR serialisation (rclpy, markers)", "rclpy_serialize"),
+    ("CDR deserialisation (rclpy, diagnostics)", "rclpy_deserialize"),
 )
+MESSAGES = "message encoding and decoding (Python: rosbags, convert, rclpy message classes)"
 
 
 def profile_split(folder: Path) -> dict[str, float]:
     """CPU seconds by category over every profiled process (cProfile on process time)."""
     cats = {name: 0.0 for name, _ in PROFILE_CATEGORIES}
-    cats |= {"message objects and conversion (Python)": 0.0, "math (core, fields)": 0.0,
+    cats |= {MESSAGES: 0.0, "math (core, fields)": 0.0,
              "recording (mcap writer)": 0.0, "node callbacks (Python)": 0.0,
              "rclpy Python layer": 0.0, "other": 0.0}
     for f in folder.glob("*.prof"):
@@ -180,10 +181,14 @@ def profile_split(folder: Path) -> dict[str, float]:
                         cats[name] += tt
                         break
                 else:
-                    cats["math (core, fields)" if "numpy" in func or "linalg" in func
-                         else "other"] += tt
-            elif "/msg/_" in file or "zo_msgs_py/convert" in file:
-                cats["message objects and conversion (Python)"] += tt
+                    if "numpy" in func or "linalg" in func:
+                        cats["math (core, fields)"] += tt
+                    elif "_struct" in func or "pack" in func or "memoryview" in func:
+                        cats[MESSAGES] += tt
+                    else:
+                        cats["other"] += tt
+            elif any(m in file for m in ("/msg/_", "zo_msgs_py/convert", "rosbags/")):
+                cats[MESSAGES] += tt
             elif any(m in file for m in ("zo_agent/estimator", "zo_agent/formation",
                                          "zo_agent/step", "zo_field/fields", "zo_field/sim",
                                          "numpy/")):
