@@ -90,6 +90,12 @@ class LaunchedRun:
 
 
 @pytest.fixture
+def domain() -> int:
+    """A ROS domain of the test's own (processes it starts need the same isolation)."""
+    return next(_domains)
+
+
+@pytest.fixture
 def launched(tmp_path: Path) -> Iterator[Callable[..., LaunchedRun]]:
     runs: list[LaunchedRun] = []
 
