@@ -61,16 +61,17 @@ def machine() -> str:
 # --------------------------------------------------------------------------- 1. the limit
 
 
-def ring(n_roles: int, executor: str, seconds: float = 3.0) -> tuple[float, float]:
-    """Rounds per second of a closed ring of ``n_roles`` processes, and the CPU seconds
-    one process spends per hop (receive, callback, publish)."""
+def ring(n_roles: int, executor: str, seconds: float = 3.0, fan: int = 1) -> tuple[float, float]:
+    """Rounds per second of a closed ring of ``n_roles`` processes passing bursts of ``fan``
+    messages, and the CPU seconds one process spends per delivery (take, callback,
+    publish; :mod:`zo_field.bench_ring`)."""
     env = _env(ZO_EXECUTOR=executor)
     cmd = [sys.executable, "-m", "zo_field.bench_ring"]
-    others = [subprocess.Popen([*cmd, str(r), str(n_roles), "1000"], env=env,
+    others = [subprocess.Popen([*cmd, str(r), str(n_roles), "1000", str(fan)], env=env,
                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
               for r in range(1, n_roles)]
     try:
-        out = subprocess.run([*cmd, "0", str(n_roles), str(seconds)], env=env,
+        out = subprocess.run([*cmd, "0", str(n_roles), str(seconds), str(fan)], env=env,
                              capture_output=True, text=True, timeout=120).stdout
     finally:
         for p in others:
@@ -84,7 +85,7 @@ def ring(n_roles: int, executor: str, seconds: float = 3.0) -> tuple[float, floa
     if not m:
         raise RuntimeError(f"ring benchmark printed no result: {out!r}")
     rounds = int(m.group(1))
-    return rounds / float(m.group(2)), float(m.group(3)) / max(rounds, 1)
+    return rounds / float(m.group(2)), float(m.group(3)) / max(rounds * fan, 1)
 
 
 # --------------------------------------------------------------------- 2.–4. the system
@@ -205,14 +206,35 @@ def profile_split(folder: Path) -> dict[str, float]:
     return cats
 
 
-def _cpu(pid: int) -> float:
-    f = Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()
-    return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+def _threads(pid: int) -> tuple[float, float, int]:
+    """(CPU s of all threads, CPU s of Fast DDS's own threads, voluntary context switches)
+    of a process, from /proc. Fast DDS names its threads ``dds.*``."""
+    total = dds = 0.0
+    switches = 0
+    tick = os.sysconf("SC_CLK_TCK")
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            stat = (task / "stat").read_text()
+            status = (task / "status").read_text()
+            name = (task / "comm").read_text().strip()
+        except OSError:
+            continue  # the thread ended meanwhile
+        f = stat.split(")")[-1].split()
+        cpu = (int(f[11]) + int(f[12])) / tick
+        total += cpu
+        if name.startswith("dds."):
+            dds += cpu
+        m = re.search(r"^voluntary_ctxt_switches:\s+(\d+)", status, re.M)
+        switches += int(m.group(1)) if m else 0
+    return total, dds, switches
 
 
-def cpu_per_iteration(doc: dict[str, Any], seconds: float = 8.0) -> dict[str, float]:
-    """CPU milliseconds per iteration of each process, from /proc (no profiler), measured
-    over ``seconds`` of a running default-scenario run."""
+def cpu_per_iteration(doc: dict[str, Any],
+                      seconds: float = 8.0) -> tuple[dict[str, dict[str, float]], float]:
+    """Per process and iteration of a running run, from /proc (no profiler), over
+    ``seconds``: ``cpu_ms`` (all threads), ``dds_ms`` (Fast DDS's threads) and ``wakeups``
+    (voluntary context switches, all threads); and the run's iterations per second over
+    the same seconds."""
     with tempfile.TemporaryDirectory() as tmp:
         src = Path(tmp) / "scenario.yaml"
         src.write_text(yaml.safe_dump(doc))
@@ -230,13 +252,16 @@ def cpu_per_iteration(doc: dict[str, Any], seconds: float = 8.0) -> dict[str, fl
             while k() < 50 and time.monotonic() < deadline:
                 time.sleep(0.1)
             pids = json.loads((folder / "pids.json").read_text())
-            k0, c0 = k(), {n: _cpu(p) for n, p in pids.items()}
+            t0, k0, c0 = time.monotonic(), k(), {n: _threads(p) for n, p in pids.items()}
             time.sleep(seconds)
-            k1, c1 = k(), {n: _cpu(p) for n, p in pids.items()}
+            t1, k1, c1 = time.monotonic(), k(), {n: _threads(p) for n, p in pids.items()}
         finally:
             proc.send_signal(2)
             proc.wait(timeout=60)
-    return {n: (c1[n] - c0[n]) / max(k1 - k0, 1) * 1e3 for n in pids}
+    it = max(k1 - k0, 1)
+    return {n: {"cpu_ms": (c1[n][0] - c0[n][0]) / it * 1e3,
+                "dds_ms": (c1[n][1] - c0[n][1]) / it * 1e3,
+                "wakeups": (c1[n][2] - c0[n][2]) / it} for n in pids}, it / (t1 - t0)
 
 
 # --------------------------------------------------------------------- 5. the simulator
@@ -333,50 +358,78 @@ def run(quick: bool) -> str:
     def log(msg: str) -> None:
         print(msg, flush=True)
 
-    # 1 & 2: the limit and the lockstep, per executor
+    # 1 & 2: the limit and the lockstep, per executor. The ring rate drifts on a shared
+    # machine, so a 3-ring is measured right before every lockstep run and the ratio is
+    # median over median.
     lines += ["## 1–2. The middleware's limit and the lockstep rate", "",
-              "Ring: one `PointStamped` passed around a closed ring of processes with the "
+              "Ring: a `PointStamped` token passed around a closed ring of processes with the "
               "system's QoS; a lockstep iteration needs at least three sequential hops (pose → "
               "measurement → command), so the 3-process ring rate is the ceiling. One-hop "
-              "latency = half a 2-process ping-pong round.", "",
-              "| executor | one-hop latency | 3-ring rounds/s | CPU per ring hop | lockstep it/s "
-              "(median) | runs | ratio to ring |", "|---|---|---|---|---|---|---|"]
+              "latency = half a 2-process ping-pong round. The 3-ring is measured right before "
+              "each lockstep run (median and range below). CPU per delivery = one take, one "
+              "Python callback and one publish in one process: alone (the process sleeps "
+              "between deliveries, as in the ring) and with 12 arriving together (bursts of 12 "
+              "messages on 12 topics, about an agent's inputs of one iteration).", "",
+              "| executor | one-hop latency | 3-ring rounds/s: median (range) | CPU per "
+              "delivery: alone / 12 together | lockstep it/s (median) | runs | ratio to ring |",
+              "|---|---|---|---|---|---|---|"]
     runs_n, k_lock = (2, 300) if quick else (3, 600)
     lock: dict[str, list[dict[str, Any]]] = {}
+    ring_rate: dict[str, float] = {}
+    costs: dict[str, tuple[float, float]] = {}
     for ex in ("events", "single"):
         log(f"ring, {ex}")
         two, _ = ring(2, ex)
-        three, hop_cpu = ring(3, ex)
-        if ex == "events":
-            three_events, hop_events = three, hop_cpu
-        log(f"lockstep, {ex}")
-        lock[ex] = [launch(DEFAULT_DOC, k_lock, executor=ex) for _ in range(runs_n)]
+        _, alone = ring(3, ex)
+        _, batched = ring(3, ex, fan=12)
+        threes, lock[ex] = [], []
+        for _ in range(runs_n):
+            log(f"ring and lockstep, {ex}")
+            threes.append(ring(3, ex)[0])
+            lock[ex].append(launch(DEFAULT_DOC, k_lock, executor=ex))
+        three = statistics.median(threes)
+        ring_rate[ex], costs[ex] = three, (alone, batched)
         med = statistics.median(r["ips"] for r in lock[ex])
         each = ", ".join(f"{r['ips']:.1f}" for r in lock[ex])
-        lines.append(f"| {ex} | {1e6 / two / 2:.0f} µs | {three:.0f} | {hop_cpu * 1e6:.0f} µs "
+        lines.append(f"| {ex} | {1e6 / two / 2:.0f} µs | {three:.0f} ({min(threes):.0f}–"
+                     f"{max(threes):.0f}) | {alone * 1e6:.0f} / {batched * 1e6:.0f} µs "
                      f"| {med:.1f} | {each} | {med / three:.3f} |")
-    ratio = statistics.median(r["ips"] for r in lock["events"]) / three_events
+    ratio = statistics.median(r["ips"] for r in lock["events"]) / ring_rate["events"]
     lines += ["", f"Lockstep: the default scenario (7 agents, 9 processes, recording on), "
               f"{k_lock} iterations per run. Goal (issue #5): at least {GOAL:.2f} of the ring "
               f"rate with the same executor; measured {ratio:.3f} with the events executor: "
               f"{'met' if ratio >= GOAL else 'not met'}. The ring rate itself varies between "
               "runs on this machine (a shared virtual machine), so compare ratios taken in one "
               "run.", ""]
+
+    log("cpu per iteration")
+    cpu, cpu_ips = cpu_per_iteration(DEFAULT_DOC)
+    total_ms = sum(v["cpu_ms"] for v in cpu.values())
+    dds_ms = sum(v["dds_ms"] for v in cpu.values())
+    wakeups = sum(v["wakeups"] for v in cpu.values())
     form = scenario.parse(DEFAULT_DOC).formation
     deliveries = 8 * form.n + 4 * len(form.edges()) + 3
-    floor_ms = deliveries * hop_events * 1e3
     cores = os.cpu_count() or 1
-    best = cores * 1e3 / floor_ms
-    lines += [f"Why: a ring hop (one take, one Python callback, one publish) costs "
-              f"{hop_events * 1e6:.0f} µs of CPU here, while one lockstep iteration of the "
-              f"default scenario has {deliveries} deliveries (section 3 counts them), each a "
-              f"take and a callback in the receiving process. At the ring's cost per hop that "
-              f"is {floor_ms:.1f} ms of CPU per iteration, so {cores} cores allow about "
-              f"{best:.0f} it/s, {best / three_events:.3f} of the ring rate, before any "
-              f"computation: the ring is bound by latency with cores idle, the lockstep by "
-              f"CPU. {GOAL:.2f} would need each delivery to cost about "
-              f"{hop_events * best / three_events / GOAL * 1e6:.0f} µs, "
-              f"{best / three_events / GOAL:.0%} of a bare ring hop.", ""]
+    alone, batched = costs["events"]
+    need = cores / (GOAL * ring_rate["events"]) / deliveries  # CPU s per delivery, all in
+    per_delivery = total_ms * 1e-3 / deliveries
+    nearer = "lone" if abs(per_delivery - alone) < abs(per_delivery - batched) else "batched"
+    lines += [f"Why: one lockstep iteration of the default scenario has {deliveries} "
+              f"deliveries (section 3 counts them) and costs {total_ms:.1f} ms of CPU over the "
+              f"9 processes, {per_delivery * 1e6:.0f} µs per delivery with computation and "
+              f"recording included (measured in a run of its own, which went at "
+              f"{cpu_ips:.0f} it/s and kept the {cores} cores "
+              f"{cpu_ips * total_ms * 1e-3 / cores:.0%} busy), so {cores} cores allow at most "
+              f"{cores * 1e3 / total_ms:.0f} it/s: the lockstep is bound by CPU, the ring by "
+              f"latency with cores idle. {GOAL:.2f} of the ring's {ring_rate['events']:.0f} "
+              f"rounds/s would need at most {need * 1e6:.0f} µs of CPU per delivery, everything "
+              f"included. A bare delivery costs {alone * 1e6:.0f} µs alone and "
+              f"{batched * 1e6:.0f} µs in a batch of 12; the lockstep's processes wake "
+              f"{wakeups:.0f} times per iteration ({wakeups / deliveries:.1f} per delivery; "
+              f"voluntary context switches, all threads), and their all-in cost per delivery is "
+              f"nearer the {nearer} figure. Even at the batched cost the deliveries alone would "
+              f"take {deliveries * batched * 1e3:.1f} ms of CPU per iteration, "
+              f"{batched / need:.0%} of the goal's budget.", ""]
 
     # profile
     log("profile")
@@ -384,17 +437,22 @@ def run(quick: bool) -> str:
         launch(DEFAULT_DOC, 300, profile=Path(prof))
         split = profile_split(Path(prof))
     total = sum(split.values())
-    cpu_ms = cpu_per_iteration(DEFAULT_DOC)
-    agents = [v for n, v in cpu_ms.items() if n.startswith("agent")]
+    agents = [v for n, v in cpu.items() if n.startswith("agent")]
+
+    def row(name: str, vals: list[dict[str, float]]) -> str:
+        return (f"| {name} | {statistics.mean(v['cpu_ms'] for v in vals):.2f} | "
+                f"{statistics.mean(v['dds_ms'] for v in vals):.2f} | "
+                f"{statistics.mean(v['wakeups'] for v in vals):.0f} |")
+
     lines += ["### Where the time goes", "",
-              "CPU per iteration of each process, from `/proc` while the default run goes "
-              "(no profiler):", "",
-              "| process | CPU ms / iteration |", "|---|---|",
-              f"| hub | {cpu_ms['hub']:.2f} |", f"| field | {cpu_ms['field']:.2f} |",
-              f"| each agent (mean of {len(agents)}) | {statistics.mean(agents):.2f} |",
-              f"| **all** | **{sum(cpu_ms.values()):.2f}** |", "",
-              f"Two cores give at most {2e3 / sum(cpu_ms.values()):.0f} iterations per second at "
-              "this cost: the lockstep is CPU-bound, as the issue expected.", "",
+              "Per iteration of each process, from `/proc` while the default run goes (no "
+              "profiler): CPU of all threads, the part in Fast DDS's own threads (`dds.*`: "
+              "receive, events), and wake-ups (voluntary context switches):", "",
+              "| process | CPU ms / iteration | of which DDS threads | wake-ups / iteration |",
+              "|---|---|---|---|",
+              row("hub", [cpu["hub"]]), row("field", [cpu["field"]]),
+              row(f"each agent (mean of {len(agents)})", agents),
+              f"| **all** | **{total_ms:.2f}** | **{dds_ms:.2f}** | **{wakeups:.0f}** |", "",
               "Split by kind (cProfile on process time, all 9 processes, 300 iterations; the "
               "profiler inflates the Python-level rows):", "",
               "| category | CPU s | share |", "|---|---|---|"]
