@@ -88,6 +88,41 @@ def ring(n_roles: int, executor: str, seconds: float = 3.0, fan: int = 1) -> tup
     return rounds / float(m.group(2)), float(m.group(3)) / max(rounds * fan, 1)
 
 
+def skeleton(executor: str, iterations: int = 2000) -> tuple[float, float]:
+    """Iterations per second of the lockstep's graph with callbacks that only count
+    (:mod:`zo_field.bench_skeleton`), and its CPU milliseconds per iteration over all nine
+    processes."""
+    env = _env(ZO_EXECUTOR=executor)
+    cmd = [sys.executable, "-m", "zo_field.bench_skeleton"]
+    n = scenario.parse(DEFAULT_DOC).n
+    others = [subprocess.Popen([*cmd, role, str(iterations)], env=env, text=True,
+                               stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
+              for role in ("field", *(f"agent_{i}" for i in range(n)))]
+    outs = []
+    try:
+        hub = subprocess.run([*cmd, "hub", str(iterations)], env=env, capture_output=True,
+                             text=True, timeout=300).stdout
+    finally:
+        for p in others:
+            p.send_signal(2)
+        for p in others:
+            try:
+                outs.append(p.communicate(timeout=10)[0])
+            except subprocess.TimeoutExpired:
+                p.kill()
+                outs.append(p.communicate()[0])
+    m = re.search(r"SKELETON iterations=(\d+) seconds=([\d.]+) cpu_s=([\d.]+)", hub)
+    if not m:
+        raise RuntimeError(f"skeleton hub printed no result: {hub!r}")
+    k, seconds, cpu = int(m.group(1)), float(m.group(2)), float(m.group(3))
+    for out in outs:
+        mo = re.search(r"SKELETON iterations=(\d+) cpu_s=([\d.]+)", out)
+        if not mo or int(mo.group(1)) < k:
+            raise RuntimeError(f"a skeleton node answered too few iterations: {out!r}")
+        cpu += float(mo.group(2))
+    return k / seconds, cpu / k * 1e3
+
+
 # --------------------------------------------------------------------- 2.–4. the system
 
 
@@ -377,6 +412,7 @@ def run(quick: bool) -> str:
     lock: dict[str, list[dict[str, Any]]] = {}
     ring_rate: dict[str, float] = {}
     costs: dict[str, tuple[float, float]] = {}
+    bare: list[tuple[float, float]] = []  # the graph alone: (it/s, CPU ms per iteration)
     for ex in ("events", "single"):
         log(f"ring, {ex}")
         two, _ = ring(2, ex)
@@ -387,6 +423,9 @@ def run(quick: bool) -> str:
             log(f"ring and lockstep, {ex}")
             threes.append(ring(3, ex)[0])
             lock[ex].append(launch(DEFAULT_DOC, k_lock, executor=ex))
+            if ex == "events":
+                log("skeleton")
+                bare.append(skeleton(ex))
         three = statistics.median(threes)
         ring_rate[ex], costs[ex] = three, (alone, batched)
         med = statistics.median(r["ips"] for r in lock[ex])
@@ -412,6 +451,15 @@ def run(quick: bool) -> str:
     cores = os.cpu_count() or 1
     alone, batched = costs["events"]
     need = cores / (GOAL * ring_rate["events"]) / deliveries  # CPU s per delivery, all in
+    bare_ips = statistics.median(b[0] for b in bare)
+    bare_ms = statistics.median(b[1] for b in bare)
+    lines += [f"The graph alone (`python -m zo_field.bench_skeleton`: the same nine processes, "
+              f"topics, types, QoS, executor, codecs and /clock subscriptions, but callbacks that "
+              f"only count, no computation, recording or checks) runs at {bare_ips:.0f} it/s "
+              f"(median of {len(bare)} runs of 2000 iterations: "
+              f"{', '.join(f'{b[0]:.0f}' for b in bare)}), "
+              f"{bare_ips / ring_rate['events']:.3f} of the ring rate, and costs {bare_ms:.1f} ms "
+              f"of CPU per iteration over the nine processes.", ""]
     per_delivery = total_ms * 1e-3 / deliveries
     nearer = "lone" if abs(per_delivery - alone) < abs(per_delivery - batched) else "batched"
     lines += [f"Why: one lockstep iteration of the default scenario has {deliveries} "
@@ -429,7 +477,9 @@ def run(quick: bool) -> str:
               f"voluntary context switches, all threads), and their all-in cost per delivery is "
               f"nearer the {nearer} figure. Even at the batched cost the deliveries alone would "
               f"take {deliveries * batched * 1e3:.1f} ms of CPU per iteration, "
-              f"{batched / need:.0%} of the goal's budget.", ""]
+              f"{batched / need:.0%} of the goal's budget; the graph alone takes {bare_ms:.1f} "
+              f"ms, and the system's own work (the steps, the integration, recording, checks) "
+              f"the other {total_ms - bare_ms:.1f} ms.", ""]
 
     # profile
     log("profile")

@@ -1,7 +1,8 @@
 """The benchmark's middleware probes (issue #5) run over real processes and DDS.
 
 They print figures, so nothing here checks a speed: only that the ring closes, that a
-burst of several messages per hop completes rounds, and that bad arguments are refused.
+burst of several messages per hop completes rounds, that the skeleton of the lockstep
+graph completes its iterations in every node, and that bad arguments are refused.
 """
 
 from __future__ import annotations
@@ -38,3 +39,19 @@ def test_thread_accounting_of_this_process() -> None:
     assert total > 0.0
     assert 0.0 <= dds <= total
     assert switches >= 0
+
+
+def test_skeleton_runs_the_lockstep_graph(monkeypatch: pytest.MonkeyPatch, domain: int) -> None:
+    monkeypatch.setattr(bench, "DOMAIN", domain)
+    # skeleton() raises unless every node answered all iterations.
+    rate, cpu_ms = bench.skeleton("events", iterations=50)
+    assert rate > 0.0
+    assert cpu_ms > 0.0
+
+
+def test_skeleton_refuses_a_bad_role() -> None:
+    res = subprocess.run([sys.executable, "-m", "zo_field.bench_skeleton", "agent_7", "10"],
+                         capture_output=True, text=True, timeout=60,
+                         env=dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST"))
+    assert res.returncode == 2
+    assert "'agent_7'" in res.stderr
