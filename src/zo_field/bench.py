@@ -478,8 +478,8 @@ def run(quick: bool) -> str:
               f"nearer the {nearer} figure. Even at the batched cost the deliveries alone would "
               f"take {deliveries * batched * 1e3:.1f} ms of CPU per iteration, "
               f"{batched / need:.0%} of the goal's budget; the graph alone takes {bare_ms:.1f} "
-              f"ms, and the system's own work (the steps, the integration, recording, checks) "
-              f"the other {total_ms - bare_ms:.1f} ms.", ""]
+              f"ms, and the other {total_ms - bare_ms:.1f} ms come with the system's own work "
+              f"(the steps, the integration, recording, checks).", ""]
 
     # profile
     log("profile")
