@@ -100,8 +100,8 @@ def skeleton(executor: str, iterations: int = 2000) -> tuple[float, float]:
               for role in ("field", *(f"agent_{i}" for i in range(n)))]
     outs = []
     try:
-        hub = subprocess.run([*cmd, "hub", str(iterations)], env=env, capture_output=True,
-                             text=True, timeout=300).stdout
+        res = subprocess.run([*cmd, "hub", str(iterations)], env=env, capture_output=True,
+                             text=True, timeout=300)
     finally:
         for p in others:
             p.send_signal(2)
@@ -111,9 +111,10 @@ def skeleton(executor: str, iterations: int = 2000) -> tuple[float, float]:
             except subprocess.TimeoutExpired:
                 p.kill()
                 outs.append(p.communicate()[0])
-    m = re.search(r"SKELETON iterations=(\d+) seconds=([\d.]+) cpu_s=([\d.]+)", hub)
+    m = re.search(r"SKELETON iterations=(\d+) seconds=([\d.]+) cpu_s=([\d.]+)", res.stdout)
     if not m:
-        raise RuntimeError(f"skeleton hub printed no result: {hub!r}")
+        raise RuntimeError(f"skeleton hub (exit {res.returncode}) printed no result: "
+                           f"{res.stdout!r} {res.stderr[-1000:]!r}")
     k, seconds, cpu = int(m.group(1)), float(m.group(2)), float(m.group(3))
     for out in outs:
         mo = re.search(r"SKELETON iterations=(\d+) cpu_s=([\d.]+)", out)
