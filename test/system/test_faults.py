@@ -26,14 +26,18 @@ DEFAULT = scenario.load(scenario.builtin("default"))
 
 @pytest.mark.parametrize("run_index", range(10))
 def test_an_agent_killed_at_a_random_iteration(launched, run_index: int) -> None:
-    """Even runs restart the agent (--respawn), odd runs leave it dead."""
+    """Even runs restart the agent (--respawn), odd runs leave it dead.
+
+    A restarted agent needs a few seconds (Python start-up, discovery) to rejoin, and a fixed
+    iteration count can end the run first on a busy machine. So a respawn run is open-ended:
+    the test waits for the hub to hear the agent again, lets 20 more iterations pass, and ends
+    the run with SIGINT. A run that goes on without the agent ends by itself.
+    """
     rng = np.random.default_rng(run_index)
     victim = int(rng.integers(DEFAULT.n))
     at = int(rng.integers(15, 70))
     respawn = run_index % 2 == 0
-    # Progress lines come once a second, so the kill lands up to a second after `at`; a
-    # restarted agent needs a few seconds more to rejoin.
-    k_total = 400 if respawn else 300
+    k_total = 1_000_000 if respawn else 300
     args = ["--iterations", str(k_total), "--command-timeout", "0.5", "--no-report"]
     run = launched(*args, "--on-agent-death", "respawn" if respawn else "continue",
                    name=f"kill{run_index}")
@@ -41,7 +45,16 @@ def test_an_agent_killed_at_a_random_iteration(launched, run_index: int) -> None
     before = run.pids()
     wait_for(lambda: _hub_k(run.folder) >= at, 60, f"iteration {at}")
     os.kill(before[f"agent_{victim}"], signal.SIGKILL)
-    assert run.wait(timeout=180) == 0, run.output
+    if respawn:
+        back = re.compile(rf"agent {victim} is back at iteration (\d+)")
+        wait_for(lambda: back.search(_hub_log(run.folder)) is not None, 90,
+                 f"agent {victim} to rejoin")
+        k_back = int(back.findall(_hub_log(run.folder))[-1])
+        wait_for(lambda: _hub_k(run.folder) >= k_back + 20, 60, f"iteration {k_back + 20}")
+        run.proc.send_signal(signal.SIGINT)
+        assert run.wait(timeout=60) == 130, run.output
+    else:
+        assert run.wait(timeout=180) == 0, run.output
     after = run.pids()
     for name, pid in before.items():  # no other node crashed or was restarted
         if name != f"agent_{victim}":
@@ -55,15 +68,21 @@ def test_an_agent_killed_at_a_random_iteration(launched, run_index: int) -> None
     facts = info(bag)
     # Under load another agent may miss the 0.5 s too and be reported (and rejoin) with it.
     assert victim in _reported_absent(facts["faults"]), facts
+    rec = read_run(bag, DEFAULT.n, DEFAULT.dimension, DEFAULT.dt)
+    # SIGINT may cut the last iteration short; every one before it is whole.
+    whole = slice(None, -1) if respawn else slice(None)
+    assert not np.isnan(rec.x[whole]).any()  # every iteration recorded, for every agent
+    others = [i for i in range(DEFAULT.n) if i != victim]
+    assert not np.isnan(rec.u[whole][:, others]).any()  # no other agent missed a command
+    silent = np.isnan(rec.u[whole][:, victim, 0])
     if respawn:
         assert any(f"agent {victim} is back" in e for e in facts["faults"]), facts
-    rec = read_run(bag, DEFAULT.n, DEFAULT.dimension, DEFAULT.dt)
-    assert not np.isnan(rec.x).any()  # every iteration recorded, for every agent
-    for i in range(DEFAULT.n):
-        n_cmd = facts["agents"][str(i)]["cmd_vel"]
-        assert n_cmd == k_total if i != victim else n_cmd < k_total
+        assert not silent[k_back + 1:].any(), "the restarted agent missed commands after rejoining"
+    else:
+        for i in range(DEFAULT.n):
+            n_cmd = facts["agents"][str(i)]["cmd_vel"]
+            assert n_cmd == k_total if i != victim else n_cmd < k_total
     # The dead agent is held in place: its pose does not change while it is silent.
-    silent = np.isnan(rec.u[:, victim, 0])
     k_silent = np.flatnonzero(silent)
     assert k_silent.size > 0
     np.testing.assert_array_equal(rec.x[k_silent + 1, victim], rec.x[k_silent, victim])
@@ -79,11 +98,13 @@ def _reported_absent(faults: list[str]) -> set[int]:
     return out
 
 
-def _hub_k(folder: Path) -> int:
-    import re
+def _hub_log(folder: Path) -> str:
     log = folder / "logs" / "hub.log"
-    text = log.read_text() if log.exists() else ""
-    found = re.findall(r"PROGRESS k=(\d+)", text)
+    return log.read_text(errors="replace") if log.exists() else ""
+
+
+def _hub_k(folder: Path) -> int:
+    found = re.findall(r"PROGRESS k=(\d+)", _hub_log(folder))
     return int(found[-1]) if found else -1
 
 
