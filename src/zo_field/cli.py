@@ -14,10 +14,8 @@ import sys
 import time
 from pathlib import Path
 
-import yaml
-
 from zo_field import figures, paper, sim
-from zo_field.scenario import ScenarioError, builtin, load, parse
+from zo_field.scenario import ScenarioError, builtin, check_resources, load, parse, read_document
 
 
 def _scenario_arg(p: argparse.ArgumentParser) -> None:
@@ -28,7 +26,7 @@ def _scenario_arg(p: argparse.ArgumentParser) -> None:
 def _load_doc(path: str | None) -> tuple[dict, Path]:  # type: ignore[type-arg]
     src = Path(path) if path else builtin("default")
     load(src)  # validates, raising ScenarioError naming key and value
-    return yaml.safe_load(src.read_text()), src
+    return read_document(src), src
 
 
 def sim_main(argv: list[str] | None = None) -> int:
@@ -43,6 +41,7 @@ def sim_main(argv: list[str] | None = None) -> int:
         if args.iterations is not None:
             doc["iterations"] = args.iterations
         sc = parse(doc)
+        check_resources(sc)
     except ScenarioError as exc:
         print(f"zo-sim: {exc}", file=sys.stderr)
         return 2
@@ -86,7 +85,7 @@ def reproduce_main(argv: list[str] | None = None) -> int:
         doc, _ = _load_doc(args.scenario)
         if args.iterations is not None:
             doc["iterations"] = args.iterations
-            parse(doc)
+        check_resources(parse(doc))
     except ScenarioError as exc:
         print(f"zo-reproduce: {exc}", file=sys.stderr)
         return 2

@@ -44,7 +44,7 @@ from zo_agent.node import agent_parameters
 from zo_field import paper
 from zo_field.bagdata import load_run
 from zo_field.report import write_report
-from zo_field.scenario import Scenario, ScenarioError, load
+from zo_field.scenario import Scenario, ScenarioError, check_resources, load
 from zo_msgs_py import topics
 
 PROGRESS_RE = re.compile(r"PROGRESS k=(\d+) K=(\d+) ips=([\d.]+) err=(\S+) held=(\d+)")
@@ -225,6 +225,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="what to do when an agent process dies (default stop)")
     p.add_argument("--respawn", action="store_true", help="same as --on-agent-death respawn")
     p.add_argument("--max-respawns", type=int, default=5)
+    p.add_argument("--check", action="store_true",
+                   help="validate the scenario and this machine's room for the run, then exit")
     args = p.parse_args(argv)
 
     def bad(msg: str) -> int:
@@ -251,14 +253,19 @@ def main(argv: list[str] | None = None) -> int:
         from zo_field.scenario import builtin
         src = src or builtin("default")
         sc = load(src)
+        iterations = args.iterations or sc.iterations
+        check_resources(sc, iterations, bag_dir=args.runs_dir)
     except ScenarioError as exc:
         return bad(str(exc))
+    if args.check:
+        print(f"zo-launch: {src}: {sc.n} agents, {iterations} iterations: valid, and this "
+              "machine has room for the run")
+        return 0
 
     folder = run_folder(args.runs_dir, args.name or sc.name)
     folder.mkdir(parents=True)
     scenario_copy = folder / "scenario.yaml"
     shutil.copyfile(src, scenario_copy)
-    iterations = args.iterations or sc.iterations
     params = folder / "params.yaml"
     params.write_text(yaml.safe_dump(node_parameters(sc, scenario_copy.resolve(),
                                                      (folder / "bag").resolve(), iterations,

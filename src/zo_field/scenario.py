@@ -23,7 +23,11 @@ a wrong type or a bad value raises :class:`ScenarioError`, whose message names t
 from __future__ import annotations
 
 import math
+import os
 import re
+import reprlib
+import shutil
+import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from importlib import resources
@@ -40,8 +44,35 @@ from zo_field import fields, shapes
 
 FloatArray = npt.NDArray[np.float64]
 
-_NAME_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]*$")
+_NAME_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]{0,99}$")
 _MISSING = object()
+
+#: Largest coordinate (box corners, given positions, paths, formation size) accepted: far
+#: beyond any experiment, and small enough that f, distances and stamps stay finite.
+WORLD_LIMIT = 1e6
+#: Algorithm constants must lie in [1/CONSTANT_LIMIT, CONSTANT_LIMIT]: outside it 1/L,
+#: 2c/‖·‖² or the barrier's 1/β over- or underflow in the core.
+CONSTANT_LIMIT = 1e9
+#: Most agents one scenario may hold (the largest shipped lattice has 331).
+MAX_AGENTS = 1000
+#: A scenario file larger than this is not a scenario.
+MAX_FILE_BYTES = 1_000_000
+#: Simulated seconds must fit a ROS stamp (int32 seconds).
+MAX_STAMP_SECONDS = 2**31 - 1
+#: Longest time initial placement may search before it gives up.
+PLACEMENT_SECONDS = 1.0
+
+
+_SHORT = reprlib.Repr()
+_SHORT.maxlevel, _SHORT.maxdict, _SHORT.maxlist, _SHORT.maxtuple = 3, 4, 6, 6
+_SHORT.maxstring, _SHORT.maxother, _SHORT.maxlong = 48, 48, 24
+
+
+def show(value: Any, limit: int = 80) -> str:
+    """``repr(value)`` shortened (reprlib: bounded work even for huge or self-referencing
+    YAML structures), at most ``limit`` characters: messages quote values, never dump them."""
+    text = _SHORT.repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 class ScenarioError(ValueError):
@@ -54,7 +85,7 @@ class _Section:
     def __init__(self, data: Any, path: str) -> None:
         if not isinstance(data, Mapping):
             where = f"scenario key '{path}'" if path else "a scenario document"
-            raise ScenarioError(f"{where} must be a mapping, got {data!r}")
+            raise ScenarioError(f"{where} must be a mapping, got {show(data)}")
         self.data = data
         self.path = path
         self.read: set[str] = set()
@@ -72,12 +103,16 @@ class _Section:
         value = self.data[name]
         converted = _convert(value, kind, self.key(name))
         if check is not None and not check(converted):
-            raise ScenarioError(f"scenario key '{self.key(name)}' must be {why}, got {value!r}")
+            raise ScenarioError(f"scenario key '{self.key(name)}' must be {why}, got {show(value)}")
         return converted
 
-    def positive(self, name: str, default: float) -> float:
-        """A number > 0."""
-        return float(self.get(name, "float", default, check=_positive, why="> 0"))
+    def positive(self, name: str, default: Any = _MISSING) -> float:
+        """A number > 0, and at least 1/CONSTANT_LIMIT so that its inverse is finite."""
+        value = float(self.get(name, "float", default, check=_positive, why="> 0"))
+        if value < 1.0 / CONSTANT_LIMIT:
+            raise ScenarioError(f"scenario key '{self.key(name)}' must be at least "
+                                f"{1.0 / CONSTANT_LIMIT:g}, got {show(value)}")
+        return value
 
     def section(self, name: str, default: Any = _MISSING) -> _Section:
         self.read.add(name)
@@ -91,14 +126,14 @@ class _Section:
         unknown = sorted(set(map(str, self.data)) - self.read)
         if unknown:
             raise ScenarioError(
-                f"unknown scenario key '{self.key(unknown[0])}' "
+                f"unknown scenario key {show(self.key(unknown[0]))} "
                 f"(known here: {sorted(self.read)})"
             )
 
 
 def _convert(value: Any, kind: str, key: str) -> Any:
     def bad(expected: str) -> ScenarioError:
-        return ScenarioError(f"scenario key '{key}' must be {expected}, got {value!r}")
+        return ScenarioError(f"scenario key '{key}' must be {expected}, got {show(value)}")
 
     if kind == "int":
         if isinstance(value, bool) or not isinstance(value, int):
@@ -109,6 +144,8 @@ def _convert(value: Any, kind: str, key: str) -> Any:
             raise bad("a number")
         if not math.isfinite(value):
             raise bad("a finite number")
+        if abs(value) > CONSTANT_LIMIT:
+            raise bad(f"of magnitude at most {CONSTANT_LIMIT:g}")
         return float(value)
     if kind == "bool":
         if not isinstance(value, bool):
@@ -129,6 +166,8 @@ def _convert(value: Any, kind: str, key: str) -> Any:
             for v in row:
                 if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
                     raise bad("finite numbers")
+                if abs(v) > WORLD_LIMIT:
+                    raise bad(f"numbers of magnitude at most {WORLD_LIMIT:g}")
         if len({len(r) for r in rows}) != 1:
             raise bad("rows of equal length")
         return np.asarray(arr, dtype=np.float64)
@@ -181,7 +220,7 @@ def _path(sec: _Section, d: int) -> fields.Path:
         if kind == "circle":
             centre = sec.get("centre", "vector", np.zeros(d))
             path = fields.CirclePath(tuple(centre.tolist()),
-                                     sec.get("radius", "float", check=_positive, why="> 0"),
+                                     sec.positive("radius"),
                                      speed, sec.get("phase", "float", 0.0))
         elif kind == "line":
             path = fields.LinePath(tuple(sec.get("start", "vector").tolist()),
@@ -210,7 +249,7 @@ def _field(sec: _Section, d: int) -> fields.Field:
             q = sec.get("Q", "matrix")
             if q.shape != (d, d):
                 raise ScenarioError(
-                    f"scenario key '{sec.key('Q')}' must be {d}×{d}, got {q.tolist()!r}"
+                    f"scenario key '{sec.key('Q')}' must be {d}×{d}, got {show(q.tolist())}"
                 )
             field = fields.QuadraticField(q, path)
         elif kind == "sinusoidal":
@@ -235,18 +274,25 @@ def _formation(sec: _Section, d: int) -> shapes.Formation:
     try:
         if shape == "custom":
             pos = sec.get("positions", "matrix")
+            if pos.shape[0] > MAX_AGENTS:
+                raise ScenarioError(f"scenario key '{sec.key('positions')}' has {pos.shape[0]} "
+                                    f"agents; at most {MAX_AGENTS} are supported")
             edges = sec.get("edges", "matrix")
             if edges.shape[1] != 2 or np.any(edges != np.round(edges)):
                 raise ScenarioError(
                     f"scenario key '{sec.key('edges')}' must be pairs of agent indices, "
-                    f"got {sec.data['edges']!r}"
+                    f"got {show(sec.data['edges'])}"
                 )
             form = shapes.custom(pos, [(int(e[0]), int(e[1])) for e in edges])
         else:
-            side = sec.get("side", "float", 4.0, check=_positive, why="> 0")
+            side = sec.positive("side", 4.0)
             rings = sec.get("rings", "int", 2, check=lambda v: 1 <= v <= 10, why="in 1..10")
             form = shapes.build(shape, side=side, rings=rings)
         sec.done()
+        extent = float(np.max(np.abs(form.positions)))
+        if extent > WORLD_LIMIT:
+            raise ScenarioError(f"scenario key '{sec.path}' spans {extent:.3g} units; at most "
+                                f"{WORLD_LIMIT:g} fit the world")
         shapes.validate(form)
     except shapes.FormationError as exc:
         raise ScenarioError(f"scenario key '{sec.path}': {exc}") from exc
@@ -317,22 +363,48 @@ def _initial(sec: _Section, n: int, d: int, seed: int, r_safe: float) -> FloatAr
     for key, v in (("low", low), ("high", high)):
         if v.shape != (d,):
             raise ScenarioError(f"scenario key '{sec.key(key)}' must have {d} entries, "
-                                f"got {v.tolist()!r}")
+                                f"got {show(v.tolist())}")
     if np.any(high <= low):
         raise ScenarioError(f"scenario key '{sec.key('high')}' must exceed low "
-                            f"{low.tolist()} everywhere, got {high.tolist()!r}")
+                            f"{low.tolist()} everywhere, got {show(high.tolist())}")
+    return _place(sec.path, n, low, high, sep, seed)
+
+
+#: Densest packing of equal discs (d = 2) and balls (d = 3).
+_PACKING_DENSITY = {2: math.pi / math.sqrt(12.0), 3: math.pi / math.sqrt(18.0)}
+
+
+def _place(key: str, n: int, low: FloatArray, high: FloatArray, sep: float,
+           seed: int) -> FloatArray:
+    """n seeded uniform points in the box [low, high], pairwise at least ``sep`` apart.
+
+    Draws a point at a time and keeps it if it is far enough from those kept. Refuses at
+    once a box that cannot hold n points ``sep`` apart (balls of radius sep/2 centred in
+    the box fill at most the densest packing of the box grown by sep/2), and gives up after
+    :data:`PLACEMENT_SECONDS` or 10 000 · n draws.
+    """
+    d = low.shape[0]
+    room = float(np.prod(high - low + sep))
+    ball = math.pi ** (d / 2) / math.gamma(d / 2 + 1) * (sep / 2) ** d
+    where = f"scenario key '{key}': cannot place {n} agents {sep:g} apart in the box " \
+            f"{show(low.tolist())}..{show(high.tolist())}"
+    if n * ball > _PACKING_DENSITY[d] * room:
+        raise ScenarioError(f"{where} (they need at least {n * ball / _PACKING_DENSITY[d]:.4g} "
+                            f"of the {room:.4g} available)")
     rng = np.random.default_rng(seed)
-    pts: list[FloatArray] = []
-    for _ in range(10000 * n):
+    pts = np.empty((n, d))
+    m = 0
+    deadline = time.monotonic() + PLACEMENT_SECONDS
+    for draw in range(10000 * n):
         p = rng.uniform(low, high)
-        if all(np.linalg.norm(p - q) >= sep for q in pts):
-            pts.append(p)
-            if len(pts) == n:
-                return np.asarray(pts)
-    raise ScenarioError(
-        f"scenario key '{sec.path}': cannot place {n} agents {sep} apart in the box "
-        f"{low.tolist()}..{high.tolist()}"
-    )
+        if m == 0 or float(np.min(np.linalg.norm(pts[:m] - p, axis=1))) >= sep:
+            pts[m] = p
+            m += 1
+            if m == n:
+                return pts
+        if draw % 1024 == 1023 and time.monotonic() > deadline:
+            break
+    raise ScenarioError(f"{where} (placed {m} in {PLACEMENT_SECONDS:g} s)")
 
 
 def parse(data: Any, *, source: str = "scenario") -> Scenario:
@@ -347,11 +419,16 @@ def parse(data: Any, *, source: str = "scenario") -> Scenario:
     """
     top = _Section(data, "")
     name = top.get("name", "str", check=lambda v: bool(_NAME_RE.match(v)),
-                   why="a name of letters, digits, '_', '-' or '.'")
+                   why="a name of at most 100 letters, digits, '_', '-' or '.'")
     d = top.get("dimension", "int", check=lambda v: v in (2, 3), why="2 or 3")
     seed = top.get("seed", "int", 0, check=lambda v: v >= 0, why="≥ 0")
     iterations = top.get("iterations", "int", check=lambda v: v >= 1, why="≥ 1")
-    dt = top.get("dt", "float", 0.1, check=_positive, why="> 0")
+    dt = top.get("dt", "float", 0.1, check=lambda v: 1e-6 <= v <= 3600.0,
+                 why="in [1e-06, 3600] seconds")
+    if iterations * dt > MAX_STAMP_SECONDS:
+        raise ScenarioError(
+            f"scenario key 'iterations' = {iterations} at dt = {dt:g} s runs past the largest "
+            f"ROS stamp ({MAX_STAMP_SECONDS} s)")
     form = _formation(top.section("formation"), d)
     n_declared = top.get("agents", "int", form.n, check=lambda v: v >= 1, why="≥ 1")
     if n_declared != form.n:
@@ -367,22 +444,127 @@ def parse(data: Any, *, source: str = "scenario") -> Scenario:
     return Scenario(name, d, seed, iterations, dt, form, field, agent, initial, dict(data))
 
 
+class _Loader(yaml.SafeLoader):
+    """PyYAML's safe loader, reading ``1e-3`` and ``1e200`` as numbers (YAML 1.2).
+
+    PyYAML follows YAML 1.1, whose float pattern needs a dot and a signed exponent, so
+    ``1e-3`` would be the string '1e-3'."""
+
+
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+                |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
+                |\.[0-9_]+(?:[eE][-+]?[0-9]+)?
+                |[-+]?\.(?:inf|Inf|INF)
+                |\.(?:nan|NaN|NAN))$""", re.X),
+    list("-+0123456789."),
+)
+
+
+def read_document(path: str | FsPath) -> Any:
+    """The YAML document of a scenario file, not yet validated.
+
+    Raises:
+        ScenarioError: One line naming the file and what is wrong with it: missing,
+            unreadable, too large, binary, not UTF-8, or not YAML.
+    """
+    p = FsPath(path)
+    where = f"scenario file {show(str(p))}"
+    try:
+        size = p.stat().st_size
+        if size > MAX_FILE_BYTES:
+            raise ScenarioError(f"{where} is {size} bytes; a scenario has at most "
+                                f"{MAX_FILE_BYTES}")
+        raw = p.read_bytes()
+    except OSError as exc:
+        raise ScenarioError(f"cannot read {where}: {exc.strerror}") from exc
+    nul = raw.find(b"\0")
+    if nul >= 0:
+        raise ScenarioError(f"{where} is binary (a NUL byte at offset {nul}), not YAML text")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(f"{where} is not UTF-8 text (byte 0x{raw[exc.start]:02x} at "
+                            f"offset {exc.start})") from exc
+    try:
+        return yaml.load(text, Loader=_Loader)  # a SafeLoader
+    except yaml.MarkedYAMLError as exc:
+        mark = exc.problem_mark
+        at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        raise ScenarioError(f"{where} is not valid YAML{at}: {exc.problem}") from exc
+    except (yaml.YAMLError, RecursionError, ValueError) as exc:
+        raise ScenarioError(f"{where} is not valid YAML: {show(str(exc))}") from exc
+
+
 def load(path: str | FsPath) -> Scenario:
     """Read and validate a scenario file.
 
     Raises:
         ScenarioError: If the file is missing, not YAML, or invalid.
     """
-    p = FsPath(path)
+    return parse(read_document(path), source=str(path))
+
+
+def memory_bytes(n: int, d: int, iterations: int) -> int:
+    """Memory a run of n agents over ``iterations`` needs for its per-iteration arrays:
+    the simulator (and a report reading a bag back) holds about 6 arrays of d numbers and
+    24 of one per agent and iteration (positions, commands, Λ, ∇φ, λ, α, φ, δ, …)."""
+    return 8 * n * (iterations + 1) * (6 * d + 24)
+
+
+#: Bag bytes per agent and iteration, measured on the default scenario (24.1 MB for 7
+#: agents × 3000 iterations is 1150), with room for the markers and diagnostics.
+BAG_BYTES_PER_AGENT_ITERATION = 1400
+
+
+def _gib(b: float) -> str:
+    for unit, size in (("TiB", 2**40), ("GiB", 2**30), ("MiB", 2**20)):
+        if b >= size:
+            return f"{b / size:.3g} {unit}"
+    return f"{b / 1024:.3g} KiB"
+
+
+def available_memory() -> int:
+    """MemAvailable of /proc/meminfo in bytes (physical pages × page size elsewhere)."""
     try:
-        text = p.read_text()
-    except OSError as exc:
-        raise ScenarioError(f"cannot read scenario file {str(p)!r}: {exc.strerror}") from exc
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ScenarioError(f"scenario file {str(p)!r} is not valid YAML: {exc}") from exc
-    return parse(data, source=str(p))
+        for line in FsPath("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return int(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+
+
+def check_resources(sc: Scenario, iterations: int | None = None, *,
+                    bag_dir: FsPath | None = None) -> None:
+    """Refuse a run this machine cannot hold, before anything runs.
+
+    Args:
+        sc: The scenario.
+        iterations: The iteration count actually run (default the scenario's).
+        bag_dir: Where a bag will be written; its file system must have room for it.
+
+    Raises:
+        ScenarioError: Naming 'iterations', the need and what is available.
+    """
+    k = sc.iterations if iterations is None else iterations
+    need = memory_bytes(sc.n, sc.dimension, k)
+    have = available_memory()
+    if need > 0.8 * have:
+        raise ScenarioError(
+            f"scenario key 'iterations' = {k} with {sc.n} agents needs about {_gib(need)} of "
+            f"memory; this machine has {_gib(have)} available")
+    if bag_dir is not None:
+        probe = FsPath(bag_dir).resolve()
+        while not probe.exists() and probe != probe.parent:
+            probe = probe.parent
+        bag = BAG_BYTES_PER_AGENT_ITERATION * sc.n * (k + 1)
+        free = shutil.disk_usage(probe).free
+        if bag > free:
+            raise ScenarioError(
+                f"scenario key 'iterations' = {k} with {sc.n} agents records about {_gib(bag)}; "
+                f"{probe} has {_gib(free)} free")
 
 
 def builtin(name: str = "default") -> FsPath:

@@ -76,7 +76,7 @@ def test_initial_positions_are_seeded() -> None:
         ("initial.low", [0.0], "'initial.low' must have 2 entries"),
         ("initial.high", [-40.0, -40.0], "'initial.high' must exceed low"),
         ("initial.kind", "given", "'initial.positions' is required"),
-        ("name", "a b", "'name' must be a name of letters"),
+        ("name", "a b", "'name' must be a name of at most 100 letters"),
         ("formation", _DELETE, "'formation' is required"),
     ],
 )
