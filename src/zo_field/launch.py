@@ -3,11 +3,12 @@
 ``zo-launch [SCENARIO]`` (also ``scripts/zo_launch.py``):
 
 * validates the scenario first (exit status 2 and a message naming key and value);
-* creates ``runs/<name>/`` (``runs/<name>-2``, … if it exists: nothing is overwritten)
+* creates ``runs/<name>/`` (``runs/<name>-2``, … if it exists: nothing is overwritten,
+  and launchers started together never share one)
   with ``scenario.yaml``, ``params.yaml`` (standard ROS 2 parameters file for every node),
   ``logs/<node>.log``, the bag ``bag/``, ``summary.json`` and the figures;
-* isolates DDS by default: its own ``ROS_DOMAIN_ID`` and
-  ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``; ``--discovery subnet`` with ``--peers`` for a
+* isolates DDS by default: its own ``ROS_DOMAIN_ID`` (one of 1–101 that no other run on
+  the machine holds, :class:`DomainLock`) and ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``; ``--discovery subnet`` with ``--peers`` for a
   multi-machine run (``ROS_STATIC_PEERS``);
 * shows progress on a terminal (iteration, iterations per second, tracking error);
 * stops every child cleanly: SIGINT, then SIGTERM, then SIGKILL after a grace period, on
@@ -25,7 +26,9 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import ctypes
+import fcntl
 import json
 import os
 import re
@@ -33,6 +36,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -52,19 +56,78 @@ DEFAULT_GRACE = 5.0
 _PR_SET_PDEATHSIG = 1
 
 
-def default_domain_id() -> int:
-    """A domain id of this launcher's own (10–109, from the PID), so runs do not mix."""
-    return 10 + os.getpid() % 100
+#: Domain ids the launcher picks from: 1–101 (0 is every ROS shell's default, and ids
+#: above 101 put Fast DDS's unicast ports into Linux's ephemeral range).
+DOMAIN_IDS = range(1, 102)
+
+
+class DomainLock:
+    """Holds one ROS_DOMAIN_ID for this process: an exclusive ``flock`` on a file per id
+    in a directory every user of the machine shares. The kernel drops the lock when the
+    process ends, however it ends, so a crashed run never keeps its id."""
+
+    def __init__(self, directory: Path | None = None) -> None:
+        self.directory = directory or Path(tempfile.gettempdir()) / "zo-formation-domains"
+        self.domain: int | None = None
+        self._file: IO[bytes] | None = None
+
+    def _try(self, domain: int) -> bool:
+        self.directory.mkdir(parents=True, exist_ok=True)
+        with contextlib.suppress(OSError):
+            self.directory.chmod(0o1777)  # shared by every user, like /tmp
+        try:  # held open for the whole run
+            f = open(self.directory / f"{domain}.lock", "a+b")
+        except OSError:  # another user's lock file: that id is not ours to take
+            return False
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            f.close()
+            return False
+        f.truncate(0)
+        f.write(f"{os.getpid()}\n".encode())
+        f.flush()
+        self._file, self.domain = f, domain
+        return True
+
+    def acquire(self, domain: int | None = None) -> int:
+        """Take ``domain``, or the first free id of :data:`DOMAIN_IDS` (starting from one
+        derived from the PID, so that runs started together do not all try the same id).
+
+        Raises:
+            RuntimeError: If ``domain`` is held by another run, or every id is.
+        """
+        if domain is not None:
+            if not self._try(domain):
+                raise RuntimeError(f"ROS_DOMAIN_ID {domain} is in use by another run "
+                                   f"(lock {self.directory / f'{domain}.lock'})")
+            return domain
+        ids = list(DOMAIN_IDS)
+        start = os.getpid() % len(ids)
+        for candidate in ids[start:] + ids[:start]:
+            if self._try(candidate):
+                return candidate
+        raise RuntimeError(f"every ROS_DOMAIN_ID in {DOMAIN_IDS.start}..{DOMAIN_IDS.stop - 1} "
+                           f"is in use by another run (locks in {self.directory})")
+
+    def release(self) -> None:
+        if self._file is not None:
+            self._file.close()
+            self._file = None
 
 
 def run_folder(runs: Path, name: str) -> Path:
-    """``runs/name``, or the first free ``runs/name-N``."""
-    out = runs / name
-    n = 2
-    while out.exists():
-        out = runs / f"{name}-{n}"
-        n += 1
-    return out
+    """Create and return ``runs/name``, or the first free ``runs/name-N``. Creating is the
+    test, so two launchers started at the same moment never share a folder."""
+    runs.mkdir(parents=True, exist_ok=True)
+    out, n = runs / name, 2
+    while True:
+        try:
+            out.mkdir()
+            return out
+        except FileExistsError:
+            out = runs / f"{name}-{n}"
+            n += 1
 
 
 def node_parameters(sc: Scenario, scenario_path: Path, bag: Path, iterations: int,
@@ -245,9 +308,8 @@ def main(argv: list[str] | None = None) -> int:
         args.on_agent_death = "respawn"
     if args.max_respawns < 0:
         return bad(f"--max-respawns must be ≥ 0, got {args.max_respawns}")
-    domain = default_domain_id() if args.domain_id is None else args.domain_id
-    if not 0 <= domain <= 232:
-        return bad(f"--domain-id must be in 0..232, got {domain}")
+    if args.domain_id is not None and not 0 <= args.domain_id <= 232:
+        return bad(f"--domain-id must be in 0..232, got {args.domain_id}")
     src = Path(args.scenario) if args.scenario else None
     try:
         from zo_field.scenario import builtin
@@ -262,8 +324,21 @@ def main(argv: list[str] | None = None) -> int:
               "machine has room for the run")
         return 0
 
+    lock = DomainLock()
+    try:
+        domain = lock.acquire(args.domain_id)
+    except RuntimeError as exc:
+        return bad(str(exc))
+    try:
+        return _run(args, sc, src, iterations, domain)
+    finally:
+        lock.release()
+
+
+def _run(args: argparse.Namespace, sc: Scenario, src: Path, iterations: int,
+         domain: int) -> int:
+    """Start, watch and stop the run of ``main`` (its arguments already checked)."""
     folder = run_folder(args.runs_dir, args.name or sc.name)
-    folder.mkdir(parents=True)
     scenario_copy = folder / "scenario.yaml"
     shutil.copyfile(src, scenario_copy)
     params = folder / "params.yaml"

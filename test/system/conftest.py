@@ -46,14 +46,18 @@ def alive(pid: int) -> bool:
 class LaunchedRun:
     """A ``zo-launch`` process and its run folder."""
 
-    def __init__(self, runs: Path, name: str, domain: int, args: list[str]) -> None:
+    def __init__(self, runs: Path, name: str, domain: int | None, args: list[str]) -> None:
+        """``domain`` None lets the launcher choose its own (then read :attr:`domain` from
+        its output once it has started)."""
         self.folder = runs / name
         self.domain = domain
-        env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-                   PYTHONUNBUFFERED="1")
+        env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1")
+        chosen = [] if domain is None else ["--domain-id", str(domain)]
+        if domain is not None:
+            env["ROS_DOMAIN_ID"] = str(domain)
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "zo_field.launch", "--runs-dir", str(runs), "--name", name,
-             "--domain-id", str(domain), *args],
+             *chosen, *args],
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env)
         self.output = ""
 

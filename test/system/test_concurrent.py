@@ -1,0 +1,58 @@
+"""Runs started at the same moment on one machine: each its own domain and folder."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from zo_field import scenario, sim
+from zo_field.bagdata import read_run
+from zo_field.bagtools import info
+
+from .conftest import LaunchedRun, alive
+
+DEFAULT = scenario.load(scenario.builtin("default"))
+ITERATIONS = 80
+
+
+@pytest.mark.parametrize("runs", [2, 4])
+def test_default_runs_started_together_all_finish_with_correct_bags(tmp_path: Path,
+                                                                    runs: int) -> None:
+    # The same name and runs folder for all, and no --domain-id: the launchers must
+    # choose distinct domains and distinct folders themselves.
+    started = [LaunchedRun(tmp_path / "runs", "default", None,
+                           ["--iterations", str(ITERATIONS), "--no-report"])
+               for _ in range(runs)]
+    try:
+        codes = [run.wait(timeout=300) for run in started]
+    finally:
+        for run in started:
+            run.kill()
+    for run, code in zip(started, codes, strict=True):
+        assert code == 0, run.output
+    announced = [re.search(r"ROS_DOMAIN_ID=(\d+), output (\S+)", run.output)
+                 for run in started]
+    assert all(announced), [run.output for run in started]
+    domains = {int(m.group(1)) for m in announced if m}
+    folders = {Path(m.group(2)) for m in announced if m}
+    assert len(domains) == runs and all(1 <= d <= 101 for d in domains)
+    assert folders == {tmp_path / "runs" / ("default" if i == 0 else f"default-{i + 1}")
+                       for i in range(runs)}
+    expected = sim.simulate(DEFAULT, iterations=ITERATIONS).x
+    for folder in folders:
+        bag = folder / "bag"
+        with (bag / "bag.mcap").open("rb") as f:
+            assert make_reader(f).get_summary() is not None  # closed, valid
+        facts = info(bag)
+        assert all(facts["agents"][str(i)]["cmd_vel"] == ITERATIONS for i in range(DEFAULT.n))
+        assert not facts["faults"], facts["faults"]  # no run heard another's messages
+        rec = read_run(bag, DEFAULT.n, DEFAULT.dimension, DEFAULT.dt)
+        np.testing.assert_allclose(rec.x, expected, rtol=0, atol=1e-9)
+    for folder in folders:
+        pids = json.loads((folder / "pids.json").read_text())
+        assert not any(alive(p) for p in pids.values())
