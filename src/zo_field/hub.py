@@ -33,9 +33,11 @@ one publisher and flags any other on ``/diagnostics``.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -50,7 +52,13 @@ from sensor_msgs.msg import JointState, Temperature
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
-from zo_field.recorder import SCENARIO_ATTACHMENT, QosSpec, Recorder
+from zo_field.recorder import (
+    EXIT_BAG_WRITE,
+    SCENARIO_ATTACHMENT,
+    BagWriteError,
+    QosSpec,
+    Recorder,
+)
 from zo_field.scenario import Scenario, ScenarioError, load
 from zo_field.sim import sensed_relative
 from zo_msgs_py import convert, qos, runtime, topics
@@ -103,6 +111,8 @@ class HubNode(Node):
         self.held = 0
         self.refused = 0
         self.absent: set[int] = set()
+        #: Set when the bag could not be written (the run then ends).
+        self.write_error: BagWriteError | None = None
         #: Seconds spent recording (serialising own messages and writing the bag).
         self.record_seconds = 0.0
         self.cpu_at_start = 0.0
@@ -153,11 +163,8 @@ class HubNode(Node):
 
         def on_raw(data: bytes, topic: str = topic) -> None:
             now = time.time_ns()
-            if not self.finished:
-                t = time.perf_counter()
-                self.recorder.write(topic, data, now)
-                self.record_seconds += time.perf_counter() - t
-            if handler is not None:
+            self._record(topic, data, now)
+            if handler is not None and not self.finished:
                 handler(data, now)
 
         sub = self.create_subscription(msg_type, topic, on_raw, profile, raw=True)  # type: ignore[arg-type]
@@ -167,10 +174,27 @@ class HubNode(Node):
     def _send(self, pub, data: bytes) -> None:  # type: ignore[no-untyped-def]
         """Publish CDR bytes and record the same bytes."""
         pub.publish(data)
-        if not self.finished:
-            t = time.perf_counter()
-            self.recorder.write(pub.topic_name, data)
-            self.record_seconds += time.perf_counter() - t
+        self._record(pub.topic_name, data)
+
+    def _record(self, topic: str, data: bytes, now: int | None = None) -> None:
+        if self.finished:
+            return
+        t = time.perf_counter()
+        try:
+            self.recorder.write(topic, data, now)
+        except BagWriteError as exc:
+            self.stop_recording(exc)
+        self.record_seconds += time.perf_counter() - t
+
+    def stop_recording(self, exc: BagWriteError) -> None:
+        """The bag cannot be written: end the run (exit status EXIT_BAG_WRITE); what was
+        written stays a salvageable prefix of the bag."""
+        self.finished = True
+        self.write_error = exc
+        text = f"{exc}; stopping the run at iteration {self.k}"
+        self.get_logger().error(text)
+        self.diag_pub.publish(runtime.status_array(self, text, DiagnosticStatus.ERROR,
+                                                   {"event": "bag_write_error"}))
 
     def on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
         for p in params:
@@ -333,8 +357,9 @@ class HubNode(Node):
         rate = self.k / max(now - self.t_start, 1e-9)
         err = (float(np.linalg.norm(self.x.mean(axis=0) - self.x_star))
                if self.x_star is not None else math.nan)
-        print(f"PROGRESS k={self.k} K={self.iterations} ips={rate:.1f} err={err:.4g} "
-              f"held={self.held}", flush=True)
+        with contextlib.suppress(OSError):  # a full disk under the log must not stop the run
+            print(f"PROGRESS k={self.k} K={self.iterations} ips={rate:.1f} err={err:.4g} "
+                  f"held={self.held}", flush=True)
 
     def drained(self) -> bool:
         """Whether the bag holds every agent's telemetry of the last iteration and the
@@ -349,8 +374,13 @@ class HubNode(Node):
     def finish(self) -> None:
         self.progress(time.monotonic())
         elapsed = time.monotonic() - self.t_start
-        self.recorder.close({"iterations": str(self.iterations), "held": str(self.held),
-                             "seconds": f"{elapsed:.3f}", "scenario": self.scenario.name})
+        try:
+            self.recorder.close({"iterations": str(self.iterations), "held": str(self.held),
+                                 "refused": str(self.refused), "seconds": f"{elapsed:.3f}",
+                                 "scenario": self.scenario.name})
+        except BagWriteError as exc:
+            self.stop_recording(exc)
+            return
         self.finished = True
         cpu = time.process_time() - self.cpu_at_start
         print(f"DONE k={self.iterations} seconds={elapsed:.3f} held={self.held} "
@@ -360,8 +390,12 @@ class HubNode(Node):
         """Close the bag if the run was interrupted (SIGINT/SIGTERM)."""
         if not self.finished:
             self.finished = True
-            self.recorder.close({"iterations": str(max(self.k, 0)), "held": str(self.held),
-                                 "interrupted": "true", "scenario": self.scenario.name})
+            try:
+                self.recorder.close({"iterations": str(max(self.k, 0)), "held": str(self.held),
+                                     "refused": str(self.refused), "interrupted": "true",
+                                     "scenario": self.scenario.name})
+            except BagWriteError as exc:
+                self.write_error = exc
 
 
 def _type_name(msg_type: type) -> str:
@@ -370,16 +404,28 @@ def _type_name(msg_type: type) -> str:
 
 
 def main(args: list[str] | None = None) -> int:
+    hubs: list[HubNode] = []
+
     def close(nodes: list[Node]) -> None:
         for node in nodes:
             if isinstance(node, HubNode):
                 node.close()
 
-    return runtime.run("zo-hub", sys.argv if args is None else args, lambda: iter([HubNode()]),
-                       errors=(ScenarioError, ValueError),
-                       done=lambda nodes: bool(nodes) and all(
-                           isinstance(n, HubNode) and n.finished for n in nodes),
-                       before_shutdown=close)
+    def make() -> Iterator[HubNode]:
+        hubs.append(HubNode())
+        yield hubs[-1]
+
+    status = runtime.run("zo-hub", sys.argv if args is None else args, make,
+                         errors=(ScenarioError, ValueError),
+                         done=lambda nodes: bool(nodes) and all(
+                             isinstance(n, HubNode) and n.finished for n in nodes),
+                         before_shutdown=close)
+    failed = next((h.write_error for h in hubs if h.write_error is not None), None)
+    if failed is not None:
+        with contextlib.suppress(OSError):  # the log may sit on the full disk too
+            print(f"zo-hub: {failed}", file=sys.stderr, flush=True)
+        return EXIT_BAG_WRITE
+    return status
 
 
 if __name__ == "__main__":

@@ -8,8 +8,10 @@
   with ``scenario.yaml``, ``params.yaml`` (standard ROS 2 parameters file for every node),
   ``logs/<node>.log``, the bag ``bag/``, ``summary.json`` and the figures;
 * isolates DDS by default: its own ``ROS_DOMAIN_ID`` (one of 1–101 that no other run on
-  the machine holds, :class:`DomainLock`) and ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``; ``--discovery subnet`` with ``--peers`` for a
-  multi-machine run (``ROS_STATIC_PEERS``);
+  the machine holds, :class:`DomainLock`) and ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``;
+  ``--discovery subnet`` with ``--peers`` for a multi-machine run (``ROS_STATIC_PEERS``);
+* refuses before anything starts a run the machine has no memory or disk for, and says
+  so if the disk fills up during the run (the hub exits with ``EXIT_BAG_WRITE``);
 * shows progress on a terminal (iteration, iterations per second, tracking error);
 * stops every child cleanly: SIGINT, then SIGTERM, then SIGKILL after a grace period, on
   Ctrl-C, SIGTERM, the end of the run, or when a node dies (then it exits 1 and prints the
@@ -47,6 +49,7 @@ import yaml
 from zo_agent.node import agent_parameters
 from zo_field import paper
 from zo_field.bagdata import load_run
+from zo_field.recorder import EXIT_BAG_WRITE
 from zo_field.report import write_report
 from zo_field.scenario import Scenario, ScenarioError, check_resources, load
 from zo_msgs_py import topics
@@ -257,6 +260,21 @@ def build_children(sc: Scenario, folder: Path, params: Path,
     return out
 
 
+#: Free bytes under which a dead node's file system counts as full.
+DISK_FULL_BYTES = 1 << 20
+
+
+def _disk_full_note(folder: Path, child: Child, code: int | None) -> str:
+    """What to tell when a node died because the run folder's disk filled up."""
+    free = shutil.disk_usage(folder).free
+    if code != EXIT_BAG_WRITE and free >= DISK_FULL_BYTES:
+        return ""
+    why = "the disk is full" if free < DISK_FULL_BYTES else "it could not write its bag"
+    return (f"\nzo-launch: {why}: {free} bytes free under {folder} ({child.name} stopped "
+            f"recording). The bag written so far is salvageable, on a disk with room: "
+            f"zo-bag recover {folder / 'bag'} --out NEW_FOLDER")
+
+
 def summarise(folder: Path) -> dict[str, Any]:
     """``zo-report`` of the run's bag, into the run folder (summary.json, figures)."""
     sc, run = load_run(folder / "bag")
@@ -401,6 +419,7 @@ def _run(args: argparse.Namespace, sc: Scenario, src: Path, iterations: int,
                 c = dead[0]
                 code = c.proc.returncode if c.proc is not None else None
                 print(f"\nzo-launch: node {c.name} exited with status {code}; stopping the run."
+                      f"{_disk_full_note(folder, c, code)}"
                       f"\n--- last lines of {c.log_path} ---\n{c.tail()}", file=sys.stderr,
                       flush=True)
                 status = 1

@@ -15,6 +15,8 @@ This module does not import rclpy: it takes serialised CDR bytes.
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import io
 import struct
 import time
@@ -40,6 +42,25 @@ DEFAULT_FLUSH_INTERVAL = 0.25
 
 class RecorderError(RuntimeError):
     """The bag cannot be written (folder exists, unknown type, closed)."""
+
+
+#: Exit status of a recording process that stopped because it could not write its bag.
+EXIT_BAG_WRITE = 3
+
+
+class BagWriteError(RecorderError):
+    """The operating system refused to write the bag (the disk is full, an I/O error).
+
+    The recorder stops at the first such error: what reached the file stays there, a
+    prefix of the bag that :func:`recover` salvages.
+
+    Attributes:
+        disk_full: Whether the cause is a full disk (ENOSPC or EDQUOT).
+    """
+
+    def __init__(self, message: str, disk_full: bool) -> None:
+        super().__init__(message)
+        self.disk_full = disk_full
 
 
 @dataclass(frozen=True)
@@ -105,6 +126,8 @@ class Recorder:
     _last: int = 0
     _last_flush: float = 0.0
     _closed: bool = False
+    #: The write error that stopped the recorder, if any.
+    failure: BagWriteError | None = None
 
     def __post_init__(self) -> None:
         self.folder = Path(self.folder)
@@ -161,9 +184,13 @@ class Recorder:
         if t is None:
             raise RecorderError(f"topic {topic!r} was not registered")
         now = time.time_ns() if log_time_ns is None else log_time_ns
-        self._writer.add_message(channel_id=t.channel_id, log_time=now, data=bytes(data),
-                                 publish_time=now if publish_time_ns is None else publish_time_ns,
-                                 sequence=t.count)
+        try:
+            self._writer.add_message(
+                channel_id=t.channel_id, log_time=now, data=bytes(data),
+                publish_time=now if publish_time_ns is None else publish_time_ns,
+                sequence=t.count)
+        except OSError as exc:
+            raise self._fail(exc) from exc
         t.count += 1
         self._first = now if self._first is None else min(self._first, now)
         self._last = max(self._last, now)
@@ -173,21 +200,41 @@ class Recorder:
     def flush(self) -> None:
         """Push buffered bytes to the OS (they survive a SIGKILL of this process)."""
         if not self._closed:
-            self._file.flush()
+            try:
+                self._file.flush()
+            except OSError as exc:
+                raise self._fail(exc) from exc
             self._last_flush = time.monotonic()
+
+    def _fail(self, exc: OSError) -> BagWriteError:
+        """Stop at the first write error: no more writes, the file left as it is."""
+        full = exc.errno in (errno.ENOSPC, errno.EDQUOT)
+        why = "the disk is full" if full else (exc.strerror or str(exc))
+        self.failure = BagWriteError(f"cannot write the bag {str(self.path)!r}: {why}", full)
+        self._closed = True
+        with contextlib.suppress(OSError):
+            self._file.close()  # may fail again flushing its buffer: the prefix stays
+        return self.failure
 
     def counts(self) -> dict[str, int]:
         """Messages written per topic."""
         return {t.name: t.count for t in self._topics.values()}
 
     def close(self, custom_data: dict[str, str] | None = None) -> None:
-        """Write the summary and the final ``metadata.yaml``; idempotent."""
+        """Write the summary and the final ``metadata.yaml``; idempotent.
+
+        Raises:
+            BagWriteError: If the file system refuses them (the bag is then salvageable).
+        """
         if self._closed:
             return
-        self._writer.finish()
-        self._file.close()
-        self._closed = True
-        self._write_metadata(custom_data)
+        try:
+            self._writer.finish()
+            self._file.close()
+            self._closed = True
+            self._write_metadata(custom_data)
+        except OSError as exc:
+            raise self._fail(exc) from exc
 
     def _write_metadata(self, custom_data: dict[str, str] | None = None) -> None:
         write_metadata(self.folder, [(t.name, t.msgtype, t.qos, t.count)

@@ -10,7 +10,7 @@ from mcap.reader import make_reader
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
-from zo_field.recorder import BAG_FILE, Recorder, RecorderError, recover
+from zo_field.recorder import BAG_FILE, BagWriteError, Recorder, RecorderError, recover
 from zo_msgs_py import convert, topics
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
@@ -79,3 +79,28 @@ def test_recover_keeps_every_complete_message_at_any_cut(tmp_path: Path) -> None
         assert got.messages == complete, cut
         with AnyReader([tmp_path / f"rec{cut}"], default_typestore=TYPESTORE) as reader:
             assert sum(1 for _ in reader.messages()) == complete
+
+
+def test_a_full_disk_stops_the_recorder_with_one_named_error(tmp_path: Path, monkeypatch) -> None:
+    rec = Recorder(tmp_path / "b")
+    rec.add_topic(topics.CLOCK, topics.CLOCK_TYPE)
+    rec.write(topics.CLOCK, convert.encode_clock(0, 10**8))
+    rec.flush()
+    written = rec.path.stat().st_size
+    real_flush = rec._file.flush
+
+    def full() -> None:  # what a write to a full file system raises
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(rec._file, "flush", full)
+    rec.write(topics.CLOCK, convert.encode_clock(1, 10**8))
+    with pytest.raises(BagWriteError, match="the disk is full") as err:
+        rec.flush()
+    assert err.value.disk_full and rec.failure is err.value
+    with pytest.raises(RecorderError, match="closed"):
+        rec.write(topics.CLOCK, convert.encode_clock(2, 10**8))  # stopped for good
+    rec.close()  # nothing more to do; does not raise
+    monkeypatch.setattr(rec._file, "flush", real_flush)
+    assert rec.path.stat().st_size >= written  # what reached the file stays
+    got = recover(tmp_path / "b", tmp_path / "r")
+    assert got.messages >= 1
