@@ -22,9 +22,13 @@ Parameters (from the launcher's parameters file):
     can be changed at run time; a bad value is refused with a reason naming it;
     ``neighbour_timeout`` (double, s): how long to wait for a silent neighbour.
 
-Faults (issue #6): the first message per iteration and source wins, duplicates and
-messages for finished iterations are ignored; a non-finite pose or reading is refused
-(counted in telemetry ``refused``) and that neighbour left out; when the agent's own
+Faults: the first valid message per iteration and source wins, duplicates and messages
+for finished iterations are ignored. A message that is not valid is refused, counted in
+telemetry ``refused``, and does not count as heard, so a forged one cannot displace the
+real one that follows: bytes that are not the message, a stamp that is not an iteration
+or lies beyond the run (parameter ``iterations``), a non-finite or implausible value
+(:data:`zo_msgs_py.convert.MAX_COORDINATE`, ``MAX_READING``), z ≠ 0 in 2-D, a range
+reading of more poses than there are other agents (parameter ``agents``). When the agent's own
 inputs are complete but a neighbour stays silent for ``neighbour_timeout`` seconds, it
 acts without that neighbour (``timeouts``; formation-only while fewer than d remain) and
 says so on ``/diagnostics``. Once a second it checks the graph: an input topic with more
@@ -145,6 +149,12 @@ class AgentNode(Node):
         self.declare_parameter("desired_displacements", Parameter.Type.DOUBLE_ARRAY, ro)
         self.declare_parameter("dimension", 2, ro)
         self.declare_parameter("dt", 0.1, ro)
+        self.declare_parameter("iterations", 0, ParameterDescriptor(
+            read_only=True, description="the run's iteration count K (0: unknown); inputs "
+                                        "stamped beyond it are refused"))
+        self.declare_parameter("agents", 0, ParameterDescriptor(
+            read_only=True, description="agents in the run (0: unknown); a range reading of "
+                                        "more than agents - 1 poses is refused"))
         for name, default in TUNABLE.items():
             self.declare_parameter(name, default, ParameterDescriptor(
                 description=f"algorithm constant {name}"))
@@ -170,6 +180,11 @@ class AgentNode(Node):
         self.dt_ns = convert.dt_nanoseconds(self.dt)
         self.params = params_from({n: self.get_parameter(n).value for n in TUNABLE})
         self.slot = {j: s for s, j in enumerate(self.neighbours)}
+        self.k_max = int(self.get_parameter("iterations").value) or None
+        n_agents = int(self.get_parameter("agents").value)
+        #: Largest range reading accepted, in CDR bytes (checked before decoding).
+        self.max_proximity = (convert.proximity_bytes(n_agents - 1, agent_id)
+                              if n_agents > 0 else None)
         self.pending: dict[int, _Inputs] = {}
         self.last_done = -1
         self.refused = 0
@@ -229,9 +244,12 @@ class AgentNode(Node):
 
     # -- inputs ---------------------------------------------------------------------------
 
-    def _inputs(self, k: int) -> _Inputs | None:
+    def _inputs(self, k: int, what: str) -> _Inputs | None:
         if k <= self.last_done:
             return None  # stale or duplicate: that iteration is done
+        if self.k_max is not None and k > self.k_max:
+            self._refuse(f"{what} for iteration {k}, beyond the run's {self.k_max}")
+            return None
         got = self.pending.get(k)
         if got is None:
             if len(self.pending) >= MAX_PENDING:
@@ -246,15 +264,13 @@ class AgentNode(Node):
     def on_pose(self, j: int, raw: bytes) -> None:
         try:
             k, x = convert.decode_point(raw, self.d, self.dt_ns)
+            convert.check_position(x, f"pose of agent {j} at iteration {k}")
         except convert.ConversionError as exc:
             self._refuse(f"pose of agent {j}: {exc}")
-            return
-        got = self._inputs(k)
+            return  # not heard: a valid pose may still come, or the watchdog acts
+        got = self._inputs(k, f"pose of agent {j}")
         if got is None:
             return
-        if not np.all(np.isfinite(x)):
-            self._refuse(f"non-finite pose of agent {j} at iteration {k}: {x.tolist()}")
-            x = np.full(self.d, np.nan)  # heard, but unusable: do not wait for it
         if j == self.agent_id:
             if got.x_self is not None:
                 return  # first wins
@@ -270,15 +286,13 @@ class AgentNode(Node):
     def on_measurement(self, j: int, raw: bytes) -> None:
         try:
             k, y = convert.decode_scalar(raw, self.dt_ns)
+            convert.check_reading(y, f"measurement of agent {j} at iteration {k}")
         except convert.ConversionError as exc:
             self._refuse(f"measurement of agent {j}: {exc}")
             return
-        got = self._inputs(k)
+        got = self._inputs(k, f"measurement of agent {j}")
         if got is None:
             return
-        if not math.isfinite(y):
-            self._refuse(f"non-finite measurement of agent {j} at iteration {k}: {y}")
-            y = math.nan
         if j == self.agent_id:
             if got.y_self is not None:
                 return
@@ -292,17 +306,19 @@ class AgentNode(Node):
         self._maybe_act(k)
 
     def on_proximity(self, raw: bytes) -> None:
+        if self.max_proximity is not None and len(raw) > self.max_proximity:
+            self._refuse(f"range reading of {len(raw)} bytes: more poses than there are "
+                         "other agents")
+            return
         try:
             k, rel = convert.decode_proximity(raw, self.d, self.dt_ns)
+            convert.check_position(rel, f"range reading at iteration {k}")
         except convert.ConversionError as exc:
             self._refuse(f"range reading: {exc}")
             return
-        got = self._inputs(k)
+        got = self._inputs(k, "range reading")
         if got is None or got.proximity is not None:
             return
-        if not np.all(np.isfinite(rel)):
-            self._refuse(f"non-finite range reading at iteration {k}")
-            rel = rel[np.all(np.isfinite(rel), axis=1)]
         got.proximity = rel
         self._maybe_act(k)
 

@@ -1,12 +1,14 @@
 """A recorded run read back from its bag into arrays (rosbags ``AnyReader``, Jazzy types).
 
-Messages are placed by iteration k = stamp / dt, so the arrays do not depend on the order
-in which they were received. :func:`to_result` turns a run into a
+Messages are placed by iteration k = stamp / dt (exactly, as the nodes require), so the
+arrays do not depend on the order in which they were received; they are decoded by the
+nodes' own converters (:mod:`zo_msgs_py.convert`). :func:`to_result` turns a run into a
 :class:`zo_field.sim.SimResult`, so that the simulator's metrics and figures apply to it.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -21,7 +23,7 @@ from zo_agent.step import displacement
 from zo_field.recorder import SCENARIO_ATTACHMENT, read_attachments
 from zo_field.scenario import Scenario, ScenarioError, parse
 from zo_field.sim import SimResult, certified_bound
-from zo_msgs_py import topics
+from zo_msgs_py import convert, topics
 from zo_msgs_py.convert import TYPESTORE
 
 FloatArray = npt.NDArray[np.float64]
@@ -42,6 +44,10 @@ class RunRecord:
         velocity: (k, i) → the recorded command's linear velocity, (d,).
         counts: Messages per topic.
         events: Diagnostic statuses of level WARN or above: (name, message).
+        refused: Messages of the bag left out as their receivers would refuse them, per
+            topic (or per kind for stamps after the run's last poses).
+        reported_refusals: The latest ``refused`` count each node reported on
+            /diagnostics (the field's poses, the hub's commands), by node name.
     """
 
     x: FloatArray
@@ -54,74 +60,124 @@ class RunRecord:
     velocity: dict[tuple[int, int], FloatArray] = field(default_factory=dict)
     counts: dict[str, int] = field(default_factory=dict)
     events: list[tuple[str, str]] = field(default_factory=list)
+    refused: dict[str, int] = field(default_factory=dict)
+    reported_refusals: dict[str, int] = field(default_factory=dict)
 
     @property
     def iterations(self) -> int:
         return int(self.u.shape[0])
 
 
-def _k(stamp: Any, dt_ns: int) -> int:
-    total = stamp.sec * 1_000_000_000 + stamp.nanosec
-    return round(total / dt_ns)
+class _Readers:
+    """Decoders of one run's agent topics: the nodes' own converters and checks, so a
+    message the nodes would refuse is refused here too (then counted, never placed)."""
+
+    def __init__(self, d: int, dt: float, max_step: float) -> None:
+        self.d, self.dt, self.dt_ns, self.max_step = d, dt, convert.dt_nanoseconds(dt), max_step
+        self.names = topics.telemetry_names(d)
+
+    def pose(self, raw: bytes) -> tuple[int, Any]:
+        k, x = convert.decode_point(raw, self.d, self.dt_ns)
+        convert.check_position(x, "pose")
+        return k, x
+
+    def meas(self, raw: bytes) -> tuple[int, Any]:
+        k, y = convert.decode_scalar(raw, self.dt_ns)
+        convert.check_reading(y, "measurement")
+        return k, y
+
+    def cmd(self, raw: bytes) -> tuple[int, Any]:
+        msg = convert.decode_message(raw, topics.COMMAND_TYPE)
+        k = convert.iteration_of(msg.header.stamp, self.dt_ns)
+        v = msg.twist.linear
+        vel = np.array((v.x, v.y, v.z)[:self.d])
+        u = displacement(vel, self.dt)
+        norm = float(np.linalg.norm(u))
+        if not (np.isfinite(norm) and norm <= self.max_step):
+            raise convert.ConversionError(f"|u| = {norm:.6g}")
+        return k, (vel, u)
+
+    def prox(self, raw: bytes) -> tuple[int, Any]:
+        k, rel = convert.decode_proximity(raw, self.d, self.dt_ns)
+        convert.check_position(rel, "range reading")
+        return k, rel
+
+    def tel(self, raw: bytes) -> tuple[int, Any]:
+        msg = convert.decode_message(raw, topics.TELEMETRY_TYPE)
+        k = convert.iteration_of(msg.header.stamp, self.dt_ns)
+        if list(msg.name) != self.names or len(msg.position) != len(self.names):
+            raise convert.ConversionError("telemetry with other names")
+        return k, convert.telemetry_values(msg)
+
+    def point(self, raw: bytes) -> tuple[int, Any]:
+        return convert.decode_point(raw, self.d, self.dt_ns)
+
+    def scalar(self, raw: bytes) -> tuple[int, Any]:
+        return convert.decode_scalar(raw, self.dt_ns)
 
 
-def read_run(bag: Path, n: int, d: int, dt: float) -> RunRecord:
+def read_run(bag: Path, n: int, d: int, dt: float, max_step: float = math.inf) -> RunRecord:
     """Read a bag recorded by the hub.
+
+    A bag holds what was on the wire, so also what a stray or forged publisher sent. Each
+    agent topic is read as its receiver reads it: the first valid message per iteration
+    wins, and messages with a stamp that is not an iteration, a value the nodes refuse, a
+    command longer than ``max_step`` or an iteration after the hub's last poses are
+    counted in :attr:`RunRecord.refused` and left out.
 
     Args:
         bag: The bag folder.
         n: Number of agents.
         d: Dimension.
         dt: Seconds per iteration (as in the scenario).
+        max_step: Longest command the hub accepts (its ``max_step``).
     """
-    dt_ns = round(dt * 1e9)
-    poses: dict[tuple[int, int], FloatArray] = {}
-    meas: dict[tuple[int, int], float] = {}
-    cmds: dict[tuple[int, int], FloatArray] = {}
-    tel: dict[tuple[int, int], dict[str, float]] = {}
-    xs: dict[int, FloatArray] = {}
-    fs: dict[int, float] = {}
+    rd = _Readers(d, dt, max_step)
+    slots: dict[str, dict[tuple[int, int], Any]] = {
+        k: {} for k in ("pose", "meas", "cmd", "tel", "prox", "xs", "fs")}
     counts: dict[str, int] = {}
+    refused: dict[str, int] = {}
     events: list[tuple[str, str]] = []
-    prox: dict[tuple[int, int], FloatArray] = {}
-    vel: dict[tuple[int, int], FloatArray] = {}
-    agent_of = {}
+    reported: dict[str, int] = {}
+    route: dict[str, tuple[str, int, Any]] = {
+        topics.FIELD_MINIMISER: ("xs", 0, rd.point), topics.FIELD_MIN_VALUE: ("fs", 0, rd.scalar)}
     for i in range(n):
-        for kind, name in (("pose", topics.pose(i)), ("meas", topics.measurement(i)),
-                           ("cmd", topics.command(i)), ("tel", topics.telemetry(i)),
-                           ("prox", topics.proximity(i))):
-            agent_of[name] = (kind, i)
+        route.update({topics.pose(i): ("pose", i, rd.pose), topics.measurement(i): (
+            "meas", i, rd.meas), topics.command(i): ("cmd", i, rd.cmd), topics.telemetry(i): (
+            "tel", i, rd.tel), topics.proximity(i): ("prox", i, rd.prox)})
     with AnyReader([Path(bag)], default_typestore=TYPESTORE) as reader:
         for con, _t, raw in reader.messages():
             counts[con.topic] = counts.get(con.topic, 0) + 1
-            msg: Any = reader.deserialize(raw, con.msgtype)
-            if con.topic in agent_of:
-                kind, i = agent_of[con.topic]
-                k = _k(msg.header.stamp, dt_ns)
-                if kind == "pose":
-                    p = msg.point
-                    poses[(k, i)] = np.array((p.x, p.y, p.z)[:d])
-                elif kind == "meas":
-                    meas[(k, i)] = float(msg.temperature)
-                elif kind == "cmd":
-                    v = msg.twist.linear
-                    vel[(k, i)] = np.array((v.x, v.y, v.z)[:d])
-                    cmds[(k, i)] = displacement(vel[(k, i)], dt)
-                elif kind == "prox":
-                    prox[(k, i)] = np.array([(p.position.x, p.position.y, p.position.z)[:d]
-                                             for p in msg.poses]).reshape(-1, d)
-                else:
-                    tel[(k, i)] = dict(zip(msg.name, msg.position, strict=True))
-            elif con.topic == topics.FIELD_MINIMISER:
-                p = msg.point
-                xs[_k(msg.header.stamp, dt_ns)] = np.array((p.x, p.y, p.z)[:d])
-            elif con.topic == topics.FIELD_MIN_VALUE:
-                fs[_k(msg.header.stamp, dt_ns)] = float(msg.temperature)
+            if con.topic in route:
+                kind, i, decode = route[con.topic]
+                try:
+                    k, value = decode(bytes(raw))
+                except convert.ConversionError:
+                    refused[con.topic] = refused.get(con.topic, 0) + 1
+                    continue
+                slots[kind].setdefault((k, i), value)  # first valid wins
             elif con.topic == topics.DIAGNOSTICS:
+                msg: Any = reader.deserialize(raw, con.msgtype)
                 for st in msg.status:
                     lvl = st.level[0] if isinstance(st.level, (bytes, bytearray)) else st.level
                     if int(lvl) >= 1:
                         events.append((st.name, st.message))
+                    for kv in st.values:
+                        if kv.key == "refused" and kv.value.isdigit():
+                            reported[st.name] = max(reported.get(st.name, 0), int(kv.value))
+    # The hub's own poses (nobody else's are recorded) end the run: later stamps are bogus.
+    k_pose = max((k for k, _ in slots["pose"]), default=-1)
+    for kind in ("meas", "cmd", "tel", "prox", "xs", "fs"):
+        late = [key for key in slots[kind] if key[0] > k_pose]
+        for key in late:
+            del slots[kind][key]
+        if late:
+            refused[kind] = refused.get(kind, 0) + len(late)
+    poses, meas, tel, prox = slots["pose"], slots["meas"], slots["tel"], slots["prox"]
+    vel = {key: v for key, (v, _u) in slots["cmd"].items()}
+    cmds = {key: u for key, (_v, u) in slots["cmd"].items()}
+    xs = {k: v for (k, _), v in slots["xs"].items()}
+    fs = {k: v for (k, _), v in slots["fs"].items()}
     k_cmd = 1 + max((k for k, _ in cmds), default=-1)
     k_pose = max((k for k, _ in poses), default=-1)
     big_k = max(k_cmd, k_pose)
@@ -150,7 +206,8 @@ def read_run(bag: Path, n: int, d: int, dt: float) -> RunRecord:
     for k, fv in fs.items():
         if k <= big_k:
             f_star[k] = fv
-    return RunRecord(x, y, u, telemetry, x_star, f_star, prox, vel, counts, events)
+    return RunRecord(x, y, u, telemetry, x_star, f_star, prox, vel, counts, events, refused,
+                     reported)
 
 
 def scenario_of(bag: Path) -> Scenario:
@@ -166,10 +223,19 @@ def scenario_of(bag: Path) -> Scenario:
     return parse(yaml.safe_load(data.decode()), source=f"{bag}:{SCENARIO_ATTACHMENT}")
 
 
+def max_step(sc: Scenario) -> float:
+    """The longest command the hub accepts by default: the agents' own step cap
+    step_fraction · (R_s − r_safe), with room for rounding."""
+    ag = sc.agent
+    if ag.step_fraction == 0:
+        return math.inf
+    return ag.step_fraction * (ag.sensing_radius - ag.potential.r_safe) * (1 + 1e-9)
+
+
 def load_run(bag: Path) -> tuple[Scenario, RunRecord]:
     """The scenario and the run of a bag made by this project."""
     sc = scenario_of(bag)
-    return sc, read_run(bag, sc.n, sc.dimension, sc.dt)
+    return sc, read_run(bag, sc.n, sc.dimension, sc.dt, max_step(sc))
 
 
 def to_result(run: RunRecord, scenario: Scenario, method: str = "paper") -> SimResult:

@@ -10,9 +10,13 @@ Parameters:
     ``scenario`` (string, read-only): path of the scenario YAML (field, formation, dt).
     ``use_sim_time`` (bool): true (set by the launcher).
 
-A pose with a non-finite position gets no measurement (it is counted, logged and
-reported on ``/diagnostics``); each agent's pose is answered once per iteration (first
-wins: duplicates and older iterations are ignored). Once a second the node checks that each
+A pose that is not valid gets no measurement and does not count as answered, so a forged
+one cannot displace the hub's: bytes that are not a PointStamped, a stamp that is not an
+iteration or lies beyond the run (parameter ``iterations``, K; the hub's last poses are
+those of K), a position that is not finite or beyond ``MAX_COORDINATE``, z ≠ 0 in 2-D. Each
+is counted and logged, and the count goes to ``/diagnostics`` at most once a second (key
+``refused``). Each agent's valid pose is answered once per iteration (first wins:
+duplicates and older iterations are ignored). Once a second the node checks that each
 ``/agent_i/pose`` has exactly one publisher (the hub) and flags any other.
 """
 
@@ -22,7 +26,6 @@ import functools
 import math
 import sys
 
-import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PointStamped
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
@@ -41,13 +44,18 @@ class FieldNode(Node):
         super().__init__(topics.FIELD_NODE, **kwargs)  # type: ignore[arg-type]
         self.declare_parameter("scenario", "", ParameterDescriptor(
             description="scenario YAML path", read_only=True))
+        self.declare_parameter("iterations", 0, ParameterDescriptor(
+            description="the run's iteration count K (0: the scenario's)", read_only=True))
         path = self.get_parameter("scenario").value
         self.scenario: Scenario = load(path)
         sc = self.scenario
         self.dt_ns = convert.dt_nanoseconds(sc.dt)
         self.announced = -1
         self.started = False
+        self.k_max = int(self.get_parameter("iterations").value) or sc.iterations
         self.refused = 0
+        self.refused_reported = 0
+        self.last_refusal = ""
         self.answered = [-1] * sc.n
         self.meas_pubs = []
         self.ready = runtime.Readiness()
@@ -86,6 +94,11 @@ class FieldNode(Node):
         self.diag_pub.publish(runtime.status_array(self, msg))
 
     def on_graph_check(self) -> None:
+        if self.refused > self.refused_reported:  # at most one status a second
+            self.refused_reported = self.refused
+            self.diag_pub.publish(runtime.status_array(
+                self, f"refused {self.refused} poses so far; last: {self.last_refusal}",
+                DiagnosticStatus.WARN, {"refused": str(self.refused), "event": "refused"}))
         for topic, text in self.watch.check():
             self.get_logger().error(text)
             self.diag_pub.publish(runtime.status_array(self, text, DiagnosticStatus.ERROR,
@@ -95,19 +108,17 @@ class FieldNode(Node):
         self.started = True
         try:
             k, x = convert.decode_point(raw, self.scenario.dimension, self.dt_ns)
+            convert.check_position(x, f"pose of agent {i} at iteration {k}")
+            if k > self.k_max:
+                raise convert.ConversionError(f"pose of agent {i} for iteration {k}, beyond "
+                                              f"the run's {self.k_max}")
         except convert.ConversionError as exc:
             self.refused += 1
-            self.get_logger().warning(f"pose of agent {i} refused: {exc}")
+            self.last_refusal = str(exc)
+            self.get_logger().warning(f"refused {exc}", throttle_duration_sec=5.0)
             return
         if k <= self.answered[i]:
             return  # duplicate or stale
-        if not np.all(np.isfinite(x)):
-            self.refused += 1
-            text = f"pose of agent {i} at iteration {k} is not finite: {x.tolist()}; refused"
-            self.get_logger().warning(text)
-            self.diag_pub.publish(runtime.status_array(
-                self, text, DiagnosticStatus.WARN, {"refused": str(self.refused)}))
-            return
         self.answered[i] = k
         f = self.scenario.field
         y = float(f.value(x, k)[0])

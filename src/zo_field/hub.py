@@ -26,9 +26,12 @@ Parameters:
 Faults (issue #6): an agent that misses ``command_timeout`` becomes *absent*: it is held
 in place and the hub no longer waits for it, until any command of it arrives again (it
 rejoins at the current iteration). Each change is a WARN status on ``/diagnostics`` (so in
-the bag). A command that is not finite or longer than ``max_step`` is refused and the agent
-held for that iteration. Once a second the hub checks that each ``/agent_i/cmd_vel`` has
-one publisher and flags any other on ``/diagnostics``.
+the bag). A command that is not a TwistStamped of an iteration, not finite, or longer than
+``max_step`` is refused and does not count as heard: the agent's valid command may still
+come, and if none does within ``command_timeout`` the agent is held. Refusals are counted
+(``refused`` on ``/diagnostics`` at most once a second, and in the bag's metadata). Once a
+second the hub checks that each ``/agent_i/cmd_vel`` has one publisher and flags any other
+on ``/diagnostics``.
 """
 
 from __future__ import annotations
@@ -110,6 +113,8 @@ class HubNode(Node):
         self.x_star: np.ndarray | None = None
         self.held = 0
         self.refused = 0
+        self.refused_reported = 0
+        self.last_refusal = ""
         self.absent: set[int] = set()
         #: Set when the bag could not be written (the run then ends).
         self.write_error: BagWriteError | None = None
@@ -228,8 +233,15 @@ class HubNode(Node):
             return
         try:
             k, u = convert.decode_command(data, self.d, self.dt, self.dt_ns)
-        except convert.ConversionError:
-            self.refused += 1
+            norm = float(np.linalg.norm(u))
+            if not (math.isfinite(norm) and norm <= self.max_step):
+                raise convert.ConversionError(
+                    f"iteration {k}: command of agent {i} has |u| = {norm:.6g} "
+                    f"(max {self.max_step:.6g})")
+        except convert.ConversionError as exc:
+            # Not heard: the agent's valid command may still come (a forged one must not
+            # displace it); if none does, command_timeout holds the agent in place.
+            self.refuse(f"command on {topics.command(i)}: {exc}")
             return
         if i in self.absent:
             # Alive again: wait for it from the next iteration on (or use it now).
@@ -238,20 +250,28 @@ class HubNode(Node):
                         {"iteration": str(self.k), "agent": str(i), "event": "rejoined"})
         if k != self.k or self.have[i]:
             return  # stale, early or duplicate: never double-counted
-        norm = float(np.linalg.norm(u))
-        if not (math.isfinite(norm) and norm <= self.max_step):
-            self.refused += 1
-            self.report(DiagnosticStatus.WARN,
-                        f"iteration {k}: command of agent {i} refused: |u| = {norm:.6g} "
-                        f"(max {self.max_step:.6g}); held in place",
-                        {"iteration": str(k), "agent": str(i), "event": "refused"})
-            u = np.zeros(self.d)
         self.u[i] = u
         self.have[i] = True
         if all(self.have[j] or j in self.absent for j in range(self.n)):
             self.advance()
 
+    def refuse(self, text: str) -> None:
+        """Count a refused message; its text goes to the log and, with the count, to
+        /diagnostics at most once a second (a flood of bad messages is not a flood of
+        statuses)."""
+        self.refused += 1
+        self.last_refusal = text
+        self.get_logger().warning(f"refused {text}", throttle_duration_sec=5.0)
+
+    def report_refusals(self) -> None:
+        if self.refused > self.refused_reported:
+            self.refused_reported = self.refused
+            self.report(DiagnosticStatus.WARN,
+                        f"refused {self.refused} commands so far; last: {self.last_refusal}",
+                        {"refused": str(self.refused), "event": "refused"}, log=False)
+
     def on_graph_check(self) -> None:
+        self.report_refusals()
         for topic, text in self.watch.check():
             self.report(DiagnosticStatus.ERROR, text, {"topic": topic,
                                                        "event": "rogue_publisher"})
@@ -293,6 +313,7 @@ class HubNode(Node):
         self.x = self.x + self.u
         nxt = self.k + 1
         if nxt >= self.iterations:
+            self.report_refusals()  # the last count, recorded while the run drains
             self.publish_iteration(nxt, final=True)
             self.draining_since = time.monotonic()
         else:
@@ -345,8 +366,10 @@ class HubNode(Node):
             out.markers.append(star)
         return out
 
-    def report(self, level: bytes, message: str, values: dict[str, str]) -> None:
-        self.get_logger().warning(message)
+    def report(self, level: bytes, message: str, values: dict[str, str],
+               log: bool = True) -> None:
+        if log:
+            self.get_logger().warning(message)
         # Recorded by the raw /diagnostics subscription, like every other node's status.
         self.diag_pub.publish(runtime.status_array(self, message, level, values))
 

@@ -141,13 +141,14 @@ def node_parameters(sc: Scenario, scenario_path: Path, bag: Path, iterations: in
             "scenario": str(scenario_path), "bag": str(bag), "iterations": iterations,
             "command_timeout": command_timeout}},
         "/" + topics.FIELD_NODE: {"ros__parameters": {
-            "scenario": str(scenario_path), "use_sim_time": True}},
+            "scenario": str(scenario_path), "iterations": iterations, "use_sim_time": True}},
     }
     for i in range(sc.n):
         c = sc.formation.displacements(i)
         params = {"agent_id": i, "neighbours": list(sc.formation.neighbours[i]),
                   "desired_displacements": [float(v) for v in c.reshape(-1)],
                   "dimension": sc.dimension, "dt": sc.dt, "use_sim_time": True,
+                  "iterations": iterations, "agents": sc.n,
                   "neighbour_timeout": neighbour_timeout}
         params.update(agent_parameters(sc.agent))
         out[topics.agent_node_fqn(i)] = {"ros__parameters": params}

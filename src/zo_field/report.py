@@ -30,6 +30,7 @@ from zo_field import figures, sim
 from zo_field.bagdata import RunRecord, load_run, to_result
 from zo_field.paper import clean_json
 from zo_field.scenario import Scenario, ScenarioError
+from zo_msgs_py import topics
 
 FIGURES = ("trajectories.png", "error.png", "potential.png", "lambda_alpha.png",
            "gradient_error.png", "distance.png")
@@ -108,6 +109,7 @@ def write_report(sc: Scenario, run: RunRecord, out: Path,
         np.isfinite(res.delta) & (gerr > res.delta * (1 + 1e-9) + 1e-9)))
     m["messages"] = run.counts
     m["events"] = [f"{n}: {msg}" for n, msg in run.events]
+    m["refused"] = refusals(run, sc.n)
     (out / "summary.json").write_text(json.dumps(clean_json(m), indent=2))
     rows = [("iterations", m["iterations"]), ("steady mean f − f*", m["mean_error"]),
             ("steady max f − f*", m["max_error"]),
@@ -116,13 +118,30 @@ def write_report(sc: Scenario, run: RunRecord, out: Path,
             ("steady mean Σφ", m["mean_potential"]), ("formed at", m["formed_at"]),
             ("tracking at", m["tracking_at"]), ("bound violations", m["bound_violations"]),
             ("‖Λ − ∇f‖ > δ", m["gradient_error_exceeds_delta"]),
-            ("fault events recorded", len(run.events))]
+            ("fault events recorded", len(run.events)),
+            ("inputs refused by the agents", sum(m["refused"]["agents"].values())),
+            ("poses refused by the field", m["refused"]["field"]),
+            ("commands refused by the hub", m["refused"]["hub"]),
+            ("bag messages left out as invalid", sum(m["refused"]["bag"].values()))]
     lines = [f"# Report: {title}", "", "| metric | value |", "|---|---|"]
     lines += [f"| {k} | {v:.4g} |" if isinstance(v, float) else f"| {k} | {v} |"
               for k, v in rows]
     lines += ["", "Figures: " + ", ".join(f"`{f}`" for f in FIGURES), ""]
     (out / "report.md").write_text("\n".join(lines))
     return m
+
+
+def refusals(run: RunRecord, n: int) -> dict[str, Any]:
+    """Messages refused as invalid (not finite, implausible, wrongly stamped or sized), by
+    whom: each agent (its telemetry's last ``refused`` count), the field and the hub (their
+    last count on /diagnostics, at most a second old), and this reading of the bag."""
+    tel = run.telemetry.get("refused")
+    agents = {str(i): int(np.nanmax(tel[:, i])) if tel is not None and tel.size
+              and np.isfinite(tel[:, i]).any() else 0 for i in range(n)}
+    return {"agents": agents,
+            "field": run.reported_refusals.get("/" + topics.FIELD_NODE, 0),
+            "hub": run.reported_refusals.get("/" + topics.HUB_NODE, 0),
+            "bag": dict(sorted(run.refused.items()))}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -17,6 +17,7 @@ one, or for bytes that are not the message they should be.
 
 from __future__ import annotations
 
+import math
 from typing import Any, Protocol
 
 import numpy as np
@@ -41,6 +42,39 @@ _ZERO = _Vector3(x=0.0, y=0.0, z=0.0)
 
 class ConversionError(ValueError):
     """A message cannot be converted (wrong dimension, bad stamp, malformed bytes)."""
+
+
+#: Largest coordinate a pose or range reading may carry: far beyond any run (scenarios
+#: start within 1e6), small enough that squares and sums stay finite. Beyond it a message
+#: is refused as implausible, like a non-finite one.
+MAX_COORDINATE = 1e9
+#: Largest |reading| a measurement may carry (f at MAX_COORDINATE on any sane field).
+MAX_READING = 1e30
+
+
+def check_position(x: FloatArray, what: str) -> None:
+    """Refuse a position (or relative positions) that is not finite or beyond
+    :data:`MAX_COORDINATE`.
+
+    Raises:
+        ConversionError: Naming ``what`` and the offending value.
+    """
+    if not np.all(np.isfinite(x)):
+        raise ConversionError(f"{what} is not finite")
+    if x.size and float(np.max(np.abs(x))) > MAX_COORDINATE:
+        raise ConversionError(f"{what} has a coordinate of {float(np.max(np.abs(x))):.3g}, "
+                              f"beyond {MAX_COORDINATE:g}")
+
+
+def check_reading(y: float, what: str) -> None:
+    """Refuse a reading that is not finite or beyond :data:`MAX_READING`.
+
+    Raises:
+        ConversionError: Naming ``what`` and the value.
+    """
+    if not (math.isfinite(y) and abs(y) <= MAX_READING):
+        raise ConversionError(f"{what} = {y:.6g} is not a finite reading of magnitude at most "
+                              f"{MAX_READING:g}")
 
 
 class _Stamp(Protocol):
@@ -91,6 +125,15 @@ def _encode(msg: object, type_name: str) -> bytes:
     return bytes(TYPESTORE.serialize_cdr(msg, type_name))
 
 
+def decode_message(raw: bytes, type_name: str) -> Any:
+    """A message of ``type_name`` (rosbags' class) from CDR bytes.
+
+    Raises:
+        ConversionError: If the bytes are not such a message.
+    """
+    return _decode(raw, type_name)
+
+
 def _decode(raw: bytes, type_name: str) -> Any:
     try:
         return TYPESTORE.deserialize_cdr(raw, type_name)
@@ -123,6 +166,8 @@ def decode_point(raw: bytes, dimension: int, dt_ns: int) -> tuple[int, FloatArra
     """(iteration, first ``dimension`` coordinates) of a PointStamped."""
     msg = _decode(raw, topics.POSE_TYPE)
     p = msg.point
+    if dimension == 2 and p.z != 0.0:
+        raise ConversionError(f"a 2-D position has z = {p.z:.6g}, not 0")
     return iteration_of(msg.header.stamp, dt_ns), np.array((p.x, p.y, p.z)[:dimension])
 
 
@@ -157,9 +202,17 @@ def encode_proximity(rel: npt.ArrayLike, k: int, dt_ns: int, agent: int) -> byte
 def decode_proximity(raw: bytes, dimension: int, dt_ns: int) -> tuple[int, FloatArray]:
     """(iteration, relative positions (s, d)) of a range reading."""
     msg = _decode(raw, topics.PROXIMITY_TYPE)
-    rel = np.array([(p.position.x, p.position.y, p.position.z)[:dimension]
-                    for p in msg.poses], dtype=np.float64).reshape(-1, dimension)
-    return iteration_of(msg.header.stamp, dt_ns), rel
+    xyz = np.array([(p.position.x, p.position.y, p.position.z) for p in msg.poses],
+                   dtype=np.float64).reshape(-1, 3)
+    if dimension == 2 and np.any(xyz[:, 2] != 0.0):
+        raise ConversionError("a 2-D range reading has poses with z ≠ 0")
+    return iteration_of(msg.header.stamp, dt_ns), xyz[:, :dimension].copy()
+
+
+def proximity_bytes(poses: int, agent: int) -> int:
+    """Size of the CDR of a range reading of ``poses`` poses from agent ``agent`` (stamps
+    are fixed-size): a reading longer than that of all other agents is refused unread."""
+    return len(encode_proximity(np.zeros((poses, 3)), 0, 1, agent))
 
 
 # -- /agent_i/cmd_vel: geometry_msgs/msg/TwistStamped -------------------------------------

@@ -182,7 +182,9 @@ def test_sigkill_to_the_hub_leaves_a_recoverable_bag(launched, tmp_path: Path) -
     killed_at = time.time_ns()
     os.kill(pids["hub"], signal.SIGKILL)
     assert run.wait(timeout=60) == 1
-    assert "node hub exited" in run.output
+    assert "node hub exited with status -9" in run.output
+    assert f"--- last lines of {run.folder / 'logs' / 'hub.log'} ---" in run.output
+    assert "PROGRESS k=" in run.output  # the tail is the hub's own log
     assert not any(alive(p) for p in pids.values())
     got = recover(run.folder / "bag", tmp_path / "recovered")
     assert got.truncated and got.messages > 50 * 40

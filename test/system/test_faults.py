@@ -115,6 +115,7 @@ def test_the_field_killed_ends_the_run_naming_it_with_a_valid_bag(launched) -> N
     os.kill(pids["field"], signal.SIGKILL)
     assert run.wait(timeout=60) == 1
     assert "node field exited with status -9" in run.output
+    assert f"--- last lines of {run.folder / 'logs' / 'field.log'} ---" in run.output
     assert not any(alive(p) for p in pids.values())
     with (run.folder / "bag" / "bag.mcap").open("rb") as f:
         assert make_reader(f).get_summary() is not None

@@ -43,7 +43,8 @@ class World:
         params = {"agent_id": AGENT, "neighbours": NB, "dimension": 2, "dt": SC.dt,
                   "desired_displacements": [float(v) for v in
                                             SC.formation.displacements(AGENT).reshape(-1)],
-                  "neighbour_timeout": timeout, **agent_parameters(SC.agent)}
+                  "neighbour_timeout": timeout, "iterations": 100, "agents": SC.n,
+                  **agent_parameters(SC.agent)}
         self.agent = AgentNode(AGENT, context=self.ctx, parameter_overrides=[
             Parameter(k, value=v) for k, v in params.items()])
         self.node = Node("world", context=self.ctx)
@@ -155,15 +156,48 @@ def test_duplicates_first_wins_and_stale_messages_are_ignored(world: World) -> N
     assert len(world.cmds) == 1
 
 
-def test_non_finite_reading_is_refused_and_counted(world: World) -> None:
+def test_non_finite_reading_is_refused_counted_and_not_heard(world: World) -> None:
     x, y, rel = world.inputs(0)
     y_bad = y.copy()
     y_bad[NB[1]] = float("nan")
     world.send(0, x, y_bad, rel)
+    t0 = time.monotonic()
     world.spin_until(lambda: len(world.cmds) >= 1 and len(world.tel) >= 1, 10, "the command")
+    assert time.monotonic() - t0 >= 0.35  # not heard: acted after neighbour_timeout
     np.testing.assert_array_equal(_vel(world.cmds[0]), world.expected(x, y_bad, rel))
     assert np.all(np.isfinite(_vel(world.cmds[0])))
-    assert convert.telemetry_values(world.tel[0])["refused"] == 1.0
+    tel = convert.telemetry_values(world.tel[0])
+    assert tel["refused"] == 1.0 and tel["timeouts"] == 1.0
+
+
+def _raw_proximity(n: int, k: int) -> bytes:
+    return convert.encode_proximity(np.ones((n, 2)), k, DT_NS, AGENT)
+
+
+def test_forged_inputs_first_do_not_displace_the_real_ones(world: World) -> None:
+    """NaN, huge, wrongly stamped and oversized messages sent before the real ones."""
+    x, y, rel = world.inputs(0)
+    nb = NB[1]
+    forged_pose = world.pose[nb]
+    forged_pose.publish(convert.encode_point([float("nan"), 0.0], 0, DT_NS))
+    forged_pose.publish(convert.encode_point([1e300, 0.0], 0, DT_NS))
+    forged_pose.publish(convert.encode_point([1.0, 0.0], 10**9, DT_NS))  # beyond the run
+    world.meas[nb].publish(convert.encode_scalar(1e200, 0, DT_NS))
+    world.meas[nb].publish(convert.encode_scalar(float("inf"), 0, DT_NS))
+    world.prox.publish(_raw_proximity(10_000, 0))  # 10,000 poses on a range sensor
+    world.prox.publish(_raw_proximity(3, 0)[:-7])  # truncated bytes
+    p = PointStamped()
+    p.header.stamp.nanosec = 1  # not an iteration
+    world.pose[nb].publish(p)
+    world.spin_until(lambda: world.agent.refused >= 8, 10, "eight refusals")
+    world.send(0, x, y, rel)
+    t0 = time.monotonic()
+    world.spin_until(lambda: len(world.cmds) >= 1 and len(world.tel) >= 1, 10, "the command")
+    assert time.monotonic() - t0 < 0.35  # nothing waited for a timeout
+    np.testing.assert_array_equal(_vel(world.cmds[0]), world.expected(x, y, rel))
+    tel = convert.telemetry_values(world.tel[0])
+    assert tel["refused"] == 8.0 and tel["timeouts"] == 0.0
+    assert 10**9 not in world.agent.pending  # nothing kept for the bogus iteration
 
 
 def test_silent_neighbour_is_left_out_after_the_timeout(world: World) -> None:

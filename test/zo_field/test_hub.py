@@ -53,17 +53,33 @@ def test_commands_advance_the_iteration_and_duplicates_are_ignored(hub: HubNode)
 
 
 @pytest.mark.parametrize("u", [[math.nan, 0.0], [math.inf, 0.0], [50.0, 0.0]])
-def test_non_finite_or_absurd_commands_are_refused_and_the_agent_held(hub: HubNode,
-                                                                      u: list[float]) -> None:
+def test_non_finite_or_absurd_commands_are_refused_and_the_valid_one_used(hub: HubNode,
+                                                                          u: list[float]) -> None:
     x0 = hub.x.copy()
-    hub.on_command(2, _cmd(u, 0), 0)
-    assert hub.refused == 1
+    hub.on_command(2, _cmd(u, 0), 0)  # a forged command first: refused, not heard
+    assert hub.refused == 1 and not hub.have[2]
     for i in range(SC.n):
         if i != 2:
             hub.on_command(i, _cmd([0.1, 0.0], 0), 0)
+    assert hub.k == 0  # still waiting for agent 2's valid command
+    hub.on_command(2, _cmd([0.0, 0.2], 0), 0)
     assert hub.k == 1
-    np.testing.assert_array_equal(hub.x[2], x0[2])  # held in place
+    np.testing.assert_allclose(hub.x[2] - x0[2], [0.0, 0.2], rtol=1e-12)
     assert np.all(np.isfinite(hub.x))
+
+
+def test_a_refused_command_and_then_silence_holds_the_agent(hub: HubNode) -> None:
+    hub.set_parameters([Parameter("command_timeout", value=0.01)])
+    x0 = hub.x.copy()
+    hub.on_command(2, _cmd([math.nan, 0.0], 0), 0)
+    hub.on_command(2, _cmd([0.1, 0.0], 10**9), 0)  # beyond the run: never the current one
+    for i in range(SC.n):
+        if i != 2:
+            hub.on_command(i, _cmd([0.1, 0.0], 0), 0)
+    hub.sent_at -= 1.0
+    hub.on_timer()
+    assert hub.k == 1 and hub.absent == {2} and hub.refused == 1
+    np.testing.assert_array_equal(hub.x[2], x0[2])  # held in place
 
 
 def test_silent_agent_becomes_absent_then_rejoins(hub: HubNode) -> None:
