@@ -29,6 +29,37 @@ from zo_msgs_py.convert import TYPESTORE
 FloatArray = npt.NDArray[np.float64]
 
 
+@dataclass(frozen=True)
+class ParameterChange:
+    """A parameter set at run time (``ros2 param set``), from /parameter_events.
+
+    Attributes:
+        node: Fully qualified node name, e.g. ``/agent_3/agent``.
+        iteration: The iteration of the event's stamp (the node's simulated clock).
+        name: Parameter name.
+        value: Its new value.
+    """
+
+    node: str
+    iteration: int
+    name: str
+    value: Any
+
+
+def _parameter_value(v: Any) -> Any:
+    """The Python value of an rcl_interfaces/msg/ParameterValue (None if unset)."""
+    return {1: v.bool_value, 2: v.integer_value, 3: v.double_value, 4: v.string_value,
+            5: bytes(v.byte_array_value), 6: list(v.bool_array_value),
+            7: list(v.integer_array_value), 8: list(v.double_array_value),
+            9: list(v.string_array_value)}.get(int(v.type))
+
+
+def _parameter_changes(msg: Any, dt_ns: int) -> list[ParameterChange]:
+    k = (msg.stamp.sec * 1_000_000_000 + msg.stamp.nanosec) // dt_ns
+    return [ParameterChange(str(msg.node), int(k), str(p.name), _parameter_value(p.value))
+            for p in msg.changed_parameters]
+
+
 @dataclass
 class RunRecord:
     """What a bag holds, by iteration. K = number of iterations with commands.
@@ -48,6 +79,7 @@ class RunRecord:
             topic (or per kind for stamps after the run's last poses).
         reported_refusals: The latest ``refused`` count each node reported on
             /diagnostics (the field's poses, the hub's commands), by node name.
+        parameter_changes: Run-time parameter changes found on /parameter_events.
     """
 
     x: FloatArray
@@ -62,6 +94,7 @@ class RunRecord:
     events: list[tuple[str, str]] = field(default_factory=list)
     refused: dict[str, int] = field(default_factory=dict)
     reported_refusals: dict[str, int] = field(default_factory=dict)
+    parameter_changes: list[ParameterChange] = field(default_factory=list)
 
     @property
     def iterations(self) -> int:
@@ -139,6 +172,7 @@ def read_run(bag: Path, n: int, d: int, dt: float, max_step: float = math.inf) -
     refused: dict[str, int] = {}
     events: list[tuple[str, str]] = []
     reported: dict[str, int] = {}
+    changes: list[ParameterChange] = []
     route: dict[str, tuple[str, int, Any]] = {
         topics.FIELD_MINIMISER: ("xs", 0, rd.point), topics.FIELD_MIN_VALUE: ("fs", 0, rd.scalar)}
     for i in range(n):
@@ -156,6 +190,8 @@ def read_run(bag: Path, n: int, d: int, dt: float, max_step: float = math.inf) -
                     refused[con.topic] = refused.get(con.topic, 0) + 1
                     continue
                 slots[kind].setdefault((k, i), value)  # first valid wins
+            elif con.topic == topics.PARAMETER_EVENTS:
+                changes += _parameter_changes(reader.deserialize(raw, con.msgtype), rd.dt_ns)
             elif con.topic == topics.DIAGNOSTICS:
                 msg: Any = reader.deserialize(raw, con.msgtype)
                 for st in msg.status:
@@ -207,7 +243,7 @@ def read_run(bag: Path, n: int, d: int, dt: float, max_step: float = math.inf) -
         if k <= big_k:
             f_star[k] = fv
     return RunRecord(x, y, u, telemetry, x_star, f_star, prox, vel, counts, events, refused,
-                     reported)
+                     reported, changes)
 
 
 def scenario_of(bag: Path) -> Scenario:

@@ -24,8 +24,9 @@ from typing import Any
 import numpy as np
 from rosbags.highlevel import AnyReader
 
-from zo_agent.step import agent_step, velocity_command
-from zo_field.bagdata import load_run
+from zo_agent.node import agent_parameters, params_from
+from zo_agent.step import AgentParams, agent_step, velocity_command
+from zo_field.bagdata import ParameterChange, load_run
 from zo_field.recorder import (
     BAG_FILE,
     SCENARIO_ATTACHMENT,
@@ -107,6 +108,10 @@ class Mismatch:
 def verify(bag: Path, tolerance: float = 0.0) -> tuple[int, list[Mismatch]]:
     """Recompute every recorded command; return (commands checked, mismatches).
 
+    Run-time parameter changes recorded on /parameter_events are taken into account: a
+    command that does not match the scenario's constants but matches them with the
+    agent's changes applied passes, and one that matches neither names the changes.
+
     Args:
         bag: A bag recorded by zo-hub (it carries its scenario).
         tolerance: Largest accepted absolute difference of the velocity (0: exact).
@@ -115,6 +120,8 @@ def verify(bag: Path, tolerance: float = 0.0) -> tuple[int, list[Mismatch]]:
     form = sc.formation
     checked = 0
     bad: list[Mismatch] = []
+    changes = {i: [c for c in run.parameter_changes if c.node == topics.agent_node_fqn(i)]
+               for i in range(sc.n)}
     for (k, i), vel in sorted(run.velocity.items()):
         nb = list(form.neighbours[i])
         need = [run.x[k, i], *run.x[k, nb]]
@@ -122,15 +129,46 @@ def verify(bag: Path, tolerance: float = 0.0) -> tuple[int, list[Mismatch]]:
         if rel is None or np.isnan(np.asarray(need)).any() or np.isnan(run.y[k, [i, *nb]]).any():
             bad.append(Mismatch(i, k, "command recorded but its inputs are not all in the bag"))
             continue
-        r = agent_step(run.x[k, i], float(run.y[k, i]), run.x[k, nb], run.y[k, nb],
-                       form.displacements(i), rel, sc.agent)
-        want = velocity_command(r.u, sc.dt)
+
+        def command(params: AgentParams, k: int = k, i: int = i, nb: list[int] = nb,
+                    rel: np.ndarray = rel) -> np.ndarray:
+            r = agent_step(run.x[k, i], float(run.y[k, i]), run.x[k, nb], run.y[k, nb],
+                           form.displacements(i), rel, params)
+            return velocity_command(r.u, sc.dt)
+
         checked += 1
+        want = command(sc.agent)
         diff = float(np.max(np.abs(want - vel)))
-        if not diff <= tolerance:
-            bad.append(Mismatch(i, k, f"recorded velocity {vel.tolist()} but the core gives "
-                                      f"{want.tolist()} (difference {diff:.3g})"))
+        if diff <= tolerance:
+            continue
+        # A change stamped at iteration j reaches the step of j or of j + 1.
+        earlier = [c for c in changes[i] if c.iteration <= k + 1]
+        if earlier:
+            try:
+                changed = with_changes(sc.agent, earlier)
+            except (ValueError, TypeError):
+                changed = None
+            if changed is not None and float(np.max(np.abs(command(changed) - vel))) <= tolerance:
+                continue
+            named = ", ".join(f"{c.name} = {c.value!r} at iteration {c.iteration}"
+                              for c in earlier)
+            bad.append(Mismatch(i, k, f"recorded velocity {vel.tolist()} matches neither the "
+                                      f"scenario's constants ({want.tolist()}) nor the run-time "
+                                      f"parameter changes found on /parameter_events: {named}"))
+            continue
+        bad.append(Mismatch(i, k, f"recorded velocity {vel.tolist()} but the core gives "
+                                  f"{want.tolist()} (difference {diff:.3g})"))
     return checked, bad
+
+
+def with_changes(params: AgentParams, changes: list[ParameterChange]) -> AgentParams:
+    """``params`` with run-time parameter changes applied, in order (the node's own names:
+    ``zo_agent.node.TUNABLE``). Other parameters (timeouts) do not change the step."""
+    values = agent_parameters(params)
+    for c in changes:
+        if c.name in values:
+            values[c.name] = c.value
+    return params_from(values)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -46,7 +46,7 @@ from pathlib import Path
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Point, PointStamped, PoseArray, TwistStamped
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import Log, ParameterDescriptor, ParameterEvent, SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.serialization import deserialize_message, serialize_message
@@ -71,8 +71,10 @@ DRAIN_TIMEOUT = 2.0
 
 
 def _spec(profile: object) -> QosSpec:
-    """The recorded form of one of :mod:`zo_msgs_py.qos`'s (reliable, volatile) profiles."""
-    return QosSpec(depth=int(profile.depth))  # type: ignore[attr-defined]
+    """The recorded form of one of :mod:`zo_msgs_py.qos`'s profiles."""
+    return QosSpec(reliability=profile.reliability.name.lower(),  # type: ignore[attr-defined]
+                   durability=profile.durability.name.lower(),  # type: ignore[attr-defined]
+                   depth=int(profile.depth))  # type: ignore[attr-defined]
 
 
 class HubNode(Node):
@@ -144,6 +146,10 @@ class HubNode(Node):
         self._raw(topics.FIELD_MIN_VALUE, Temperature, topics.MEASUREMENT_TYPE)
         self._raw(topics.DIAGNOSTICS, DiagnosticArray, topics.DIAGNOSTICS_TYPE,
                   self.on_diagnostics, qos.DIAGNOSTICS, expect=0)
+        # Every node's log and every parameter change (a run-time `ros2 param set`).
+        self._raw(topics.ROSOUT, Log, topics.ROSOUT_TYPE, profile=qos.ROSOUT, expect=0)
+        self._raw(topics.PARAMETER_EVENTS, ParameterEvent, topics.PARAMETER_EVENTS_TYPE,
+                  profile=qos.PARAMETER_EVENTS, expect=0)
         ag = sc.agent
         default_max = (ag.step_fraction * (ag.sensing_radius - ag.potential.r_safe)
                        if ag.step_fraction > 0 else math.inf)

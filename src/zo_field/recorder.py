@@ -1,14 +1,18 @@
-"""Crash-safe rosbag2 recorder: an unchunked MCAP file plus ``metadata.yaml``.
+"""Crash-safe rosbag2 recorder: a chunked, zstd-compressed, indexed MCAP file plus
+``metadata.yaml``.
 
-The file is a rosbag2 MCAP bag (profile ``ros2``, schema encoding ``ros2msg``, message
-encoding ``cdr``) that ``ros2 bag``, Foxglove, rosbags' ``AnyReader`` and ``mcap`` read.
+The file is a rosbag2 MCAP bag as ``ros2 bag record`` writes it for Jazzy (profile ``ros2``,
+schema encoding ``ros2msg``, message encoding ``cdr``, channel metadata
+``offered_qos_profiles`` and ``topic_type_hash``, a ``rosbag2`` metadata record holding the
+serialised ``metadata.yaml``) that ``ros2 bag``, Foxglove, rosbags' ``AnyReader`` and
+``mcap`` read, with message indexes after every chunk and a summary with chunk indexes and
+statistics, so readers seek and read in time order.
 
-Why not rosbags' own writer: it keeps a whole chunk in memory and loses the entire bag on
-SIGKILL. Here every message is written straight to the file (no chunks) and the file is
-flushed at least every ``flush_interval`` seconds, so a killed recorder leaves a truncated
-file from which :func:`recover` keeps every complete message. On :meth:`Recorder.close`
-(SIGINT, SIGTERM or the end of the run) the summary section and ``metadata.yaml`` are
-written and the bag is complete.
+Crash safety: the open chunk is finished and the file flushed at least every
+``flush_interval`` seconds (0.25 s), so a killed recorder loses at most that much; the file
+it leaves is a prefix of chunks from which :func:`recover` keeps every complete one. On
+:meth:`Recorder.close` (SIGINT, SIGTERM or the end of the run) the summary section and
+``metadata.yaml`` are written and the bag is complete.
 
 This module does not import rclpy: it takes serialised CDR bytes.
 """
@@ -38,6 +42,8 @@ SCENARIO_ATTACHMENT = "scenario.yaml"
 METADATA_FILE = "metadata.yaml"
 ROSBAG2_VERSION = 9
 DEFAULT_FLUSH_INTERVAL = 0.25
+#: A chunk is finished when it holds this many bytes, or at the flush interval.
+CHUNK_BYTES = 1 << 20
 
 
 class RecorderError(RuntimeError):
@@ -135,7 +141,8 @@ class Recorder:
             raise RecorderError(f"bag folder {str(self.folder)!r} exists; not overwriting it")
         self.folder.mkdir(parents=True)
         self._file = open(self.folder / BAG_FILE, "wb")
-        self._writer = Writer(self._file, use_chunking=False, compression=CompressionType.NONE)
+        self._writer = Writer(self._file, use_chunking=True, chunk_size=CHUNK_BYTES,
+                              compression=CompressionType.ZSTD)
         self._writer.start(profile="ros2", library="zo-formation recorder")
         now = time.time_ns()
         for name, data in self.attachments.items():
@@ -165,7 +172,8 @@ class Recorder:
         offered = yaml.safe_dump([qos.as_dict()], default_flow_style=False).strip()
         cid = self._writer.register_channel(
             topic=name, message_encoding="cdr", schema_id=self._schemas[msgtype],
-            metadata={"offered_qos_profiles": offered})
+            metadata={"offered_qos_profiles": offered,
+                      "topic_type_hash": message_definition(msgtype)[1]})
         self._topics[name] = _Topic(name, msgtype, qos, cid)
 
     def write(self, topic: str, data: bytes, log_time_ns: int | None = None,
@@ -201,7 +209,7 @@ class Recorder:
         """Push buffered bytes to the OS (they survive a SIGKILL of this process)."""
         if not self._closed:
             try:
-                self._file.flush()
+                self._writer.flush()  # finishes the open chunk and flushes the file
             except OSError as exc:
                 raise self._fail(exc) from exc
             self._last_flush = time.monotonic()
@@ -229,12 +237,20 @@ class Recorder:
         if self._closed:
             return
         try:
+            self._writer.add_metadata("rosbag2", {
+                "serialized_metadata": yaml.safe_dump(self._metadata(custom_data),
+                                                      sort_keys=False),
+                "ROS_DISTRO": "jazzy"})
             self._writer.finish()
             self._file.close()
             self._closed = True
             self._write_metadata(custom_data)
         except OSError as exc:
             raise self._fail(exc) from exc
+
+    def _metadata(self, custom_data: dict[str, str] | None = None) -> dict[str, Any]:
+        return bag_metadata([(t.name, t.msgtype, t.qos, t.count) for t in self._topics.values()],
+                            self._first or 0, self._last, custom_data)
 
     def _write_metadata(self, custom_data: dict[str, str] | None = None) -> None:
         write_metadata(self.folder, [(t.name, t.msgtype, t.qos, t.count)
@@ -265,6 +281,15 @@ def read_attachments(bag: Path) -> dict[str, bytes]:
 def write_metadata(folder: Path, topics: list[tuple[str, str, QosSpec, int]], start_ns: int,
                    end_ns: int, custom_data: dict[str, str] | None = None) -> None:
     """Write a rosbag2 (version 9) ``metadata.yaml`` for ``folder/bag.mcap``, atomically."""
+    tmp = folder / (METADATA_FILE + ".tmp")
+    tmp.write_text(yaml.safe_dump(bag_metadata(topics, start_ns, end_ns, custom_data),
+                                  sort_keys=False))
+    tmp.replace(folder / METADATA_FILE)
+
+
+def bag_metadata(topics: list[tuple[str, str, QosSpec, int]], start_ns: int, end_ns: int,
+                 custom_data: dict[str, str] | None = None) -> dict[str, Any]:
+    """The rosbag2 (version 9) metadata of ``bag.mcap``: ``metadata.yaml``'s content."""
     count = sum(c for *_, c in topics)
     duration = max(0, end_ns - start_ns)
     info = {
@@ -281,6 +306,8 @@ def write_metadata(folder: Path, topics: list[tuple[str, str, QosSpec, int]], st
              "message_count": n}
             for name, msgtype, qos, n in topics
         ],
+        # The file's compression is MCAP's own, per chunk; rosbag2's file or message
+        # compression is not used, as with `ros2 bag record -s mcap`.
         "compression_format": "",
         "compression_mode": "",
         "files": [{"path": BAG_FILE, "starting_time": {"nanoseconds_since_epoch": start_ns},
@@ -288,9 +315,7 @@ def write_metadata(folder: Path, topics: list[tuple[str, str, QosSpec, int]], st
         "custom_data": custom_data or None,
         "ros_distro": "jazzy",
     }
-    tmp = folder / (METADATA_FILE + ".tmp")
-    tmp.write_text(yaml.safe_dump({"rosbag2_bagfile_information": info}, sort_keys=False))
-    tmp.replace(folder / METADATA_FILE)
+    return {"rosbag2_bagfile_information": info}
 
 
 @dataclass(frozen=True)

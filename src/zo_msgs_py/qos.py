@@ -8,6 +8,9 @@
   subscription (use_sim_time).
 * :data:`MARKERS`: reliable, depth 4, for Foxglove and RViz.
 * :data:`DIAGNOSTICS`: reliable, depth 64 (readiness heartbeats and fault events).
+* :data:`ROSOUT`, :data:`PARAMETER_EVENTS`: what the hub records them with; rcl's own
+  profiles (rosout: reliable, transient local, depth 1000, so the log lines written before
+  the hub joined arrive too; parameter events: reliable, volatile, depth 1000).
 """
 
 from __future__ import annotations
@@ -22,12 +25,13 @@ from rclpy.qos import (
 )
 
 
-def _profile(depth: int, reliability: ReliabilityPolicy) -> QoSProfile:
+def _profile(depth: int, reliability: ReliabilityPolicy,
+             durability: DurabilityPolicy = DurabilityPolicy.VOLATILE) -> QoSProfile:
     return QoSProfile(
         history=HistoryPolicy.KEEP_LAST,
         depth=depth,
         reliability=reliability,
-        durability=DurabilityPolicy.VOLATILE,
+        durability=durability,
         liveliness=LivelinessPolicy.AUTOMATIC,
         deadline=Duration(),
         lifespan=Duration(),
@@ -39,6 +43,8 @@ LOCKSTEP = _profile(16, ReliabilityPolicy.RELIABLE)
 CLOCK = _profile(1, ReliabilityPolicy.RELIABLE)
 MARKERS = _profile(4, ReliabilityPolicy.RELIABLE)
 DIAGNOSTICS = _profile(64, ReliabilityPolicy.RELIABLE)
+ROSOUT = _profile(1000, ReliabilityPolicy.RELIABLE, DurabilityPolicy.TRANSIENT_LOCAL)
+PARAMETER_EVENTS = _profile(1000, ReliabilityPolicy.RELIABLE)
 
 
 def describe(profile: QoSProfile) -> str:

@@ -42,6 +42,8 @@ WORLD_FRAME = "world"
 CLOCK = "/clock"
 MARKERS = "/markers"
 DIAGNOSTICS = "/diagnostics"
+ROSOUT = "/rosout"
+PARAMETER_EVENTS = "/parameter_events"
 FIELD_MINIMISER = "/field/minimiser"
 FIELD_MIN_VALUE = "/field/min_value"
 
@@ -53,6 +55,8 @@ TELEMETRY_TYPE = "sensor_msgs/msg/JointState"
 CLOCK_TYPE = "rosgraph_msgs/msg/Clock"
 MARKERS_TYPE = "visualization_msgs/msg/MarkerArray"
 DIAGNOSTICS_TYPE = "diagnostic_msgs/msg/DiagnosticArray"
+ROSOUT_TYPE = "rcl_interfaces/msg/Log"
+PARAMETER_EVENTS_TYPE = "rcl_interfaces/msg/ParameterEvent"
 
 #: Node names: agents are ``/agent_i/agent``, the others are at the root.
 AGENT_NODE = "agent"
@@ -112,6 +116,7 @@ def telemetry_names(dimension: int) -> list[str]:
 def all_topics(n: int) -> dict[str, str]:
     """Every topic of a run with n agents → its type (what the hub records)."""
     out = {CLOCK: CLOCK_TYPE, MARKERS: MARKERS_TYPE, DIAGNOSTICS: DIAGNOSTICS_TYPE,
+           ROSOUT: ROSOUT_TYPE, PARAMETER_EVENTS: PARAMETER_EVENTS_TYPE,
            FIELD_MINIMISER: POSE_TYPE, FIELD_MIN_VALUE: MEASUREMENT_TYPE}
     for i in range(n):
         out[pose(i)] = POSE_TYPE

@@ -6,6 +6,7 @@ One real distributed run (real processes, real DDS) is recorded once for the mod
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -27,6 +28,8 @@ from rosbags.typesys import Stores, get_typestore
 from zo_field import bagtools, report, scenario, sim
 from zo_field.recorder import BAG_FILE, SCENARIO_ATTACHMENT, Recorder, read_attachments, recover
 from zo_msgs_py import topics
+
+from .conftest import wait_for
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 K = 120
@@ -189,3 +192,48 @@ def test_replay_delivers_every_message_in_order_on_time(recorded: Path) -> None:
     err = np.abs(np.diff(arr) - np.diff(rec_t))
     assert np.median(err) < 0.005 and np.max(err) < 0.1, (np.median(err), np.max(err))
     assert rep["max_late_s"] < 0.1
+
+
+def _set_parameter(domain: int, node: str, name: str, value: float) -> None:
+    """``ros2 param set NODE NAME VALUE``, through the node's set_parameters service."""
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=domain)
+    client_node = Node("param_setter", context=ctx)
+    try:
+        cli = client_node.create_client(SetParameters, f"{node}/set_parameters")
+        assert cli.wait_for_service(timeout_sec=30), "no set_parameters service"
+        req = SetParameters.Request()
+        req.parameters = [Parameter(name, value=value).to_parameter_msg()]
+        ex = SingleThreadedExecutor(context=ctx)
+        ex.add_node(client_node)
+        future = cli.call_async(req)
+        ex.spin_until_future_complete(future, timeout_sec=30)
+        assert future.result() is not None and future.result().results[0].successful
+        ex.shutdown()
+    finally:
+        client_node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+
+
+def test_a_run_time_parameter_change_is_recorded_and_verify_names_it(launched,
+                                                                       tmp_path: Path) -> None:
+    run = launched("--iterations", "1000000", name="param")
+    wait_for(lambda: run.iteration() >= 30, 90, "iteration 30")
+    _set_parameter(run.domain, topics.agent_node_fqn(3), "c", 5.0)
+    k_set = run.iteration()
+    wait_for(lambda: run.iteration() >= k_set + 60, 90, "60 more iterations")
+    run.proc.send_signal(signal.SIGINT)
+    assert run.wait(timeout=60) == 130, run.output
+    bag = run.folder / "bag"
+    _, rec = bagtools.load_run(bag)
+    change = [c for c in rec.parameter_changes if c.node == "/agent_3/agent"]
+    assert [(c.name, c.value) for c in change] == [("c", 5.0)]
+    assert change[0].iteration >= 30
+    checked, bad = bagtools.verify(bag)  # explained by the change: every command matches
+    assert checked > 90 * DEFAULT.n and bad == [], bad[:3]
+    _altered_copy(bag, tmp_path / "altered", agent=3, iteration=change[0].iteration + 20)
+    _, bad = bagtools.verify(tmp_path / "altered")
+    assert len(bad) == 1 and "c = 5.0 at iteration" in bad[0].detail, bad

@@ -6,6 +6,7 @@ import shutil
 from pathlib import Path
 
 import pytest
+import yaml
 from mcap.reader import make_reader
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
@@ -66,8 +67,14 @@ def test_unknown_type_and_topic_are_refused(tmp_path: Path) -> None:
     rec.close()
 
 
-def test_recover_keeps_every_complete_message_at_any_cut(tmp_path: Path) -> None:
-    ends = _bag(tmp_path / "full")
+def test_recover_keeps_every_complete_chunk_at_any_cut(tmp_path: Path) -> None:
+    """Each flush finishes a chunk (here one message each): what a cut keeps is every
+    message of every chunk that ends before it."""
+    _bag(tmp_path / "full")
+    with (tmp_path / "full" / BAG_FILE).open("rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None and len(summary.chunk_indexes) == 100
+    ends = sorted(c.chunk_start_offset + c.chunk_length for c in summary.chunk_indexes)
     data = (tmp_path / "full" / BAG_FILE).read_bytes()
     for cut in (ends[0] - 1, ends[0], ends[7] + 5, ends[40], ends[-1] + 3, len(data) - 10):
         src = tmp_path / f"cut{cut}"
@@ -104,3 +111,34 @@ def test_a_full_disk_stops_the_recorder_with_one_named_error(tmp_path: Path, mon
     assert rec.path.stat().st_size >= written  # what reached the file stays
     got = recover(tmp_path / "b", tmp_path / "r")
     assert got.messages >= 1
+
+
+def test_bag_is_chunked_compressed_indexed_like_ros2_bag_record(tmp_path: Path) -> None:
+    rec = Recorder(tmp_path / "b")
+    rec.add_topic(topics.pose(0), topics.POSE_TYPE)
+    for k in range(200):  # written out of time order: the index gives time order back
+        rec.write(topics.pose(0), convert.encode_point([k, 1.0], k, 10**8),
+                  log_time_ns=10_000 + (k * 37) % 200)
+        if k % 50 == 49:
+            rec.flush()
+    rec.close({"iterations": "200"})
+    with (tmp_path / "b" / BAG_FILE).open("rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None
+        assert len(summary.chunk_indexes) == 4
+        assert all(c.compression == "zstd" and c.message_index_offsets
+                   for c in summary.chunk_indexes)
+        assert sum(c.uncompressed_size for c in summary.chunk_indexes) > 2 * sum(
+            c.compressed_size for c in summary.chunk_indexes)
+        channel = next(iter(summary.channels.values()))
+        assert channel.metadata["topic_type_hash"].startswith("RIHS01_")
+        assert "offered_qos_profiles" in channel.metadata
+        times = [m.log_time for _, _, m in reader.iter_messages(log_time_order=True)]
+        assert times == sorted(times) and len(times) == 200
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+    assert meta["rosbag2"]["ROS_DISTRO"] == "jazzy"
+    embedded = yaml.safe_load(meta["rosbag2"]["serialized_metadata"])
+    on_disk = yaml.safe_load((tmp_path / "b" / "metadata.yaml").read_text())
+    assert embedded == on_disk
+    assert on_disk["rosbag2_bagfile_information"]["message_count"] == 200

@@ -109,7 +109,8 @@ def test_topic_names_and_types() -> None:
     assert topics.command(3) == "/agent_3/cmd_vel"
     assert topics.agent_node_fqn(3) == "/agent_3/agent"
     every = topics.all_topics(2)
-    assert len(every) == 5 + 5 * 2
+    assert len(every) == 7 + 5 * 2
+    assert every["/rosout"] == "rcl_interfaces/msg/Log"
     assert every["/agent_1/proximity"] == "geometry_msgs/msg/PoseArray"
     with pytest.raises(ValueError, match="agent id must be ≥ 0, got -1"):
         topics.namespace(-1)
