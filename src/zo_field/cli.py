@@ -15,18 +15,30 @@ import time
 from pathlib import Path
 
 from zo_field import figures, paper, sim
-from zo_field.scenario import ScenarioError, builtin, check_resources, load, parse, read_document
+from zo_field.scenario import (
+    ScenarioError,
+    apply_overrides,
+    builtin,
+    check_resources,
+    parse,
+    read_document,
+)
 
 
 def _scenario_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", nargs="?", default=None,
                    help="scenario YAML (default: the packaged default.yaml)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one scenario value, e.g. --set algorithm.c=50 (repeatable)")
 
 
-def _load_doc(path: str | None) -> tuple[dict, Path]:  # type: ignore[type-arg]
+def _load_doc(path: str | None, settings: list[str]) -> tuple[dict, Path]:  # type: ignore[type-arg]
+    """The scenario document with its overrides, validated (ScenarioError names key and
+    value)."""
     src = Path(path) if path else builtin("default")
-    load(src)  # validates, raising ScenarioError naming key and value
-    return read_document(src), src
+    doc = apply_overrides(read_document(src), settings)
+    parse(doc)
+    return doc, src
 
 
 def sim_main(argv: list[str] | None = None) -> int:
@@ -37,7 +49,7 @@ def sim_main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=None, help="output folder (default runs/NAME-sim)")
     args = p.parse_args(argv)
     try:
-        doc, _ = _load_doc(args.scenario)
+        doc, _ = _load_doc(args.scenario, args.set)
         if args.iterations is not None:
             doc["iterations"] = args.iterations
         sc = parse(doc)
@@ -82,7 +94,7 @@ def reproduce_main(argv: list[str] | None = None) -> int:
         print(f"zo-reproduce: --seeds must be ≥ 1, got {args.seeds}", file=sys.stderr)
         return 2
     try:
-        doc, _ = _load_doc(args.scenario)
+        doc, _ = _load_doc(args.scenario, args.set)
         if args.iterations is not None:
             doc["iterations"] = args.iterations
         check_resources(parse(doc))

@@ -34,6 +34,7 @@ import fcntl
 import json
 import os
 import re
+import shlex
 import shutil
 import signal
 import subprocess
@@ -51,7 +52,14 @@ from zo_field import paper
 from zo_field.bagdata import load_run
 from zo_field.recorder import EXIT_BAG_WRITE
 from zo_field.report import write_report
-from zo_field.scenario import Scenario, ScenarioError, check_resources, load
+from zo_field.scenario import (
+    Scenario,
+    ScenarioError,
+    apply_overrides,
+    check_resources,
+    parse,
+    read_document,
+)
 from zo_msgs_py import topics
 
 PROGRESS_RE = re.compile(r"PROGRESS k=(\d+) K=(\d+) ips=([\d.]+) err=(\S+) held=(\d+)")
@@ -167,7 +175,27 @@ def ros_env(domain_id: int, discovery: str, peers: str | None,
     else:
         env.pop("ROS_STATIC_PEERS", None)
     env["PYTHONUNBUFFERED"] = "1"
+    env["RMW_IMPLEMENTATION"] = RMW_IMPLEMENTATION
     return env
+
+
+#: The middleware of every run (the Fast DDS of the ROS 2 Jazzy wheels).
+RMW_IMPLEMENTATION = "rmw_fastrtps_cpp"
+
+
+def write_ros_env(folder: Path, env: dict[str, str]) -> Path:
+    """``folder/ros_env.sh``: what a shell needs to attach the ros2 CLI to the run."""
+    lines = ["# Attach the ros2 CLI (or RViz, rqt) of a ROS 2 Jazzy install to this run:",
+             f"#   source {folder / 'ros_env.sh'} && ros2 topic list"]
+    for key in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "RMW_IMPLEMENTATION",
+                "ROS_STATIC_PEERS"):
+        if key in env:
+            lines.append(f"export {key}={shlex.quote(env[key])}")
+        else:
+            lines.append(f"unset {key}")
+    path = folder / "ros_env.sh"
+    path.write_text("\n".join(lines) + "\n")
+    return path
 
 
 def _die_with_parent() -> None:  # runs in the child between fork and exec
@@ -307,6 +335,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="what to do when an agent process dies (default stop)")
     p.add_argument("--respawn", action="store_true", help="same as --on-agent-death respawn")
     p.add_argument("--max-respawns", type=int, default=5)
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one scenario value, e.g. --set algorithm.c=50 (repeatable)")
     p.add_argument("--check", action="store_true",
                    help="validate the scenario and this machine's room for the run, then exit")
     args = p.parse_args(argv)
@@ -333,7 +363,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         from zo_field.scenario import builtin
         src = src or builtin("default")
-        sc = load(src)
+        doc = apply_overrides(read_document(src), args.set)
+        sc = parse(doc, source=str(src))
         iterations = args.iterations or sc.iterations
         check_resources(sc, iterations, bag_dir=args.runs_dir)
     except ScenarioError as exc:
@@ -349,17 +380,22 @@ def main(argv: list[str] | None = None) -> int:
     except RuntimeError as exc:
         return bad(str(exc))
     try:
-        return _run(args, sc, src, iterations, domain)
+        return _run(args, sc, doc if args.set else src, iterations, domain)
     finally:
         lock.release()
 
 
-def _run(args: argparse.Namespace, sc: Scenario, src: Path, iterations: int,
+def _run(args: argparse.Namespace, sc: Scenario, src: Path | dict[str, Any], iterations: int,
          domain: int) -> int:
-    """Start, watch and stop the run of ``main`` (its arguments already checked)."""
+    """Start, watch and stop the run of ``main`` (its arguments already checked); ``src``
+    is the scenario file, or the document with the ``--set`` overrides applied."""
     folder = run_folder(args.runs_dir, args.name or sc.name)
     scenario_copy = folder / "scenario.yaml"
-    shutil.copyfile(src, scenario_copy)
+    if isinstance(src, Path):
+        shutil.copyfile(src, scenario_copy)
+    else:  # what the nodes load and the bag carries: the scenario as run
+        scenario_copy.write_text(f"# the scenario with the overrides --set {args.set!r}\n"
+                                 + yaml.safe_dump(src, sort_keys=False))
     params = folder / "params.yaml"
     params.write_text(yaml.safe_dump(node_parameters(sc, scenario_copy.resolve(),
                                                      (folder / "bag").resolve(), iterations,
@@ -373,9 +409,11 @@ def _run(args: argparse.Namespace, sc: Scenario, src: Path, iterations: int,
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     tty = sys.stdout.isatty()
+    attach = write_ros_env(folder, env)
     print(f"zo-launch: {sc.name}: {sc.n} agents, {iterations} iterations, "
           f"{len(launch.children)} processes, ROS_DOMAIN_ID={domain}, output {folder}",
           flush=True)
+    print(f"zo-launch: attach the ros2 CLI with: source {attach}", flush=True)
     status = 0
     hub = launch.children[1]
     t0 = time.monotonic()

@@ -22,6 +22,7 @@ a wrong type or a bad value raises :class:`ScenarioError`, whose message names t
 
 from __future__ import annotations
 
+import copy
 import math
 import os
 import re
@@ -495,6 +496,39 @@ def read_document(path: str | FsPath) -> Any:
         raise ScenarioError(f"{where} is not valid YAML{at}: {exc.problem}") from exc
     except (yaml.YAMLError, RecursionError, ValueError) as exc:
         raise ScenarioError(f"{where} is not valid YAML: {show(str(exc))}") from exc
+
+
+def apply_overrides(doc: Any, settings: list[str]) -> Any:
+    """A copy of ``doc`` with ``KEY=VALUE`` settings applied (``--set``): KEY a dotted
+    scenario key (``algorithm.c``, ``field.path.speed``), VALUE read as YAML (``50``,
+    ``1e-3``, ``[1, 2]``, ``lattice``). The result is validated like a file, by :func:`parse`.
+
+    Raises:
+        ScenarioError: For a setting without ``=`` or a key that crosses a non-mapping.
+    """
+    out = copy.deepcopy(doc)
+    for setting in settings:
+        key, sep, text = setting.partition("=")
+        if not sep or not key or any(not part for part in key.split(".")):
+            raise ScenarioError(f"--set expects KEY=VALUE with a dotted scenario key, got "
+                                f"{show(setting)}")
+        try:
+            value = yaml.load(text, Loader=_Loader)  # a SafeLoader
+        except yaml.YAMLError as exc:
+            raise ScenarioError(f"--set {show(setting)}: the value is not YAML ({exc})") from exc
+        node = out
+        *parents, last = key.split(".")
+        for i, part in enumerate(parents):
+            if not isinstance(node, dict):
+                break
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise ScenarioError(f"--set {show(setting)}: scenario key "
+                                    f"'{'.'.join(parents[:i + 1])}' is not a mapping")
+        if not isinstance(node, dict):
+            raise ScenarioError(f"--set {show(setting)}: a scenario document must be a mapping")
+        node[last] = value
+    return out
 
 
 def load(path: str | FsPath) -> Scenario:

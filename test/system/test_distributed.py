@@ -29,7 +29,7 @@ from rclpy.parameter_client import AsyncParameterClient
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
-from zo_field import scenario, sim
+from zo_field import bagtools, scenario, sim
 from zo_field.bagdata import read_run
 from zo_field.recorder import recover
 from zo_msgs_py import topics
@@ -211,3 +211,15 @@ def test_bad_scenario_is_refused_before_any_process_starts(launched, tmp_path: P
     assert run.wait(timeout=60) == 2
     assert "scenario key 'algorithm.c' must be > 0, got -100.0" in run.output
     assert not run.folder.exists()
+
+
+def test_set_overrides_reach_every_node_and_the_bag(launched) -> None:
+    run = launched("--iterations", "30", "--no-report", "--set", "formation.shape=hexagon",
+                   "--set", "algorithm.c=50", name="override")
+    assert run.wait(timeout=120) == 0, run.output
+    assert len(run.pids()) == 8  # field, hub, 6 agents
+    doc = yaml.safe_load((run.folder / "scenario.yaml").read_text())
+    assert doc["formation"]["shape"] == "hexagon" and doc["algorithm"]["c"] == 50
+    sc = scenario.parse(doc)
+    _, rec = bagtools.load_run(run.folder / "bag")  # the bag carries the overridden scenario
+    np.testing.assert_allclose(rec.x, sim.simulate(sc, iterations=30).x, rtol=0, atol=1e-9)

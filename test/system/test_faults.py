@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import re
 import signal
+import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -130,6 +131,14 @@ def test_children_run_isolated_on_localhost_with_the_runs_domain(launched) -> No
         assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST", name
         assert env["ROS_DOMAIN_ID"] == str(run.domain), name
         assert "ROS_STATIC_PEERS" not in env
+    # ros_env.sh gives a shell the very same settings, to attach the ros2 CLI in one step.
+    attach = run.folder / "ros_env.sh"
+    shell = subprocess.run(["bash", "-c", f"ROS_STATIC_PEERS=x; source {attach} && env"],
+                           capture_output=True, text=True, check=True).stdout
+    sourced = dict(line.split("=", 1) for line in shell.splitlines() if "=" in line)
+    for key in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "RMW_IMPLEMENTATION"):
+        assert sourced[key] == env[key], key
+    assert "ROS_STATIC_PEERS" not in sourced
 
 
 _scalars = st.one_of(st.none(), st.booleans(), st.integers(-3, 3), st.floats(allow_nan=True),

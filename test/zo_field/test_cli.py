@@ -182,3 +182,26 @@ def test_a_run_too_large_for_the_disk_is_refused(tmp_path: Path, monkeypatch) ->
     monkeypatch.setattr(scenario, "BAG_BYTES_PER_AGENT_ITERATION", 2**50)
     with pytest.raises(scenario.ScenarioError, match=r"'iterations' = 3000 .* free"):
         scenario.check_resources(sc, bag_dir=tmp_path / "runs")
+
+
+def test_set_overrides_one_value_validated_like_the_file(tmp_path: Path, capsys) -> None:
+    doc = scenario.apply_overrides(DEFAULT, ["algorithm.c=1e-3", "formation.shape=hexagon",
+                                             "field.path.speed=0.1", "new.section.key=[1, 2]"])
+    assert doc["algorithm"]["c"] == 0.001 and doc["formation"]["shape"] == "hexagon"
+    assert doc["field"]["path"]["speed"] == 0.1 and doc["new"] == {"section": {"key": [1, 2]}}
+    assert DEFAULT["algorithm"]["c"] == 100.0  # a copy: the original is untouched
+    for bad, message in [("algorithm.c", "--set expects KEY=VALUE"),
+                         ("=3", "--set expects KEY=VALUE"),
+                         ("name.x=1", "scenario key 'name' is not a mapping")]:
+        with pytest.raises(scenario.ScenarioError, match=message):
+            scenario.apply_overrides(DEFAULT, [bad])
+    assert launch_main(["--check", "--set", "formation.shape=hexagon",
+                        "--runs-dir", str(tmp_path / "runs")]) == 0
+    assert "6 agents" in capsys.readouterr().out
+    assert launch_main(["--check", "--set", "algorithm.c=-1",
+                        "--runs-dir", str(tmp_path / "runs")]) == 2
+    assert "scenario key 'algorithm.c' must be > 0, got -1" in capsys.readouterr().err
+    assert sim_main(["--set", "algorithm.c=50", "--set", "seed=3", "--iterations", "5",
+                     "--out", str(tmp_path / "sim")]) == 0
+    assert sim_main(["--set", "colour=red", "--out", str(tmp_path / "sim2")]) == 2
+    assert "unknown scenario key 'colour'" in capsys.readouterr().err

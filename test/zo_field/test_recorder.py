@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import shutil
+import time
 from pathlib import Path
 
 import pytest
@@ -142,3 +143,24 @@ def test_bag_is_chunked_compressed_indexed_like_ros2_bag_record(tmp_path: Path) 
     on_disk = yaml.safe_load((tmp_path / "b" / "metadata.yaml").read_text())
     assert embedded == on_disk
     assert on_disk["rosbag2_bagfile_information"]["message_count"] == 200
+
+
+def test_an_unclosed_bag_lacks_at_most_the_last_flush_interval(tmp_path: Path) -> None:
+    """What a SIGKILL leaves: the file as it is, never closed."""
+    rec = Recorder(tmp_path / "b")
+    rec.add_topic(topics.CLOCK, topics.CLOCK_TYPE)
+    times = []
+    t_end = time.monotonic() + 0.8
+    k = 0
+    while time.monotonic() < t_end:
+        times.append(time.time_ns())
+        rec.write(topics.CLOCK, convert.encode_clock(k, 10**8), log_time_ns=times[-1])
+        k += 1
+        time.sleep(0.005)
+    killed = tmp_path / "killed"
+    killed.mkdir()
+    shutil.copy(rec.path, killed / BAG_FILE)  # before close: the bytes a kill would leave
+    got = recover(killed, tmp_path / "r")
+    kept = times[got.messages - 1]
+    assert (times[-1] - kept) / 1e9 <= rec.flush_interval + 0.05
+    rec.close()
