@@ -193,6 +193,7 @@ class AgentNode(Node):
         self.inputs: list[str] = []
 
         self.ready = runtime.Readiness()
+        self.said_ready = False
         i = agent_id
         # Raw subscriptions: the callbacks decode the CDR bytes (zo_msgs_py.convert, faster
         # than rclpy's message objects).
@@ -381,6 +382,9 @@ class AgentNode(Node):
             return
         missing = self.ready.missing()
         msg = runtime.READY if not missing else "waiting: " + "; ".join(missing)
+        if not missing and not self.said_ready:
+            self.said_ready = True
+            self.get_logger().info("ready: every endpoint matched its peers")
         self.diag_pub.publish(runtime.status_array(self, msg))
 
 

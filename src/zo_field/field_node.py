@@ -59,6 +59,7 @@ class FieldNode(Node):
         self.answered = [-1] * sc.n
         self.meas_pubs = []
         self.ready = runtime.Readiness()
+        self.said_ready = False
         for i in range(sc.n):
             pub = self.create_publisher(Temperature, topics.measurement(i), qos.LOCKSTEP)
             # agent i, its neighbours, and the hub's recorder
@@ -91,6 +92,9 @@ class FieldNode(Node):
             return
         missing = self.ready.missing()
         msg = runtime.READY if not missing else "waiting: " + "; ".join(missing)
+        if not missing and not self.said_ready:
+            self.said_ready = True
+            self.get_logger().info("ready: every endpoint matched its peers")
         self.diag_pub.publish(runtime.status_array(self, msg))
 
     def on_graph_check(self) -> None:

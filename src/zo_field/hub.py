@@ -68,6 +68,8 @@ from zo_msgs_py import convert, qos, runtime, topics
 
 #: Longest wait, after the last iteration, for messages still in flight.
 DRAIN_TIMEOUT = 2.0
+#: How often, before iteration 0, the hub logs whom it still waits for.
+WAITING_PERIOD = 2.0
 
 
 def _spec(profile: object) -> QosSpec:
@@ -110,6 +112,9 @@ class HubNode(Node):
         #: measurements and ground truth still in flight (at most DRAIN_TIMEOUT seconds).
         self.draining_since: float | None = None
         self.ready_nodes: set[str] = set()
+        #: Each node's last status on /diagnostics before the run starts.
+        self.node_status: dict[str, str] = {}
+        self.last_waiting = time.monotonic()
         self.expected = {topics.agent_node_fqn(i) for i in range(self.n)} | {
             "/" + topics.FIELD_NODE}
         self.x_star: np.ndarray | None = None
@@ -225,8 +230,17 @@ class HubNode(Node):
             return
         arr = deserialize_message(data, DiagnosticArray)
         for st in arr.status:
-            if st.name in self.expected and st.message == runtime.READY:
-                self.ready_nodes.add(st.name)
+            if st.name in self.expected:
+                self.node_status[st.name] = st.message
+                if st.message == runtime.READY:
+                    self.ready_nodes.add(st.name)
+
+    def waiting_for(self) -> str:
+        """Who is not ready yet, and what each still misses (its last status)."""
+        parts = [f"{name} ({self.node_status.get(name, 'no status heard')})"
+                 for name in sorted(self.expected - self.ready_nodes)]
+        parts += [f"hub ({m})" for m in self.ready.missing()]
+        return "; ".join(parts)
 
     def on_minimiser(self, data: bytes, _t: int) -> None:
         try:
@@ -291,6 +305,11 @@ class HubNode(Node):
                 self.finish()
             return
         if self.k < 0:
+            if now - self.last_waiting >= WAITING_PERIOD:
+                self.last_waiting = now
+                waiting = self.waiting_for()
+                if waiting:
+                    self.get_logger().info(f"waiting for: {waiting}")
             if self.ready_nodes >= self.expected and not self.ready.missing():
                 self.t_start = now
                 self.cpu_at_start = time.process_time()

@@ -63,6 +63,9 @@ from zo_field.scenario import (
 from zo_msgs_py import topics
 
 PROGRESS_RE = re.compile(r"PROGRESS k=(\d+) K=(\d+) ips=([\d.]+) err=(\S+) held=(\d+)")
+#: What the hub logs when iteration 0 starts, and while it waits for nodes before that.
+STARTED = "ready; iteration 0"
+WAITING_RE = re.compile(r"waiting for: (.*)")
 DEFAULT_GRACE = 5.0
 _PR_SET_PDEATHSIG = 1
 
@@ -328,6 +331,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="seconds the hub waits for an agent's command before holding it")
     p.add_argument("--neighbour-timeout", type=float, default=2.0,
                    help="seconds an agent waits for a silent neighbour")
+    p.add_argument("--startup-timeout", type=float, default=60.0,
+                   help="seconds for every node to start and match its peers (default 60)")
     p.add_argument("--grace", type=float, default=DEFAULT_GRACE,
                    help="seconds between SIGINT and SIGTERM when stopping")
     p.add_argument("--no-report", action="store_true", help="skip summary.json and figures")
@@ -353,6 +358,8 @@ def main(argv: list[str] | None = None) -> int:
         return bad(f"--command-timeout must be > 0, got {args.command_timeout}")
     if not args.neighbour_timeout > 0:
         return bad(f"--neighbour-timeout must be > 0, got {args.neighbour_timeout}")
+    if not args.startup_timeout > 0:
+        return bad(f"--startup-timeout must be > 0, got {args.startup_timeout}")
     if args.respawn:
         args.on_agent_death = "respawn"
     if args.max_respawns < 0:
@@ -403,6 +410,7 @@ def _run(args: argparse.Namespace, sc: Scenario, src: Path | dict[str, Any], ite
                                                      args.neighbour_timeout), sort_keys=False))
     launch = Launch(build_children(sc, folder, params, args.agents_per_process))
     env = ros_env(domain, args.discovery, args.peers, args.executor)
+    env["ROS_LOG_DIR"] = str((folder / "logs" / "ros").resolve())  # rcl's own log files
 
     def on_signal(signum: int, _frame: object) -> None:
         launch.interrupted = True
@@ -424,6 +432,7 @@ def _run(args: argparse.Namespace, sc: Scenario, src: Path | dict[str, Any], ite
             {c.name: c.proc.pid for c in launch.children if c.proc is not None}, indent=2))
         seen = 0
         last = ""
+        started = False
         while True:
             if launch.interrupted:
                 print("\nzo-launch: interrupted; stopping every node", flush=True)
@@ -464,6 +473,16 @@ def _run(args: argparse.Namespace, sc: Scenario, src: Path | dict[str, Any], ite
                 status = 1
                 break
             text = hub.log_path.read_text(errors="replace") if hub.log_path.exists() else ""
+            if not started:
+                started = STARTED in text
+                if not started and time.monotonic() - t0 > args.startup_timeout:
+                    waiting = WAITING_RE.findall(text)
+                    print(f"\nzo-launch: the nodes did not all start within "
+                          f"{args.startup_timeout:g} s (--startup-timeout); stopping the run. "
+                          f"Not ready: {waiting[-1] if waiting else 'no node heard yet'}",
+                          file=sys.stderr, flush=True)
+                    status = 1
+                    break
             if len(text) > seen:
                 found = PROGRESS_RE.findall(text[seen:])
                 seen = len(text)

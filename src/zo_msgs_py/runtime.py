@@ -15,7 +15,9 @@ qualified name and ``message`` ``"ready"`` or ``"waiting: …"``); the hub start
 
 from __future__ import annotations
 
+import contextlib
 import os
+import signal
 import sys
 import time
 from collections.abc import Callable, Iterator
@@ -29,6 +31,7 @@ from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedE
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy_impl
 from rclpy.node import Node
 from rclpy.publisher import Publisher
+from rclpy.signals import SignalHandlerOptions
 from rclpy.subscription import Subscription
 from rclpy.timer import Timer
 
@@ -197,23 +200,51 @@ def run(prog: str, args: list[str] | None, make_nodes: Callable[[], Iterator[Nod
     Returns:
         The exit status.
     """
-    rclpy.init(args=args)
+    # SIGINT and SIGTERM only set a flag, checked between two spins: no KeyboardInterrupt
+    # raised inside a callback (rclpy logs that as FATAL) and no context invalidated while
+    # a callback still publishes. rclpy's own handlers are therefore not installed.
+    stop = StopSignals()
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     executor = make_executor()
     nodes: list[Node] = []
+    why = "error"
     try:
         try:
             for node in make_nodes():
                 nodes.append(node)
                 executor.add_node(node)
+                node.get_logger().info(f"started (pid {os.getpid()})")
         except errors as exc:
             print(f"{prog}: {exc}", file=sys.stderr)
             return 2
-        spin(executor, (lambda: done(nodes)) if done is not None else (lambda: False))
+        finished = (lambda: done(nodes)) if done is not None else (lambda: False)
+        spin(executor, lambda: stop.received is not None or finished())
+        why = f"on {stop.received}" if stop.received else "the run is over"
     finally:
         if before_shutdown is not None:
             before_shutdown(nodes)
+        for node in nodes:
+            with contextlib.suppress(Exception):
+                node.get_logger().info(f"stopping: {why}")
         shutdown(executor, nodes)
+        stop.restore()
     return 0
+
+
+class StopSignals:
+    """SIGINT and SIGTERM as a flag (:attr:`received`, the signal's name) for a spin loop."""
+
+    def __init__(self) -> None:
+        self.received: str | None = None
+        self._old = {sig: signal.signal(sig, self._on) for sig in (signal.SIGINT,
+                                                                     signal.SIGTERM)}
+
+    def _on(self, signum: int, _frame: object) -> None:
+        self.received = signal.Signals(signum).name
+
+    def restore(self) -> None:
+        for sig, handler in self._old.items():
+            signal.signal(sig, handler)
 
 
 def shutdown(executor: Executor, nodes: list[Node]) -> None:

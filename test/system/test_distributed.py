@@ -223,3 +223,36 @@ def test_set_overrides_reach_every_node_and_the_bag(launched) -> None:
     sc = scenario.parse(doc)
     _, rec = bagtools.load_run(run.folder / "bag")  # the bag carries the overridden scenario
     np.testing.assert_allclose(rec.x, sim.simulate(sc, iterations=30).x, rtol=0, atol=1e-9)
+
+
+def _check_logs(folder: Path) -> None:
+    """Every node logged its start, its readiness and its end, and nothing went wrong."""
+    logs = {p.stem: p.read_text(errors="replace") for p in (folder / "logs").glob("*.log")}
+    assert len(logs) == 9, sorted(logs)
+    for name, text in logs.items():
+        assert "FATAL" not in text and "Traceback" not in text, (name, text[-2000:])
+        assert "started (pid" in text and "stopping:" in text, (name, text[-2000:])
+        assert ("ready" in text) if name != "hub" else ("nodes ready; iteration 0" in text)
+    assert list((folder / "logs" / "ros").glob("*")), "rcl's log files are in the run folder"
+
+
+def test_a_run_and_a_ctrl_c_leave_clean_logs(launched) -> None:
+    done = launched("--iterations", "40", "--no-report", name="clean")
+    assert done.wait(timeout=120) == 0, done.output
+    _check_logs(done.folder)
+    stopped = launched("--iterations", "1000000", name="ctrlc")
+    wait_for(lambda: stopped.iteration() >= 30, 90, "iteration 30")
+    stopped.proc.send_signal(signal.SIGINT)
+    assert stopped.wait(timeout=60) == 130, stopped.output
+    _check_logs(stopped.folder)
+
+
+def test_a_node_that_never_gets_ready_ends_the_start_up_naming_it(launched) -> None:
+    run = launched("--startup-timeout", "8", name="stuck")
+    wait_for(lambda: "agent_4" in run.pids(), 60, "the agents to start")
+    os.kill(run.pids()["agent_4"], signal.SIGSTOP)  # alive, but never answers discovery
+    pids = run.pids()
+    assert run.wait(timeout=90) == 1, run.output
+    assert "did not all start within 8 s (--startup-timeout)" in run.output
+    assert "/agent_4/agent" in run.output.split("Not ready:")[1]
+    assert not any(alive(p) for p in pids.values())
