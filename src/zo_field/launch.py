@@ -60,7 +60,7 @@ from zo_field.scenario import (
     parse,
     read_document,
 )
-from zo_msgs_py import topics
+from zo_msgs_py import environment, topics
 
 PROGRESS_RE = re.compile(r"PROGRESS k=(\d+) K=(\d+) ips=([\d.]+) err=(\S+) held=(\d+)")
 #: What the hub logs when iteration 0 starts, and while it waits for nodes before that.
@@ -168,8 +168,9 @@ def node_parameters(sc: Scenario, scenario_path: Path, bag: Path, iterations: in
 
 def ros_env(domain_id: int, discovery: str, peers: str | None,
             executor: str = "events") -> dict[str, str]:
-    """The environment of every child: isolated DDS, the executor, unbuffered output."""
-    env = dict(os.environ)
+    """The environment of every child: isolated DDS, the executor, unbuffered output, and
+    no entry of another ROS install (:mod:`zo_msgs_py.environment`)."""
+    env, _ = environment.clean(os.environ)
     env["ZO_EXECUTOR"] = executor
     env["ROS_DOMAIN_ID"] = str(domain_id)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = discovery.upper()
@@ -417,6 +418,11 @@ def _run(args: argparse.Namespace, sc: Scenario, src: Path | dict[str, Any], ite
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     tty = sys.stdout.isatty()
+    foreign = environment.foreign_entries(os.environ)
+    if foreign:
+        print("zo-launch: another ROS install is sourced in this shell; its entries are left "
+              f"out of every node's environment (and of this process's import path): "
+              f"{environment.describe(foreign)}", file=sys.stderr, flush=True)
     attach = write_ros_env(folder, env)
     print(f"zo-launch: {sc.name}: {sc.n} agents, {iterations} iterations, "
           f"{len(launch.children)} processes, ROS_DOMAIN_ID={domain}, output {folder}",

@@ -1,0 +1,108 @@
+"""Keep another ROS install out of this environment's processes.
+
+A shell with a system ROS 2 sourced (``source /opt/ros/jazzy/setup.bash``) puts that
+install's Python packages on ``PYTHONPATH``, ahead of this virtual environment's, and its
+libraries on ``LD_LIBRARY_PATH``: an rclpy from one and librcl from the other do not mix.
+:func:`foreign_entries` finds the entries of another install (any entry outside
+``sys.prefix`` of ``AMENT_PREFIX_PATH``, ``CMAKE_PREFIX_PATH`` and ``COLCON_PREFIX_PATH``;
+entries of ``PYTHONPATH`` and ``LD_LIBRARY_PATH`` under one of those prefixes, under
+``/opt/ros``, or holding rclpy or librcl), :func:`clean` drops them from an environment
+for the node processes, and :func:`scrub_sys_path` from this process's import path (the
+packages of this project call it on import, before anything imports rclpy).
+
+Pure standard library: importing it loads nothing of ROS.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from collections.abc import Mapping
+from pathlib import Path
+
+PREFIX_VARS = ("AMENT_PREFIX_PATH", "CMAKE_PREFIX_PATH", "COLCON_PREFIX_PATH")
+SEARCH_VARS = ("PYTHONPATH", "LD_LIBRARY_PATH")
+#: What a sourced ROS install also sets; harmless alone, dropped with the rest.
+MARKER_VARS = ("ROS_DISTRO", "ROS_VERSION", "ROS_PYTHON_VERSION")
+
+#: sys.path entries dropped by :func:`scrub_sys_path` in this process.
+SCRUBBED: list[str] = []
+
+
+def _inside(path: str, prefix: str) -> bool:
+    try:
+        return Path(path).resolve().is_relative_to(Path(prefix).resolve())
+    except (OSError, ValueError):
+        return False
+
+
+def _is_ros(path: str, prefixes: list[str]) -> bool:
+    p = Path(path)
+    return (path.startswith("/opt/ros/") or any(_inside(path, q) for q in prefixes)
+            or (p / "rclpy").is_dir() or (p / "librcl.so").exists())
+
+
+def foreign_entries(env: Mapping[str, str], prefix: str = sys.prefix) -> dict[str, list[str]]:
+    """Variable → the entries of another ROS install in ``env`` (empty: none)."""
+    prefixes = [e for var in PREFIX_VARS for e in env.get(var, "").split(os.pathsep)
+                if e and not _inside(e, prefix)]
+    out = {var: [e for e in env.get(var, "").split(os.pathsep)
+                 if e and not _inside(e, prefix)] for var in PREFIX_VARS}
+    for var in SEARCH_VARS:
+        out[var] = [e for e in env.get(var, "").split(os.pathsep)
+                    if e and not _inside(e, prefix) and _is_ros(e, prefixes)]
+    return {var: entries for var, entries in out.items() if entries}
+
+
+def clean(env: Mapping[str, str], prefix: str = sys.prefix
+          ) -> tuple[dict[str, str], dict[str, list[str]]]:
+    """(``env`` without another install's entries, what was dropped)."""
+    dropped = foreign_entries(env, prefix)
+    out = dict(env)
+    for var, entries in dropped.items():
+        kept = [e for e in env[var].split(os.pathsep) if e and e not in entries]
+        if kept:
+            out[var] = os.pathsep.join(kept)
+        else:
+            out.pop(var, None)
+    if dropped:
+        for var in MARKER_VARS:
+            out.pop(var, None)
+    return out, dropped
+
+
+def describe(dropped: Mapping[str, list[str]]) -> str:
+    """One line: which variables held which entries."""
+    return "; ".join(f"{var}: {os.pathsep.join(entries)}" for var, entries in dropped.items())
+
+
+def scrub_sys_path() -> None:
+    """Keep another install out of this process, before anything imports rclpy.
+
+    Libraries are found through ``LD_LIBRARY_PATH``, which the dynamic loader reads only
+    when a process starts: with foreign entries there the process is re-executed once
+    with :func:`clean`'s environment (as the ROS wheels' own bootstrap re-executes to set
+    it), saying so on stderr. Foreign ``PYTHONPATH`` entries are dropped from ``sys.path``
+    (recorded in :data:`SCRUBBED`).
+    """
+    dropped = foreign_entries(os.environ)
+    if dropped.get("LD_LIBRARY_PATH") and REEXEC_MARK not in os.environ and _restartable():
+        cleaned, dropped = clean(os.environ)
+        cleaned[REEXEC_MARK] = describe(dropped)
+        print(f"{Path(sys.argv[0]).name}: another ROS install is sourced in this shell; "
+              f"restarting without it: {describe(dropped)}", file=sys.stderr, flush=True)
+        os.execve(sys.executable, [sys.executable, *sys.orig_argv[1:]], cleaned)
+    foreign = set(dropped.get("PYTHONPATH", []))
+    if foreign:
+        SCRUBBED.extend(p for p in sys.path if p in foreign)
+        sys.path[:] = [p for p in sys.path if p not in foreign]
+
+
+#: Set in the environment of a process re-executed by :func:`scrub_sys_path`.
+REEXEC_MARK = "_ZO_FOREIGN_ROS_LEFT_OUT"
+
+
+def _restartable() -> bool:
+    """Whether this process was started by a command line that can be run again (a script,
+    ``-m`` or ``-c``; not an interactive interpreter)."""
+    return len(sys.orig_argv) > 1 and not sys.flags.interactive and sys.argv[0] != ""

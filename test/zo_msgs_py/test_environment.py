@@ -1,0 +1,68 @@
+"""A sourced system ROS is kept out of the nodes' environment and this import path."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+from zo_msgs_py import environment
+
+
+def _fake_install(root: Path) -> dict[str, str]:
+    """What `source /opt/ros/jazzy/setup.bash` would add, for an install at ``root``."""
+    site = root / "lib" / "python3.12" / "site-packages"
+    (site / "rclpy").mkdir(parents=True)
+    (site / "rclpy" / "__init__.py").write_text("raise ImportError('the system rclpy')\n")
+    (root / "lib" / "librcl.so").write_bytes(b"")
+    return {"PYTHONPATH": f"{site}{os.pathsep}/home/me/tools",
+            "LD_LIBRARY_PATH": f"{root / 'lib'}{os.pathsep}/usr/local/cuda/lib64",
+            "AMENT_PREFIX_PATH": str(root), "CMAKE_PREFIX_PATH": str(root),
+            "ROS_DISTRO": "jazzy"}
+
+
+def test_clean_drops_exactly_the_other_install(tmp_path: Path) -> None:
+    sourced = _fake_install(tmp_path / "ros")
+    ours = f"{sys.prefix}/lib/python3/site-packages/ros_rcl.libs"
+    env = {**sourced, "LD_LIBRARY_PATH": f"{ours}{os.pathsep}{sourced['LD_LIBRARY_PATH']}",
+           "HOME": "/home/me"}
+    cleaned, dropped = environment.clean(env)
+    assert cleaned["PYTHONPATH"] == "/home/me/tools"
+    assert cleaned["LD_LIBRARY_PATH"] == f"{ours}{os.pathsep}/usr/local/cuda/lib64"
+    assert "AMENT_PREFIX_PATH" not in cleaned and "ROS_DISTRO" not in cleaned
+    assert cleaned["HOME"] == "/home/me"
+    assert set(dropped) == {"PYTHONPATH", "LD_LIBRARY_PATH", "AMENT_PREFIX_PATH",
+                            "CMAKE_PREFIX_PATH"}
+    assert environment.clean({"HOME": "/x"}) == ({"HOME": "/x"}, {})
+
+
+def test_a_sourced_system_ros_neither_breaks_nor_shadows_this_environment(
+        tmp_path: Path) -> None:
+    # A fresh shell, as a user's: the wheels' bootstrap has not run in it yet.
+    shell = {k: v for k, v in os.environ.items()
+             if k not in ("LD_LIBRARY_PATH", "_ROS_WHEELS_BOOTSTRAP_COMPLETE")}
+    env = {**shell, **_fake_install(tmp_path / "ros")}
+    code = ("import os, zo_field.launch, rclpy; print(rclpy.__file__); "
+            "print(os.environ.get('LD_LIBRARY_PATH', '') + os.environ.get('PYTHONPATH', ''))")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                         text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    rclpy_file, paths = out.stdout.splitlines()[-2:]
+    assert Path(rclpy_file).resolve().is_relative_to(Path(sys.prefix).resolve())
+    assert str(tmp_path) not in paths  # restarted without the other install
+    assert "another ROS install is sourced in this shell" in out.stderr
+    assert f"LD_LIBRARY_PATH: {tmp_path / 'ros' / 'lib'}" in out.stderr
+
+
+def test_a_python_path_entry_alone_is_scrubbed_from_sys_path(tmp_path: Path) -> None:
+    env = {**os.environ, "PYTHONPATH": _fake_install(tmp_path / "ros")["PYTHONPATH"]}
+    code = "import zo_field, rclpy; from zo_msgs_py import environment as e; print(e.SCRUBBED)"
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                         text=True, timeout=120)
+    assert out.returncode == 0, out.stderr  # the system rclpy would raise ImportError
+    assert str(tmp_path / "ros") in out.stdout
+    check = subprocess.run([sys.executable, "-m", "zo_field.launch", "--check",
+                            "--runs-dir", str(tmp_path / "runs")], env=env, capture_output=True,
+                           text=True, timeout=120)
+    assert check.returncode == 0, check.stderr
