@@ -1,14 +1,20 @@
 """``zo-replay BAG``: republish a bag's topics with their recorded timing, as raw CDR bytes.
 
-Like ``ros2 bag play`` for this system: each message is published at
+Like ``ros2 bag play``, with its flag names and meanings: each message is published at
 ``start + (log_time − first_log_time) / rate`` with the bytes recorded (no
 re-serialisation) and the QoS recorded in ``metadata.yaml`` (reliable, volatile,
-keep_last(16) when absent). Before the first message it waits, up to ``--wait`` seconds,
-until every subscriber present in the graph for a replayed topic has matched its publisher
-(and at least one subscriber exists). Options: ``--rate``, ``--start``/``--end`` offsets in
-seconds from the bag's start, ``--topics`` / ``--exclude``, ``--loop``, and ``--clock``:
-``/clock`` is only republished with ``--clock`` (so a replay does not fight a live hub), and
-then carries the recorded simulation time, which sim-time nodes follow.
+keep_last(16) when absent). ``-r/--rate``, ``--start-offset`` (s from the bag's start),
+``--playback-duration`` (s), ``--topics``, ``--exclude-topics``, ``-l/--loop`` and
+``--clock [HZ]`` (a /clock at HZ, default 40, carrying the playback time: the recorded
+receive time of the current position) mean what they mean there. As there, the recorded
+``/clock`` (the run's simulated time k·dt, which sim-time nodes follow) is replayed like any
+topic; exclude it (``--exclude-topics /clock``) to replay beside a live hub.
+
+Differences: with ``--clock`` the recorded ``/clock`` is left out (two clocks would fight;
+``ros2 bag play`` publishes both). ``--wait`` (s, default 10) waits before the first message
+until every subscriber present in the graph for a replayed topic has matched (``ros2 bag
+play`` has ``--delay`` instead). Not implemented: services, remapping, QoS overrides,
+keyboard controls, ``--start-paused``.
 
 It reports per topic how many messages it sent and how far behind schedule it fell.
 """
@@ -60,6 +66,32 @@ def recorded_qos(bag: Path) -> dict[str, QoSProfile]:
     }
 
 
+class _ClockTicker:
+    """/clock at a fixed rate carrying the playback time, as ``ros2 bag play --clock``."""
+
+    def __init__(self, node: Node, hz: float, rate: float) -> None:
+        from rosgraph_msgs.msg import Clock
+
+        self.msg = Clock()
+        self.pub = node.create_publisher(Clock, topics.CLOCK, 1)
+        self.period, self.rate = 1.0 / hz, rate
+        self.next = time.monotonic()
+
+    def until(self, due: float, wall0: float, t0: int) -> int:
+        """Publish every tick before ``due`` (wall time); return how many."""
+        sent = 0
+        while self.next <= due:
+            now = time.monotonic()
+            if self.next > now:
+                time.sleep(self.next - now)
+            playback = t0 + int((self.next - wall0) * self.rate * 1e9)
+            self.msg.clock.sec, self.msg.clock.nanosec = divmod(max(playback, 0), 10**9)
+            self.pub.publish(self.msg)
+            self.next += self.period
+            sent += 1
+        return sent
+
+
 @dataclass
 class ReplayReport:
     """What a replay sent."""
@@ -75,18 +107,20 @@ class ReplayReport:
                 "topics_without_subscribers": self.unmatched}
 
 
-def selected(name: str, include: list[str] | None, exclude: list[str], clock: bool) -> bool:
-    if name == topics.CLOCK and not clock:
-        return False
-    if include and name not in include and not (clock and name == topics.CLOCK):
+def selected(name: str, include: list[str] | None, exclude: list[str],
+             clock_hz: float | None) -> bool:
+    """Whether a recorded topic is replayed (the module docstring gives the rules)."""
+    if name == topics.CLOCK and clock_hz is not None:
+        return False  # the generated /clock replaces it
+    if include and name not in include:
         return False
     return name not in exclude
 
 
 def replay(node: Node, bag: Path, *, rate: float = 1.0, start: float = 0.0,
            end: float | None = None, include: list[str] | None = None,
-           exclude: list[str] | None = None, loop: bool = False, clock: bool = False,
-           wait: float = 10.0, log: Any = None) -> ReplayReport:
+           exclude: list[str] | None = None, loop: bool = False,
+           clock_hz: float | None = None, wait: float = 10.0, log: Any = None) -> ReplayReport:
     """Republish ``bag`` from ``node`` (see the module docstring).
 
     Raises:
@@ -96,10 +130,13 @@ def replay(node: Node, bag: Path, *, rate: float = 1.0, start: float = 0.0,
         raise ValueError(f"rate must be > 0, got {rate}")
     if start < 0 or (end is not None and end <= start):
         raise ValueError(f"need 0 ≤ start < end, got start {start}, end {end}")
+    if clock_hz is not None and not clock_hz > 0:
+        raise ValueError(f"--clock must be > 0 Hz, got {clock_hz}")
     qos = recorded_qos(bag)
     report = ReplayReport()
     with AnyReader([bag], default_typestore=TYPESTORE) as reader:
-        conns = [c for c in reader.connections if selected(c.topic, include, exclude or [], clock)]
+        conns = [c for c in reader.connections
+                 if selected(c.topic, include, exclude or [], clock_hz)]
         if not conns:
             return report
         pubs = {}
@@ -120,11 +157,18 @@ def replay(node: Node, bag: Path, *, rate: float = 1.0, start: float = 0.0,
         t0 = reader.start_time + int(start * 1e9)
         t1 = reader.end_time if end is None else reader.start_time + int(end * 1e9)
         began = time.monotonic()
+        ticker = None
+        if clock_hz is not None:
+            ticker = _ClockTicker(node, clock_hz, rate)
+            report.sent[topics.CLOCK] = 0
         while True:
             wall0 = time.monotonic()
             for con, stamp, raw in reader.messages(connections=conns, start=t0, stop=t1 + 1):
                 due = wall0 + (stamp - t0) / 1e9 / rate
                 now = time.monotonic()
+                if ticker is not None:
+                    report.sent[topics.CLOCK] += ticker.until(due, wall0, t0)
+                    now = time.monotonic()
                 if due > now:
                     time.sleep(due - now)
                 else:
@@ -146,13 +190,18 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv if argv is None else argv
     p = argparse.ArgumentParser(prog="zo-replay", description=__doc__.splitlines()[0])
     p.add_argument("bag", type=Path)
-    p.add_argument("--rate", type=float, default=1.0, help="speed factor (2 = twice as fast)")
-    p.add_argument("--start", type=float, default=0.0, help="seconds from the bag's start")
-    p.add_argument("--end", type=float, default=None, help="seconds from the bag's start")
+    p.add_argument("-r", "--rate", type=float, default=1.0,
+                   help="speed factor (2 = twice as fast)")
+    p.add_argument("--start-offset", type=float, default=0.0,
+                   help="start this many seconds after the bag's start")
+    p.add_argument("--playback-duration", type=float, default=None,
+                   help="play this many seconds of the bag")
     p.add_argument("--topics", nargs="+", default=None, help="only these topics")
-    p.add_argument("--exclude", nargs="+", default=[], help="not these topics")
-    p.add_argument("--loop", action="store_true")
-    p.add_argument("--clock", action="store_true", help="also publish the recorded /clock")
+    p.add_argument("--exclude-topics", nargs="+", default=[], help="not these topics")
+    p.add_argument("-l", "--loop", action="store_true")
+    p.add_argument("--clock", type=float, nargs="?", const=40.0, default=None, metavar="HZ",
+                   help="publish /clock at HZ (default 40) with the playback time, instead "
+                        "of the recorded /clock")
     p.add_argument("--wait", type=float, default=10.0,
                    help="seconds to wait for subscribers to match before the first message")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
@@ -163,9 +212,11 @@ def main(argv: list[str] | None = None) -> int:
     rclpy.init(args=argv)
     node = Node("replay")
     try:
-        rep = replay(node, args.bag, rate=args.rate, start=args.start, end=args.end,
-                     include=args.topics, exclude=args.exclude, loop=args.loop,
-                     clock=args.clock, wait=args.wait, log=print)
+        end = (None if args.playback_duration is None
+               else args.start_offset + args.playback_duration)
+        rep = replay(node, args.bag, rate=args.rate, start=args.start_offset, end=end,
+                     include=args.topics, exclude=args.exclude_topics, loop=args.loop,
+                     clock_hz=args.clock, wait=args.wait, log=print)
     except ValueError as exc:
         print(f"zo-replay: {exc}", file=sys.stderr)
         return 2

@@ -164,8 +164,9 @@ def test_replay_delivers_every_message_in_order_on_time(recorded: Path) -> None:
     node.create_subscription(Clock, topics.CLOCK, lambda m: clocks.append(
         m.clock.sec * 10**9 + m.clock.nanosec), 16)
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
-    proc = subprocess.Popen([sys.executable, "-m", "zo_field.replay", str(recorded), "--clock",
-                             "--json"], env=env, stdout=subprocess.PIPE, text=True)
+    # Like ros2 bag play: the recorded /clock (the run's simulated time) is replayed too.
+    proc = subprocess.Popen([sys.executable, "-m", "zo_field.replay", str(recorded), "--json"],
+                            env=env, stdout=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 60
         while proc.poll() is None and time.monotonic() < deadline:
@@ -237,3 +238,49 @@ def test_a_run_time_parameter_change_is_recorded_and_verify_names_it(launched,
     _altered_copy(bag, tmp_path / "altered", agent=3, iteration=change[0].iteration + 20)
     _, bad = bagtools.verify(tmp_path / "altered")
     assert len(bad) == 1 and "c = 5.0 at iteration" in bad[0].detail, bad
+
+
+def test_replay_takes_ros2_bag_play_flags(recorded: Path) -> None:
+    """--start-offset, --playback-duration, --topics, --exclude-topics and --clock HZ."""
+    domain = 200 + os.getpid() % 10
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=domain)
+    node = Node("replay_flags_probe", context=ctx)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    from rosgraph_msgs.msg import Clock
+    clocks: list[int] = []
+    node.create_subscription(Clock, topics.CLOCK, lambda m: clocks.append(
+        m.clock.sec * 10**9 + m.clock.nanosec), 16)
+    with AnyReader([recorded], default_typestore=TYPESTORE) as r:
+        start = r.start_time
+        con = [c for c in r.connections if c.topic == topics.pose(0)]
+        poses = [t for _, t, _ in r.messages(connections=con)]
+    offset = (poses[0] - start) / 1e9 + 0.2  # the bag starts before the run: skip to it
+    window = (start + offset * 1e9, start + (offset + 1.0) * 1e9)
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
+    proc = subprocess.Popen([sys.executable, "-m", "zo_field.replay", str(recorded), "-r", "1",
+                             "--start-offset", str(offset), "--playback-duration", "1.0",
+                             "--topics", topics.pose(0), topics.pose(1), "--exclude-topics",
+                             topics.pose(1), "--clock", "20", "--json"],
+                            env=env, stdout=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while proc.poll() is None and time.monotonic() < deadline:
+            ex.spin_once(timeout_sec=0.01)
+        assert proc.wait(timeout=10) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+    import json
+    rep = json.loads(proc.stdout.read() if proc.stdout else "{}")
+    assert set(rep["sent"]) == {topics.pose(0), topics.CLOCK}
+    in_window = sum(1 for t in poses if window[0] <= t <= window[1])
+    assert in_window > 10 and abs(rep["sent"][topics.pose(0)] - in_window) <= 1
+    assert 10 <= rep["sent"][topics.CLOCK] <= 25
+    # The generated clock carries the playback time: the recorded receive times, in order.
+    assert clocks and clocks == sorted(clocks)
+    assert window[0] - 1e8 <= clocks[0] and clocks[-1] <= window[1] + 1e8
