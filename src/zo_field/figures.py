@@ -22,23 +22,29 @@ def trajectories(path: Path, x: FloatArray, x_star: FloatArray, edges: list[tupl
                  title: str) -> Path:
     """Agent paths (first two axes), final positions (dots) with formation edges, and the
     minimiser's path with its final position (star). ``x``: (K + 1, n, d)."""
-    fig, ax = plt.subplots(figsize=(6.0, 6.0))
+    fig, ax = plt.subplots(figsize=(6.5, 6.5))
     n = x.shape[1]
     colours = plt.cm.tab10(np.arange(n) % 10)
+    # Agents thin and faint below; the minimiser's path on top, so that laps of the
+    # agents over it never hide it.
     for i in range(n):
-        ax.plot(x[:, i, 0], x[:, i, 1], lw=0.8, color=colours[i], alpha=0.8)
+        ax.plot(x[:, i, 0], x[:, i, 1], lw=0.6, color=colours[i], alpha=0.45,
+                label="agent paths" if i == 0 else None)
     last = x[-1]
-    for i, j in edges:
-        ax.plot([last[i, 0], last[j, 0]], [last[i, 1], last[j, 1]], color="0.3", lw=1.0)
-    ax.scatter(last[:, 0], last[:, 1], c=colours, s=30, zorder=3, label="agents (final)")
-    ax.scatter(x[0, :, 0], x[0, :, 1], c=colours, s=12, marker="x", zorder=3,
+    for e, (i, j) in enumerate(edges):
+        ax.plot([last[i, 0], last[j, 0]], [last[i, 1], last[j, 1]], color="0.2", lw=1.0,
+                zorder=3, label="formation edges (final)" if e == 0 else None)
+    ax.scatter(last[:, 0], last[:, 1], c=colours, s=30, zorder=4, label="agents (final)")
+    ax.scatter(x[0, :, 0], x[0, :, 1], c=colours, s=14, marker="x", zorder=4,
                label="agents (start)")
-    ax.plot(x_star[:, 0], x_star[:, 1], "k--", lw=1.0, label="minimiser path")
-    ax.scatter([x_star[-1, 0]], [x_star[-1, 1]], marker="*", s=200, c="gold",
-               edgecolors="k", zorder=4, label="minimiser (final)")
+    ax.plot(x_star[:, 0], x_star[:, 1], color="white", lw=3.2, zorder=5)
+    ax.plot(x_star[:, 0], x_star[:, 1], color="crimson", lw=1.6, ls="--", zorder=6,
+            label="minimiser path x*_k")
+    ax.scatter([x_star[-1, 0]], [x_star[-1, 1]], marker="*", s=220, c="gold",
+               edgecolors="k", zorder=7, label="minimiser (final)")
     ax.set_aspect("equal")
-    ax.set_xlabel("x₁")
-    ax.set_ylabel("x₂")
+    ax.set_xlabel("x₁ (world units)")
+    ax.set_ylabel("x₂ (world units)")
     ax.set_title(title)
     ax.legend(loc="best", fontsize=8)
     ax.grid(alpha=0.3)

@@ -55,6 +55,7 @@ from sensor_msgs.msg import JointState, Temperature
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
+from zo_field.provenance import run_provenance
 from zo_field.recorder import (
     EXIT_BAG_WRITE,
     SCENARIO_ATTACHMENT,
@@ -131,6 +132,8 @@ class HubNode(Node):
         self.t_start = 0.0
         self.last_progress = 0.0
 
+        #: How the run is made (stored in the bag's metadata at close).
+        self.provenance = run_provenance()
         scenario_text = Path(self.get_parameter("scenario").value).read_bytes()
         self.recorder = Recorder(bag, attachments={SCENARIO_ATTACHMENT: scenario_text})
         self.ready = runtime.Readiness()
@@ -425,7 +428,7 @@ class HubNode(Node):
         try:
             self.recorder.close({"iterations": str(self.iterations), "held": str(self.held),
                                  "refused": str(self.refused), "seconds": f"{elapsed:.3f}",
-                                 "scenario": self.scenario.name})
+                                 "scenario": self.scenario.name, **self.provenance})
         except BagWriteError as exc:
             self.stop_recording(exc)
             return
@@ -441,7 +444,7 @@ class HubNode(Node):
             try:
                 self.recorder.close({"iterations": str(max(self.k, 0)), "held": str(self.held),
                                      "refused": str(self.refused), "interrupted": "true",
-                                     "scenario": self.scenario.name})
+                                     "scenario": self.scenario.name, **self.provenance})
             except BagWriteError as exc:
                 self.write_error = exc
 

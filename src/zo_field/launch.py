@@ -311,7 +311,7 @@ def _disk_full_note(folder: Path, child: Child, code: int | None) -> str:
 def summarise(folder: Path) -> dict[str, Any]:
     """``zo-report`` of the run's bag, into the run folder (summary.json, figures)."""
     sc, run = load_run(folder / "bag")
-    return write_report(sc, run, folder, title=f"{sc.name} (distributed)")
+    return write_report(sc, run, folder, title=f"{sc.name} (distributed)", bag=folder / "bag")
 
 
 def main(argv: list[str] | None = None) -> int:

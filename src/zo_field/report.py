@@ -15,6 +15,8 @@ pairwise distance against the safety distance).
 from __future__ import annotations
 
 import argparse
+import base64
+import html
 import json
 import sys
 from pathlib import Path
@@ -25,10 +27,13 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+import yaml
 
 from zo_field import figures, sim
 from zo_field.bagdata import RunRecord, load_run, to_result
 from zo_field.paper import clean_json
+from zo_field.provenance import tool_provenance
+from zo_field.recorder import METADATA_FILE
 from zo_field.scenario import Scenario, ScenarioError
 from zo_msgs_py import topics
 
@@ -37,11 +42,13 @@ FIGURES = ("trajectories.png", "error.png", "potential.png", "lambda_alpha.png",
 
 
 def _lines(path: Path, series: np.ndarray, title: str, ylabel: str, log: bool = False,
-           extra: list[tuple[np.ndarray, str, str]] | None = None) -> None:
+           extra: list[tuple[np.ndarray, str, str]] | None = None,
+           labels: list[str] | None = None) -> None:
     fig, ax = plt.subplots(figsize=(7.0, 4.0))
     k = np.arange(series.shape[0])
     for i in range(series.shape[1]):
-        ax.plot(k, series[:, i], lw=0.8, label=f"agent {i}" if series.shape[1] <= 10 else None)
+        label = labels[i] if labels else (f"agent {i}" if series.shape[1] <= 10 else None)
+        ax.plot(k, series[:, i], lw=0.8, label=label)
     for values, style, label in extra or []:
         ax.plot(np.arange(values.shape[0]), values, style, lw=1.2, label=label)
     if log:
@@ -56,10 +63,10 @@ def _lines(path: Path, series: np.ndarray, title: str, ylabel: str, log: bool = 
     plt.close(fig)
 
 
-def write_report(sc: Scenario, run: RunRecord, out: Path,
-                 title: str | None = None) -> dict[str, Any]:
-    """Write every figure, ``report.md`` and ``summary.json`` into ``out``; return the
-    summary."""
+def write_report(sc: Scenario, run: RunRecord, out: Path, title: str | None = None,
+                 bag: Path | None = None) -> dict[str, Any]:
+    """Write every figure, ``report.md``, ``report.html`` and ``summary.json`` into
+    ``out``; return the summary. ``bag``: where the run's provenance is read from."""
     out.mkdir(parents=True, exist_ok=True)
     res = to_result(run, sc)
     title = title or sc.name
@@ -74,34 +81,42 @@ def write_report(sc: Scenario, run: RunRecord, out: Path,
                   (np.full(phi.shape[0], sc.agent.phi_bound), "r--", "Φ")])
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(7.0, 5.5), sharex=True)
     for i in range(sc.n):
-        a1.plot(res.lam[:, i], lw=0.7)
-        a2.plot(res.alpha_eff[:, i], lw=0.7)
-    a1.set_ylabel("λ")
-    a2.set_ylabel("α applied")
+        label = f"agent {i}" if sc.n <= 10 else None
+        a1.plot(res.lam[:, i], lw=0.7, label=label)
+        a2.plot(res.alpha_eff[:, i], lw=0.7, label=label)
+    a1.set_ylabel("λ_k^i (weight of Λ)")
+    a2.set_ylabel("α applied (after the step cap)")
     a2.set_yscale("log")
-    a2.set_xlabel("iteration k")
+    a2.set_xlabel(f"iteration k (dt = {sc.dt:g} s)")
     a1.set_title(f"{title}: λ and α")
     for a in (a1, a2):
         a.grid(alpha=0.3)
+    if sc.n <= 10:
+        a1.legend(fontsize=7, ncol=4, loc="best")
     fig.tight_layout()
     fig.savefig(out / "lambda_alpha.png", dpi=110)
     plt.close(fig)
     gerr = np.linalg.norm(res.grad_est - res.grad_true, axis=2)
     fig, ax = plt.subplots(figsize=(7.0, 4.0))
     for i in range(sc.n):
-        line, = ax.plot(np.maximum(gerr[:, i], 1e-9), lw=0.7)
+        line, = ax.plot(np.maximum(gerr[:, i], 1e-9), lw=0.7,
+                        label=f"agent {i}" if sc.n <= 10 else None)
         ax.plot(np.where(np.isfinite(res.delta[:, i]), res.delta[:, i], np.nan), "--", lw=0.7,
                 color=line.get_color())
+    ax.plot([], [], "k-", lw=0.7, label="‖Λ − ∇f‖ (solid)")
+    ax.plot([], [], "k--", lw=0.7, label="certified δ (dashed)")
+    ax.legend(fontsize=7, ncol=3, loc="best")
     ax.set_yscale("log")
-    ax.set_xlabel("iteration k")
-    ax.set_ylabel("‖Λ − ∇f‖ (dashed: certified δ)")
+    ax.set_xlabel(f"iteration k (dt = {sc.dt:g} s)")
+    ax.set_ylabel("gradient error ‖Λ − ∇f_k(x_i)‖")
     ax.set_title(f"{title}: gradient estimate error and its bound")
     ax.grid(alpha=0.3, which="both")
     fig.tight_layout()
     fig.savefig(out / "gradient_error.png", dpi=110)
     plt.close(fig)
     dmin = sim.pairwise_min_distance(res.x)
-    _lines(out / "distance.png", dmin[:, None], f"{title}: closest pair of agents", "distance",
+    _lines(out / "distance.png", dmin[:, None], f"{title}: closest pair of agents",
+           "distance (world units)", labels=["closest pair (min over i ≠ j of ‖x_i − x_j‖)"],
            extra=[(np.full(dmin.shape[0], sc.agent.potential.r_safe), "r--", "r_safe")])
 
     m = sim.metrics(res, sc)
@@ -110,25 +125,131 @@ def write_report(sc: Scenario, run: RunRecord, out: Path,
     m["messages"] = run.counts
     m["events"] = [f"{n}: {msg}" for n, msg in run.events]
     m["refused"] = refusals(run, sc.n)
+    m["provenance"] = {"run": run_provenance_of(bag), "report": tool_provenance(),
+                       "seed": sc.seed, "scenario": sc.name}
     (out / "summary.json").write_text(json.dumps(clean_json(m), indent=2))
-    rows = [("iterations", m["iterations"]), ("steady mean f − f*", m["mean_error"]),
+    rows = _rows(m, len(run.events))
+    lines = [f"# Report: {title}", "", "| metric | value | what it is |", "|---|---|---|"]
+    lines += [f"| {k} | {_fmt(v)} | {DEFINITIONS[k]} |" for k, v in rows]
+    lines += ["", "## Figures", ""]
+    lines += [f"- `{f}`: {FIGURE_CAPTIONS[f]}" for f in FIGURES]
+    lines += ["", "## Provenance", "", "| | |", "|---|---|"]
+    lines += [f"| {k} | {v} |" for k, v in _provenance_rows(m["provenance"])]
+    lines.append("")
+    (out / "report.md").write_text("\n".join(lines))
+    write_html(out, title, rows, m["provenance"])
+    return m
+
+
+#: One line of definition per metric of report.md (the steady state is the last third).
+DEFINITIONS: dict[str, str] = {
+    "iterations": "iterations K with commands in the bag",
+    "steady mean f − f*": "mean over agents and the last third of iterations of "
+                          "f_k(x_k^i) − f*_k",
+    "steady max f − f*": "largest f_k(x_k^i) − f*_k over agents and the last third",
+    "steady mean ‖centroid − x*‖": "mean distance of the agents' centroid from the minimiser "
+                                   "x*_k over the last third",
+    "min pairwise distance": "smallest ‖x_k^i − x_k^j‖, i ≠ j, over the whole run (the "
+                             "safety distance is r_safe)",
+    "steady mean Σφ": "mean over the last third of the summed formation potentials Σ_i φ_i",
+    "formed at": "first iteration at which every agent has φ_i ≤ Φ (none: never)",
+    "tracking at": "first iteration from which the centroid stays within one formation side "
+                   "of x*_k to the end (none: never)",
+    "bound violations": "agent-iterations whose f_k(x_k^i) − f*_k exceeds its recursive "
+                        "bound, eq. (recursive), where that bound is finite",
+    "certified fraction": "fraction of agent-iterations whose recursive bound is finite",
+    "‖Λ − ∇f‖ > δ": "agent-iterations whose gradient estimate error exceeds its certified δ",
+    "fault events recorded": "WARN or ERROR statuses on /diagnostics in the bag",
+    "inputs refused by the agents": "invalid poses, readings and range readings refused by "
+                                    "the agents (telemetry refused, summed)",
+    "poses refused by the field": "invalid poses refused by the field (its last count on "
+                                  "/diagnostics)",
+    "commands refused by the hub": "invalid commands refused by the hub (its last count on "
+                                   "/diagnostics)",
+    "bag messages left out as invalid": "messages of the bag that their receivers would "
+                                        "refuse, left out of this report",
+}
+
+FIGURE_CAPTIONS = {
+    "trajectories.png": "agent paths, final formation and the minimiser's path x*_k",
+    "error.png": "each agent's f_k(x_k^i) − f*_k (solid) against its recursive bound (dashed)",
+    "potential.png": "each agent's φ_i, their sum and Φ",
+    "lambda_alpha.png": "each agent's weight λ and applied step α",
+    "gradient_error.png": "each agent's ‖Λ − ∇f‖ (solid) against its certified δ (dashed)",
+    "distance.png": "distance of the closest pair of agents against r_safe",
+}
+
+
+def _rows(m: dict[str, Any], events: int) -> list[tuple[str, Any]]:
+    ref = m["refused"]
+    return [("iterations", m["iterations"]), ("steady mean f − f*", m["mean_error"]),
             ("steady max f − f*", m["max_error"]),
             ("steady mean ‖centroid − x*‖", m["mean_centroid_distance"]),
             ("min pairwise distance", m["min_pairwise_distance"]),
             ("steady mean Σφ", m["mean_potential"]), ("formed at", m["formed_at"]),
             ("tracking at", m["tracking_at"]), ("bound violations", m["bound_violations"]),
+            ("certified fraction", m["bound_certified_fraction"]),
             ("‖Λ − ∇f‖ > δ", m["gradient_error_exceeds_delta"]),
-            ("fault events recorded", len(run.events)),
-            ("inputs refused by the agents", sum(m["refused"]["agents"].values())),
-            ("poses refused by the field", m["refused"]["field"]),
-            ("commands refused by the hub", m["refused"]["hub"]),
-            ("bag messages left out as invalid", sum(m["refused"]["bag"].values()))]
-    lines = [f"# Report: {title}", "", "| metric | value |", "|---|---|"]
-    lines += [f"| {k} | {v:.4g} |" if isinstance(v, float) else f"| {k} | {v} |"
-              for k, v in rows]
-    lines += ["", "Figures: " + ", ".join(f"`{f}`" for f in FIGURES), ""]
-    (out / "report.md").write_text("\n".join(lines))
-    return m
+            ("fault events recorded", events),
+            ("inputs refused by the agents", sum(ref["agents"].values())),
+            ("poses refused by the field", ref["field"]),
+            ("commands refused by the hub", ref["hub"]),
+            ("bag messages left out as invalid", sum(ref["bag"].values()))]
+
+
+def _fmt(v: Any) -> str:
+    return f"{v:.4g}" if isinstance(v, float) else ("none" if v is None else str(v))
+
+
+def run_provenance_of(bag: Path | None) -> dict[str, str]:
+    """The provenance the hub stored in the bag's metadata (empty for other bags)."""
+    if bag is None:
+        return {}
+    try:
+        info = yaml.safe_load((Path(bag) / METADATA_FILE).read_text())
+        custom = info["rosbag2_bagfile_information"].get("custom_data") or {}
+    except (OSError, KeyError, TypeError, yaml.YAMLError):
+        return {}
+    return {k.removeprefix("provenance."): str(v) for k, v in custom.items()
+            if str(k).startswith("provenance.")}
+
+
+def _provenance_rows(prov: dict[str, Any]) -> list[tuple[str, str]]:
+    rows = [("scenario, seed", f"{prov['scenario']}, {prov['seed']}")]
+    rows += [(f"run: {k}", v) for k, v in sorted(prov["run"].items())]
+    rows += [(f"report: {k}", v) for k, v in sorted(prov["report"].items())]
+    return rows
+
+
+def write_html(out: Path, title: str, rows: list[tuple[str, Any]],
+               prov: dict[str, Any]) -> Path:
+    """``report.html``: the table, the definitions, the figures embedded, the provenance."""
+    def row(cells: list[str]) -> str:
+        return "<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in cells) + "</tr>"
+
+    figures_html = []
+    for name in FIGURES:
+        path = out / name
+        if path.exists():
+            data = base64.b64encode(path.read_bytes()).decode()
+            figures_html.append(f"<figure><img alt='{name}' src='data:image/png;base64,{data}'>"
+                                f"<figcaption>{html.escape(name)}: "
+                                f"{html.escape(FIGURE_CAPTIONS[name])}</figcaption></figure>")
+    body = "\n".join([
+        f"<h1>Report: {html.escape(title)}</h1>",
+        "<table><tr><th>metric</th><th>value</th><th>what it is</th></tr>",
+        *(row([k, _fmt(v), DEFINITIONS[k]]) for k, v in rows), "</table>",
+        "<h2>Figures</h2>", *figures_html,
+        "<h2>Provenance</h2><table>", *(row([k, v]) for k, v in _provenance_rows(prov)),
+        "</table>"])
+    page = ("<!DOCTYPE html><html><head><meta charset='utf-8'>"
+            f"<title>{html.escape(title)}</title><style>body{{font-family:sans-serif;"
+            "max-width:60em;margin:auto}td,th{border:1px solid #ccc;padding:2px 6px}"
+            "table{border-collapse:collapse}img{max-width:100%}</style></head><body>"
+            f"{body}</body></html>")
+    path = out / "report.html"
+    path.write_text(page)
+    return path
 
 
 def refusals(run: RunRecord, n: int) -> dict[str, Any]:
@@ -155,7 +276,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"zo-report: {exc}", file=sys.stderr)
         return 2
     out = args.out or args.bag.resolve().parent / "report"
-    m = write_report(sc, run, out)
+    m = write_report(sc, run, out, bag=args.bag)
     print((out / "report.md").read_text())
     print(f"zo-report: wrote {out} ({', '.join(FIGURES)}, report.md, summary.json)")
     return 0 if m["iterations"] > 0 else 1

@@ -106,7 +106,17 @@ def test_report_makes_every_figure_and_agrees_with_the_simulator(recorded: Path,
     for name in report.FIGURES:
         data = (tmp_path / "rep" / name).read_bytes()
         assert data[:4] == b"\x89PNG" and len(data) > 10_000, name
-    assert "| bound violations | 0 |" in (tmp_path / "rep" / "report.md").read_text()
+    md = (tmp_path / "rep" / "report.md").read_text()
+    assert "| bound violations | 0 | agent-iterations whose" in md
+    for metric in report.DEFINITIONS:  # every metric defined
+        assert f"| {metric} |" in md, metric
+    # Provenance: the run's (stored in the bag by the hub) and the report's own.
+    assert "| run: git_commit |" in md and "| run: rmw | rmw_fastrtps_cpp |" in md
+    assert "| run: executor | events |" in md and "| report: version.numpy |" in md
+    assert "| scenario, seed | default, 0 |" in md
+    page = (tmp_path / "rep" / "report.html").read_text()
+    assert page.count("data:image/png;base64,") == len(report.FIGURES)
+    assert "steady mean f − f*" in page and "Provenance" in page
     import json
     got = json.loads((tmp_path / "rep" / "summary.json").read_text())
     ref = sim.metrics(sim.simulate(DEFAULT, iterations=K), DEFAULT)
