@@ -55,6 +55,7 @@ from sensor_msgs.msg import JointState, Temperature
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
+from zo_field.live_view import LiveView
 from zo_field.provenance import run_provenance
 from zo_field.recorder import (
     EXIT_BAG_WRITE,
@@ -93,6 +94,10 @@ class HubNode(Node):
         self.declare_parameter("marker_every", 1)
         self.declare_parameter("progress_period", 1.0)
         self.declare_parameter("max_step", 0.0, ro)
+        self.declare_parameter("foxglove_port", -1, ParameterDescriptor(
+            read_only=True, description="serve every topic over the Foxglove WebSocket "
+                                        "protocol on this port of 127.0.0.1 (0: any free "
+                                        "port, -1: off)"))
         self.add_on_set_parameters_callback(self.on_set_parameters)
         self.scenario: Scenario = load(self.get_parameter("scenario").value)
         sc = self.scenario
@@ -136,6 +141,12 @@ class HubNode(Node):
         self.provenance = run_provenance()
         scenario_text = Path(self.get_parameter("scenario").value).read_bytes()
         self.recorder = Recorder(bag, attachments={SCENARIO_ATTACHMENT: scenario_text})
+        port = int(self.get_parameter("foxglove_port").value)
+        self.view: LiveView | None = None
+        if port >= 0:
+            self.view = LiveView(port, f"zo-formation {sc.name}")
+            self.get_logger().info(f"live view: foxglove websocket on "
+                                   f"ws://127.0.0.1:{self.view.port}")
         self.ready = runtime.Readiness()
         self.clock_pub = self._pub(Clock, topics.CLOCK, qos.CLOCK, 0)
         self.marker_pub = self._pub(MarkerArray, topics.MARKERS, qos.MARKERS, 0)
@@ -171,14 +182,14 @@ class HubNode(Node):
 
     def _pub(self, msg_type: type, topic: str, profile: object, expect: int):  # type: ignore[no-untyped-def]
         pub = self.create_publisher(msg_type, topic, profile)  # type: ignore[arg-type]
-        self.recorder.add_topic(topic, _type_name(msg_type), _spec(profile))
+        self._register(topic, _type_name(msg_type), profile)
         if expect:
             self.ready.expect_subscribers(pub, expect)
         return pub
 
     def _raw(self, topic: str, msg_type: type, type_name: str, handler=None,  # type: ignore[no-untyped-def]
              profile: object = qos.LOCKSTEP, expect: int = 1) -> None:
-        self.recorder.add_topic(topic, type_name, _spec(profile))
+        self._register(topic, type_name, profile)
 
         def on_raw(data: bytes, topic: str = topic) -> None:
             now = time.time_ns()
@@ -190,6 +201,11 @@ class HubNode(Node):
         if expect:
             self.ready.expect_publishers(sub, expect)
 
+    def _register(self, topic: str, type_name: str, profile: object) -> None:
+        self.recorder.add_topic(topic, type_name, _spec(profile))
+        if self.view is not None:
+            self.view.add_topic(topic, type_name)
+
     def _send(self, pub, data: bytes) -> None:  # type: ignore[no-untyped-def]
         """Publish CDR bytes and record the same bytes."""
         pub.publish(data)
@@ -199,10 +215,13 @@ class HubNode(Node):
         if self.finished:
             return
         t = time.perf_counter()
+        now = time.time_ns() if now is None else now
         try:
             self.recorder.write(topic, data, now)
         except BagWriteError as exc:
             self.stop_recording(exc)
+        if self.view is not None:
+            self.view.log(topic, data, now)
         self.record_seconds += time.perf_counter() - t
 
     def stop_recording(self, exc: BagWriteError) -> None:
@@ -438,7 +457,10 @@ class HubNode(Node):
               f"cpu_s={cpu:.3f} record_s={self.record_seconds:.3f}", flush=True)
 
     def close(self) -> None:
-        """Close the bag if the run was interrupted (SIGINT/SIGTERM)."""
+        """Close the bag if the run was interrupted (SIGINT/SIGTERM), and the live view."""
+        if self.view is not None:
+            self.view.close()
+            self.view = None
         if not self.finished:
             self.finished = True
             try:

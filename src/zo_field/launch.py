@@ -62,6 +62,9 @@ from zo_field.scenario import (
 )
 from zo_msgs_py import environment, topics
 
+#: Foxglove's default WebSocket port (zo_field.live_view.DEFAULT_PORT, without importing
+#: foxglove-sdk into the launcher).
+LIVE_VIEW_PORT = 8765
 PROGRESS_RE = re.compile(r"PROGRESS k=(\d+) K=(\d+) ips=([\d.]+) err=(\S+) held=(\d+)")
 #: What the hub logs when iteration 0 starts, and while it waits for nodes before that.
 STARTED = "ready; iteration 0"
@@ -145,12 +148,13 @@ def run_folder(runs: Path, name: str) -> Path:
 
 
 def node_parameters(sc: Scenario, scenario_path: Path, bag: Path, iterations: int,
-                    command_timeout: float, neighbour_timeout: float = 2.0) -> dict[str, Any]:
+                    command_timeout: float, neighbour_timeout: float = 2.0,
+                    foxglove_port: int = -1) -> dict[str, Any]:
     """The standard ROS 2 parameters file content for every node of the run."""
     out: dict[str, Any] = {
         "/" + topics.HUB_NODE: {"ros__parameters": {
             "scenario": str(scenario_path), "bag": str(bag), "iterations": iterations,
-            "command_timeout": command_timeout}},
+            "command_timeout": command_timeout, "foxglove_port": foxglove_port}},
         "/" + topics.FIELD_NODE: {"ros__parameters": {
             "scenario": str(scenario_path), "iterations": iterations, "use_sim_time": True}},
     }
@@ -343,6 +347,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--max-respawns", type=int, default=5)
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override one scenario value, e.g. --set algorithm.c=50 (repeatable)")
+    p.add_argument("--foxglove", type=int, nargs="?", const=LIVE_VIEW_PORT, default=None,
+                   metavar="PORT", help="serve the live topics to Foxglove on "
+                   f"ws://127.0.0.1:PORT (default {LIVE_VIEW_PORT}; 0: any free port)")
     p.add_argument("--check", action="store_true",
                    help="validate the scenario and this machine's room for the run, then exit")
     args = p.parse_args(argv)
@@ -359,6 +366,8 @@ def main(argv: list[str] | None = None) -> int:
         return bad(f"--command-timeout must be > 0, got {args.command_timeout}")
     if not args.neighbour_timeout > 0:
         return bad(f"--neighbour-timeout must be > 0, got {args.neighbour_timeout}")
+    if args.foxglove is not None and not 0 <= args.foxglove <= 65535:
+        return bad(f"--foxglove port must be in 0..65535, got {args.foxglove}")
     if not args.startup_timeout > 0:
         return bad(f"--startup-timeout must be > 0, got {args.startup_timeout}")
     if args.respawn:
@@ -408,7 +417,9 @@ def _run(args: argparse.Namespace, sc: Scenario, src: Path | dict[str, Any], ite
     params.write_text(yaml.safe_dump(node_parameters(sc, scenario_copy.resolve(),
                                                      (folder / "bag").resolve(), iterations,
                                                      args.command_timeout,
-                                                     args.neighbour_timeout), sort_keys=False))
+                                                     args.neighbour_timeout,
+                                                     -1 if args.foxglove is None
+                                                     else args.foxglove), sort_keys=False))
     launch = Launch(build_children(sc, folder, params, args.agents_per_process))
     env = ros_env(domain, args.discovery, args.peers, args.executor)
     env["ROS_LOG_DIR"] = str((folder / "logs" / "ros").resolve())  # rcl's own log files
@@ -428,6 +439,8 @@ def _run(args: argparse.Namespace, sc: Scenario, src: Path | dict[str, Any], ite
           f"{len(launch.children)} processes, ROS_DOMAIN_ID={domain}, output {folder}",
           flush=True)
     print(f"zo-launch: attach the ros2 CLI with: source {attach}", flush=True)
+    if args.foxglove:
+        print(f"zo-launch: live view for Foxglove on ws://127.0.0.1:{args.foxglove}", flush=True)
     status = 0
     hub = launch.children[1]
     t0 = time.monotonic()

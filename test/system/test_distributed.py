@@ -190,7 +190,8 @@ def test_sigkill_to_the_hub_leaves_a_recoverable_bag(launched, tmp_path: Path) -
     assert got.truncated and got.messages > 50 * 40
     with AnyReader([tmp_path / "recovered"], default_typestore=TYPESTORE) as reader:
         last = max(t for _, t, _ in reader.messages())
-    assert killed_at - last <= 1_000_000_000, f"lost {(killed_at - last) / 1e9:.2f} s"
+    # At most the open chunk: it is finished every 0.25 s while the hub records.
+    assert killed_at - last <= 500_000_000, f"lost {(killed_at - last) / 1e9:.2f} s"
 
 
 def test_several_agents_per_process_give_the_same_run(launched) -> None:
