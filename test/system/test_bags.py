@@ -61,6 +61,28 @@ def test_info_gives_the_known_counts(recorded: Path) -> None:
     assert "iterations: 120" in text and "/agent_6/telemetry" in text
 
 
+def test_a_run_bag_is_indexed_compressed_and_time_ordered(recorded: Path) -> None:
+    with (recorded / BAG_FILE).open("rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and summary.chunk_indexes
+        assert {c.compression for c in summary.chunk_indexes} == {"zstd"}
+        raw = sum(c.uncompressed_size for c in summary.chunk_indexes)
+        packed = sum(c.compressed_size for c in summary.chunk_indexes)
+        assert raw / packed > 2.5, raw / packed  # 3.4 on the default scenario
+        times = [m.log_time for _, _, m in reader.iter_messages(log_time_order=True)]
+        assert times == sorted(times) and len(times) == summary.statistics.message_count
+        hashes = {c.metadata.get("topic_type_hash", "") for c in summary.channels.values()}
+        assert all(h.startswith("RIHS01_") for h in hashes)
+        assert "rosbag2" in {m.name for m in reader.iter_metadata()}
+    with AnyReader([recorded], default_typestore=TYPESTORE) as r:
+        assert sum(1 for _ in r.messages()) == len(times)
+        assert {topics.ROSOUT, topics.PARAMETER_EVENTS} <= {c.topic for c in r.connections}
+        rosout = [c for c in r.connections if c.topic == topics.ROSOUT]
+        names = {r.deserialize(raw, c.msgtype).name for c, _, raw in r.messages(rosout)}
+    assert {"hub", "field", "agent_0.agent"} <= names  # every node's log is in the bag
+
+
 def test_info_reads_any_rosbag2_mcap_bag(tmp_path: Path) -> None:
     from rosbags.typesys.stores.ros2_jazzy import std_msgs__msg__String as String
     bag = tmp_path / "foreign"

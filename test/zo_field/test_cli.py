@@ -205,3 +205,11 @@ def test_set_overrides_one_value_validated_like_the_file(tmp_path: Path, capsys)
                      "--out", str(tmp_path / "sim")]) == 0
     assert sim_main(["--set", "colour=red", "--out", str(tmp_path / "sim2")]) == 2
     assert "unknown scenario key 'colour'" in capsys.readouterr().err
+
+
+def test_reproduce_takes_set_too(tmp_path: Path, capsys) -> None:
+    from zo_field.cli import reproduce_main
+    assert reproduce_main(["--seeds", "1", "--iterations", "20", "--methods", "paper",
+                           "--set", "formation.shape=hexagon", "--out", str(tmp_path)]) == 0
+    assert reproduce_main(["--set", "algorithm.c=0", "--out", str(tmp_path / "x")]) == 2
+    assert "'algorithm.c' must be > 0, got 0" in capsys.readouterr().err
