@@ -165,11 +165,24 @@ def launch(doc: dict[str, Any], iterations: int, *, executor: str = "events",
         facts = info(folder / "bag")
         n = scenario.parse(doc).n
         bag_bytes = (folder / "bag" / "bag.mcap").stat().st_size
-        return {"iterations": k, "seconds": seconds, "ips": k / seconds, "held": held,
+        return {"compression": compression_ratio(folder / "bag" / "bag.mcap"),
+                "iterations": k, "seconds": seconds, "ips": k / seconds, "held": held,
                 "hub_cpu_s": cpu, "record_s": record, "startup_s": started, "wall_s": wall,
                 "n": n, "messages": facts["messages"], "topics": facts["topics"],
                 "bag_bytes_per_iteration": bag_bytes / max(k, 1), "rss_mib": rss,
                 "processes": len(json.loads((folder / "pids.json").read_text()))}
+
+
+def compression_ratio(mcap_path: Path) -> float:
+    """Uncompressed over compressed bytes of a bag's chunks (from its summary)."""
+    from mcap.reader import make_reader
+
+    with mcap_path.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    if summary is None or not summary.chunk_indexes:
+        return 1.0
+    return (sum(c.uncompressed_size for c in summary.chunk_indexes)
+            / max(1, sum(c.compressed_size for c in summary.chunk_indexes)))
 
 
 def _rss(folder: Path) -> dict[str, float]:
@@ -540,11 +553,14 @@ def run(quick: bool) -> str:
     r = lock["events"][0]
     sc = scenario.parse(DEFAULT_DOC)
     exp = expected_messages(sc, r["iterations"])
-    in_bag = r["messages"] - r["topics"].get("/diagnostics", {}).get("count", 0)
+    # Statuses and logs are recorded too, in numbers the protocol does not fix.
+    in_bag = r["messages"] - sum(r["topics"].get(t, {}).get("count", 0)
+                                 for t in ("/diagnostics", "/rosout", "/parameter_events"))
     lines += ["## 4. Recording", "", "| published (protocol) | in the bag | lost | bag bytes / "
-              "iteration | recorder's share of the hub's CPU |", "|---|---|---|---|---|",
+              "iteration | zstd compression | recorder's share of the hub's CPU |",
+              "|---|---|---|---|---|---|",
               f"| {exp} | {in_bag} | {exp - in_bag} | {r['bag_bytes_per_iteration']:.0f} | "
-              f"{r['record_s'] / r['hub_cpu_s']:.0%} |", ""]
+              f"{r['compression']:.2f} | {r['record_s'] / r['hub_cpu_s']:.0%} |", ""]
 
     # 5: simulator
     log("simulator")

@@ -220,6 +220,8 @@ def run(prog: str, args: list[str] | None, make_nodes: Callable[[], Iterator[Nod
         finished = (lambda: done(nodes)) if done is not None else (lambda: False)
         spin(executor, lambda: stop.received is not None or finished())
         why = f"on {stop.received}" if stop.received else "the run is over"
+        if stop.received:
+            drain(executor)
     finally:
         if before_shutdown is not None:
             before_shutdown(nodes)
@@ -229,6 +231,19 @@ def run(prog: str, args: list[str] | None, make_nodes: Callable[[], Iterator[Nod
         shutdown(executor, nodes)
         stop.restore()
     return 0
+
+
+#: After a stop signal, how long the callbacks of messages already delivered may still run
+#: (the hub records them before it closes its bag).
+DRAIN_SECONDS = 0.2
+
+
+def drain(executor: Executor) -> None:
+    """Run the callbacks of what has already arrived, for at most :data:`DRAIN_SECONDS`."""
+    deadline = time.monotonic() + DRAIN_SECONDS
+    with contextlib.suppress(Exception):
+        while time.monotonic() < deadline and rclpy.ok(context=executor.context):
+            executor.spin_once(timeout_sec=0.02)
 
 
 class StopSignals:

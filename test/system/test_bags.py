@@ -17,6 +17,9 @@ import pytest
 import rclpy
 from geometry_msgs.msg import TwistStamped
 from mcap.reader import make_reader
+from mcap.records import Chunk
+from mcap.records import Message as McapMessage
+from mcap.stream_reader import StreamReader, breakup_chunk
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message, serialize_message
@@ -96,24 +99,41 @@ def test_info_reads_any_rosbag2_mcap_bag(tmp_path: Path) -> None:
     assert not facts["project_bag"] and "iterations" not in facts
 
 
+def _chunk_ends(bag: Path) -> list[tuple[int, int]]:
+    """(end offset, messages) of every chunk of a bag, in file order."""
+    with (bag / BAG_FILE).open("rb") as f:
+        summary = make_reader(f).get_summary()
+        assert summary is not None
+        index = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
+        f.seek(0)
+        chunks = [r for r in StreamReader(f, emit_chunks=True).records if isinstance(r, Chunk)]
+    counts = [sum(isinstance(r, McapMessage) for r in breakup_chunk(c)) for c in chunks]
+    return [(c.chunk_start_offset + c.chunk_length, n) for c, n in zip(index, counts,
+                                                                       strict=True)]
+
+
 def test_recover_a_truncated_real_bag(recorded: Path, tmp_path: Path) -> None:
+    """A cut keeps every message of every chunk that ends before it, and nothing else."""
     data = (recorded / BAG_FILE).read_bytes()
     with AnyReader([recorded], default_typestore=TYPESTORE) as r:
         total = sum(1 for _ in r.messages())
+    ends = _chunk_ends(recorded)
+    assert sum(n for _, n in ends) == total and len(ends) >= 4
     kept = []
     for frac in (0.2, 0.5, 0.9):
         src = tmp_path / f"cut{frac}"
         src.mkdir()
-        (src / BAG_FILE).write_bytes(data[: int(len(data) * frac)])  # no metadata.yaml
+        cut = int(len(data) * frac)
+        (src / BAG_FILE).write_bytes(data[:cut])  # no metadata.yaml
         got = recover(src, tmp_path / f"rec{frac}")
         assert got.truncated
+        assert got.messages == sum(n for end, n in ends if end <= cut), frac
         with AnyReader([tmp_path / f"rec{frac}"], default_typestore=TYPESTORE) as r:
             assert sum(1 for _ in r.messages()) == got.messages
         assert SCENARIO_ATTACHMENT in read_attachments(tmp_path / f"rec{frac}")
         kept.append(got.messages)
-    assert kept == sorted(kept) and 0 < kept[0] and kept[-1] < total
-    # The bytes of a message are proportional to the file: 90 % keeps about 90 %.
-    assert kept[-1] >= 0.8 * total
+    # The end of the file is its summary (indexes, statistics), which a cut may lose alone.
+    assert kept == sorted(kept) and 0.5 * total <= kept[-1] <= total
     out = subprocess.run([sys.executable, "-m", "zo_field.bagtools", "recover",
                           str(tmp_path / "cut0.5"), "--out", str(tmp_path / "cli")],
                          capture_output=True, text=True)

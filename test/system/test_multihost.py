@@ -120,6 +120,8 @@ def test_agents_on_three_hosts_survive_link_cuts(hosts: dict[str, str], tmp_path
             _link("b", up=True)
             wait_for(lambda before=rejoined: hub_log().count("agent 3 is back") > before, 60,
                      f"agents 3-4 to rejoin after a {cut:g} s cut")
+            k_back = k()  # let the run go on, so the hub has recorded the rejoin
+            wait_for(lambda k_back=k_back: k() >= k_back + 10, 60, "10 more iterations")
             assert all(p.poll() is None for p in procs.values()), "a node died"
         absent = {int(a) for group in re.findall(r"no command from agents \[([\d, ]*)\]",
                                                  hub_log()) for a in group.split(",") if a}
