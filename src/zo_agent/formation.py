@@ -161,24 +161,50 @@ def formation_potential(
     else:
         escape = None
     b, db = smooth_step(r, params.r_safe, params.margin)
-    beta = float(np.prod(b))
-    # ∇_{x_i} r_k = (x_i − x_k)/r_k = −rel_k/r_k; d(log β)/dx_i = Σ_k b'_k/b_k ∇r_k.
+    # In log space: a product of many factors just above r_safe underflows (11 agents one
+    # ulp outside r_safe make β = 0 and φ = 0/0), their logarithms do not.
+    active = db > 0.0  # r_safe < r < r_safe + margin, where 0 < b < 1
+    log_beta = float(np.sum(np.log(b[active])))
+    beta = math.exp(log_beta)  # may underflow to 0; only reported
+    # ∇_{x_i} r_k = (x_i − x_k)/r_k = −rel_k/r_k; ∇ log β = Σ_k b'_k/b_k ∇r_k.
     unit_away = -rel / np.maximum(r, 1e-300)[:, None]
-    active = db > 0.0
+    dlog_beta = np.sum((db[active] / b[active])[:, None] * unit_away[active], axis=0)
     if params.kind == "exponential":
         # Paper's literal eq. (formationPotential): γ / e^β.
-        grad_beta = beta * np.sum(
-            (db[active] / np.maximum(b[active], 1e-300))[:, None] * unit_away[active], axis=0
-        )
         scale = math.exp(-beta)
         value = gamma * scale
-        grad_e = scale * (grad_gamma - gamma * grad_beta) if escape is None else escape
+        grad_e = scale * (grad_gamma - gamma * beta * dlog_beta) if escape is None else escape
         return Potential(value, grad_e, gamma, beta, nearest)
-    dlog_beta = np.sum((db[active] / b[active])[:, None] * unit_away[active], axis=0)
+    # φ = (γ + ρ)/β − ρ and ∇φ = (∇γ − (γ + ρ) ∇log β)/β, with 1/β = exp(−log β).
     rho = params.offset
-    value = (gamma + rho) / beta - rho
-    grad_b = grad_gamma / beta - (gamma + rho) / beta * dlog_beta
-    return Potential(max(value, 0.0), grad_b, gamma, beta, nearest)
+    pull = np.where(dlog_beta == 0.0, 0.0, (gamma + rho) * dlog_beta)  # no inf · 0
+    direction = grad_gamma - pull
+    if -log_beta < _MAX_LOG and math.isfinite(gamma):
+        inv_beta = math.exp(-log_beta)
+        value = (gamma + rho) * inv_beta - rho
+        grad = inv_beta * direction
+        if math.isfinite(value) and np.all(np.isfinite(grad)):
+            return Potential(max(value, 0.0), grad, gamma, beta, nearest)
+    # Beyond floating point (so close to r_safe, or γ so large, that φ or ∇φ overflow):
+    # φ = ∞ as at the safety distance, and ∇φ of unit length in its own direction.
+    return Potential(math.inf, unit_vector(direction), gamma, beta, nearest)
+
+
+#: exp(x) overflows a double from about x = 709.8.
+_MAX_LOG = 700.0
+
+
+def unit_vector(v: FloatArray) -> FloatArray:
+    """v / ‖v‖ without overflow (infinite components give their signs); 0 stays 0."""
+    v = np.asarray(v, dtype=np.float64)
+    if np.any(np.isinf(v)):
+        v = np.where(np.isinf(v), np.sign(v), 0.0)
+    v = np.nan_to_num(v, nan=0.0)
+    big = float(np.max(np.abs(v))) if v.size else 0.0
+    if big == 0.0:
+        return np.zeros_like(v)
+    w = v / big
+    return np.asarray(w / np.linalg.norm(w), dtype=np.float64)
 
 
 Sigma = Callable[[float], float]
@@ -229,10 +255,10 @@ def formation_weight(
     if not estimate_ok or not math.isfinite(phi):
         return 0.0
     sig_phi = sigma(phi)
-    gap = float(np.linalg.norm(grad_est - grad_phi))
+    gap = scaled_norm(grad_est - grad_phi)
     if sig_phi <= 0.0 or gap <= 0.0:
         return lambda0
-    ratio = float(np.linalg.norm(grad_phi)) / gap * (sigma(phi_bound) / sig_phi)
+    ratio = scaled_norm(grad_phi) / gap * (sigma(phi_bound) / sig_phi)
     if not math.isfinite(ratio):
         return lambda0
     return min(lambda0, max(ratio, 0.0))
@@ -267,14 +293,29 @@ def step_size(
         estimate_ok: Whether Λ is usable.
 
     Returns:
-        α > 0.
+        α > 0 (at least the smallest normal double).
     """
     alpha = min(1.0 / lipschitz_phi, 1.0 / lipschitz)
     if estimate_ok and phi <= phi_bound:
-        gap2 = float(np.sum((grad_est - grad_phi) ** 2))
-        if gap2 > 0.0:
-            alpha = min(alpha, 2.0 * c / gap2)
-    return alpha
+        gap = scaled_norm(grad_est - grad_phi)
+        if gap > 0.0:
+            # (√(2c)/gap)² rather than 2c/gap²: gap² overflows from gap ≈ 1e154 on.
+            alpha = min(alpha, (math.sqrt(2.0 * c) / gap) ** 2)
+    # Never 0 while the agent can move: below the smallest normal double Theorem 2's bound
+    # is not representable, and the step is that small anyway.
+    return max(alpha, _TINY)
+
+
+_TINY = float(np.finfo(np.float64).tiny)
+
+
+def scaled_norm(v: FloatArray) -> float:
+    """‖v‖ without overflow for components up to the largest double (inf stays inf)."""
+    v = np.asarray(v, dtype=np.float64)
+    big = float(np.max(np.abs(v))) if v.size else 0.0
+    if big == 0.0 or not math.isfinite(big):
+        return big
+    return big * float(np.linalg.norm(v / big))
 
 
 def laplacian_lipschitz(neighbours: list[list[int]]) -> float:

@@ -41,6 +41,7 @@ from zo_agent.formation import (
     PotentialParams,
     formation_potential,
     formation_weight,
+    scaled_norm,
     step_size,
 )
 
@@ -208,6 +209,16 @@ def agent_step(
     Returns:
         A :class:`StepResult` whose arrays are all finite.
     """
+    # Absurd but finite inputs (readings of 1e200, coordinates of 1e150) overflow on the
+    # way to a certificate; those paths end in inf (not certified), checked below, so the
+    # floating-point warnings say nothing the result does not.
+    with np.errstate(over="ignore", invalid="ignore", under="ignore", divide="ignore"):
+        return _agent_step(x_i, y_i, x_nb, y_nb, c_nb, sensed_rel, params, estimator, certify)
+
+
+def _agent_step(x_i: npt.ArrayLike, y_i: float, x_nb: npt.ArrayLike, y_nb: npt.ArrayLike,
+                c_nb: npt.ArrayLike, sensed_rel: npt.ArrayLike, params: AgentParams,
+                estimator: Estimator | None, certify: bool) -> StepResult:
     xi = np.asarray(x_i, dtype=np.float64).reshape(-1)
     d = xi.shape[0]
     xn = np.asarray(x_nb, dtype=np.float64).reshape(-1, d)
@@ -238,7 +249,7 @@ def agent_step(
     if pot.nearest <= params.potential.r_safe:
         lam = 0.0  # inside the safety distance: escape along −∇φ, whatever the method
     p = lam * grad_est + (1.0 - lam) * grad_phi
-    norm_p = float(np.linalg.norm(p))
+    norm_p = scaled_norm(p)
     rel = np.asarray(sensed_rel, dtype=np.float64).reshape(-1, d)
     cap = step_cap(np.linalg.norm(rel, axis=1), params)
     alpha_eff = alpha
@@ -252,6 +263,10 @@ def agent_step(
     elif certify and ok and estimator is None:
         delta = slab_bound(xi, y_i, xn, yn, params.lipschitz, grad_est,
                            min_distance=params.min_distance).bound
+    if not delta >= 0.0:  # NaN from absurd readings: not certified
+        delta = math.inf
     dbar = delta_bar(delta, lam, grad_est, grad_phi)
+    if not dbar >= 0.0:
+        dbar = math.inf
     return StepResult(u, grad_est, grad_phi, p, lam, alpha, alpha_eff, pot.value, delta,
                       dbar, est.status, int(np.count_nonzero(est.used)))

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from zo_agent.estimator import EstimateStatus
@@ -103,3 +103,64 @@ def test_bad_parameters_name_the_value() -> None:
         AgentParams(lipschitz=-1.0, lipschitz_phi=1.0)
     with pytest.raises(ValueError, match="sigma 'cube'"):
         AgentParams(lipschitz=1.0, lipschitz_phi=1.0, sigma="cube")
+
+
+_R_SAFE = PARAMS.potential.r_safe
+_coord = st.floats(-1e150, 1e150, allow_nan=False)
+_reading = st.floats(-1e200, 1e200, allow_nan=False)
+_scale = st.sampled_from([1e-12, 1e-6, 1e-3, 1.0, 4.0, 1e3, 1e150])
+
+
+@st.composite
+def extreme_inputs(draw: st.DrawFn):  # type: ignore[no-untyped-def]
+    d = draw(st.sampled_from([2, 3]))
+    x_i = np.array([draw(_coord) for _ in range(d)])
+    m = draw(st.integers(0, 6))
+    offsets = np.array([[draw(st.floats(-1.0, 1.0)) for _ in range(d)] for _ in range(m)]
+                       ).reshape(m, d) * draw(_scale)
+    x_nb = x_i + offsets
+    y_i = draw(_reading)
+    y_nb = np.array([draw(_reading) for _ in range(m)])
+    c_nb = np.array([[draw(st.floats(-8.0, 8.0)) for _ in range(d)] for _ in range(m)]
+                    ).reshape(m, d)
+    s = draw(st.integers(0, 60))
+    kind = draw(st.sampled_from(["ulp", "random", "mixed"]))
+    dirs = np.array([[draw(st.floats(-1.0, 1.0)) for _ in range(d)] for _ in range(s)]
+                    ).reshape(s, d)
+    norms = np.linalg.norm(dirs, axis=1)
+    dirs = np.where(norms[:, None] > 1e-3, dirs / np.maximum(norms, 1e-300)[:, None],
+                    np.eye(d)[0])
+    ulp = np.nextafter(_R_SAFE, 2.0)
+    radii = np.array([ulp if kind == "ulp" or (kind == "mixed" and draw(st.booleans()))
+                      else draw(st.floats(1e-12, 4.0)) for _ in range(s)])
+    return x_i, y_i, x_nb, y_nb, c_nb, dirs * radii[:, None]
+
+
+@settings(max_examples=300, deadline=None)
+@given(extreme_inputs())
+def test_extreme_finite_inputs_give_a_finite_step_and_a_defined_status(inputs) -> None:
+    """Coordinates up to 1e150, distances down to 1e-12, readings up to 1e200, up to 60
+    sensed agents one ulp outside r_safe: nothing non-finite and no exception."""
+    x_i, y_i, x_nb, y_nb, c_nb, rel = inputs
+    d = x_i.shape[0]
+    params = AgentParams(lipschitz=11.92, lipschitz_phi=14.0)
+    r = agent_step(x_i, y_i, x_nb, y_nb, c_nb, rel, params)
+    assert _finite(r), r
+    assert r.u.shape == (d,) and isinstance(r.status, EstimateStatus)
+    assert 0.0 <= r.lam <= params.lambda0
+    assert r.alpha > 0.0  # α never 0 while the agent can move
+    assert not math.isnan(r.phi) and r.phi >= 0.0
+    assert not math.isnan(r.delta) and r.delta >= 0.0
+    assert not math.isnan(r.delta_bar) and r.delta_bar >= 0.0
+
+
+def test_the_reported_underflow_cases_are_finite() -> None:
+    nb = np.array([[4.0, 0], [0, 4.0], [-4.0, 0]])
+    for n in (10, 11, 60):
+        rel = np.tile([[np.nextafter(1.0, 2.0), 0.0]], (n, 1))
+        r = agent_step(np.zeros(2), 0.0, nb, np.zeros(3), -nb, rel, PARAMS)
+        assert _finite(r) and r.alpha > 0, n
+        assert r.u[0] <= 0.0  # away from the crowd on its +x side, never towards it
+    huge = agent_step(np.zeros(2), 0.0, C, np.array([1e200, -1e200, 1e200]), -C,
+                      np.zeros((0, 2)), PARAMS)
+    assert _finite(huge) and huge.alpha > 0 and not math.isnan(huge.delta_bar)
