@@ -47,8 +47,15 @@ def recursive_bound(
     eta0: npt.ArrayLike,
     eta_star: npt.ArrayLike,
     delta_bar_k: npt.ArrayLike,
+    restart: npt.ArrayLike | None = None,
 ) -> FloatArray:
     """Iterate eq. (recursive) from the initial error.
+
+    One uncertified step (δ̄_k = ∞: fewer than d usable directions) makes B_{k+1} = ∞, and
+    the recursion would stay ∞ for the rest of the run. With ``restart`` (the errors
+    e_k = f_k(x_k) − f*_k, the quantity B_0 starts from) it starts again: B_k stays ∞ at the
+    uncertified iteration, and the next step is iterated from e_k instead of B_k, exactly
+    as the first step is from e_0.
 
     Args:
         e0: f_0(x_0) − f*_0, scalar or shape (n,) for n agents.
@@ -57,6 +64,7 @@ def recursive_bound(
         eta0: η0_k, shape (K,) or (K, n).
         eta_star: η*_k, shape (K,) (the same for every agent) or broadcastable.
         delta_bar_k: δ̄_k, shape (K,) or (K, n).
+        restart: e_k, shape (K + 1,) or (K + 1, n); None keeps ∞ once reached.
 
     Returns:
         B with B_0 = e0 and B_{k+1} = (1 − sα_k)B_k + η0_k + η*_k + (α_k/2)δ̄_k²,
@@ -76,9 +84,14 @@ def recursive_bound(
     )
     out = np.empty((k_steps + 1, *shape[1:]))
     out[0] = e0_arr
+    again = None if restart is None else np.broadcast_to(
+        np.asarray(restart, dtype=np.float64), (k_steps + 1, *shape[1:]))
     with np.errstate(invalid="ignore", over="ignore"):
         for k in range(k_steps):
-            out[k + 1] = gain[k] * out[k] + drive[k]
+            start = out[k]
+            if again is not None:
+                start = np.where(np.isfinite(start), start, again[k])
+            out[k + 1] = gain[k] * start + drive[k]
     return out
 
 

@@ -157,7 +157,11 @@ DEFINITIONS: dict[str, str] = {
                    "of x*_k to the end (none: never)",
     "bound violations": "agent-iterations whose f_k(x_k^i) − f*_k exceeds its recursive "
                         "bound, eq. (recursive), where that bound is finite",
-    "certified fraction": "fraction of agent-iterations whose recursive bound is finite",
+    "certified fraction": "fraction of agent-iterations whose recursive bound is finite "
+                          "(after an uncertified step it restarts from the error)",
+    "agents inside Prop. 1's neighbourhood": "agents whose largest steady ‖x_k^i − x*_k‖² is "
+                                             "within M_i = 2(η0 + η*)/(s²α) + δ̄²/s² of the "
+                                             "steady state (per agent in summary.json)",
     "‖Λ − ∇f‖ > δ": "agent-iterations whose gradient estimate error exceeds its certified δ",
     "fault events recorded": "WARN or ERROR statuses on /diagnostics in the bag",
     "inputs refused by the agents": "invalid poses, readings and range readings refused by "
@@ -189,12 +193,20 @@ def _rows(m: dict[str, Any], events: int) -> list[tuple[str, Any]]:
             ("steady mean Σφ", m["mean_potential"]), ("formed at", m["formed_at"]),
             ("tracking at", m["tracking_at"]), ("bound violations", m["bound_violations"]),
             ("certified fraction", m["bound_certified_fraction"]),
+            ("agents inside Prop. 1's neighbourhood", _prop1(m.get("prop1"))),
             ("‖Λ − ∇f‖ > δ", m["gradient_error_exceeds_delta"]),
             ("fault events recorded", events),
             ("inputs refused by the agents", sum(ref["agents"].values())),
             ("poses refused by the field", ref["field"]),
             ("commands refused by the hub", ref["hub"]),
             ("bag messages left out as invalid", sum(ref["bag"].values()))]
+
+
+def _prop1(rows: list[dict[str, Any]] | None) -> str:
+    if not rows:
+        return "not evaluated (no PL constant)"
+    inside = [r["agent"] for r in rows if r["inside"]]
+    return f"{len(inside)} of {len(rows)}"
 
 
 def _fmt(v: Any) -> str:

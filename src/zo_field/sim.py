@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from zo_agent.certificates import recursive_bound
+from zo_agent.certificates import neighbourhood_radius_sq, recursive_bound
 from zo_agent.estimator import EstimateStatus, GradientEstimate
 from zo_agent.step import AgentParams, Estimator, agent_step, displacement, velocity_command
 from zo_field.fields import Field
@@ -205,7 +205,8 @@ def simulate(scenario: Scenario, method: str = "paper", *, iterations: int | Non
 
 def certified_bound(field: Field, x: FloatArray, f_star: FloatArray, error: FloatArray,
                     alpha_eff: FloatArray, delta_bar: FloatArray) -> FloatArray:
-    """Each agent's recursive bound, eq. (recursive), along a trajectory.
+    """Each agent's recursive bound, eq. (recursive), along a trajectory, restarted from the
+    error after an uncertified step (:func:`zo_agent.certificates.recursive_bound`).
 
     η0_k = |f_{k+1}(x_{k+1}) − f_k(x_{k+1})| and η*_k = |f*_k − f*_{k+1}| are evaluated per
     step (Assumption 4 does not hold globally for the paper's field).
@@ -228,7 +229,42 @@ def certified_bound(field: Field, x: FloatArray, f_star: FloatArray, error: Floa
     f_now_at_next = np.stack([field.value(x[k + 1], k) for k in range(k_total)])
     eta0 = np.abs(f_next_at_next - f_now_at_next)
     eta_star = np.abs(np.diff(f_star))
-    return recursive_bound(error[0], alpha_eff, field.pl_constant, eta0, eta_star, delta_bar)
+    return recursive_bound(error[0], alpha_eff, field.pl_constant, eta0, eta_star, delta_bar,
+                           restart=error)
+
+
+def prop1_neighbourhoods(result: SimResult, scenario: Scenario,
+                         start: int) -> list[dict[str, Any]] | None:
+    """Prop. 1's neighbourhood of each agent over the steady state (iterations ``start`` on).
+
+    M_i = 2(η0 + η*)/(s²α) + δ̄²/s² (corrected constant,
+    :func:`zo_agent.certificates.neighbourhood_radius_sq`) with the steady state's largest
+    η0_k^i = |f_{k+1}(x_{k+1}^i) − f_k(x_{k+1}^i)|, largest η*_k, smallest applied α^i and
+    largest δ̄^i (each the conservative end), against the largest ‖x_k^i − x*_k‖² there.
+
+    Returns:
+        Per agent ``{"agent", "M", "max_sq_distance", "inside"}`` (M = ∞ when a steady step
+        was uncertified), or None for a field without a PL constant.
+    """
+    field = scenario.field
+    s = field.pl_constant
+    k_total = result.iterations
+    if s is None or start >= k_total:
+        return None
+    ks = range(start, k_total)
+    eta0 = np.abs(np.stack([field.value(result.x[k + 1], k + 1) - field.value(result.x[k + 1], k)
+                            for k in ks]))
+    eta_star = float(np.max(np.abs(np.diff(result.f_star[start:]))))
+    sq = np.sum((result.x[start:] - result.x_star[start:, None, :]) ** 2, axis=2)
+    out = []
+    for i in range(result.x.shape[1]):
+        alpha = float(np.min(result.alpha_eff[start:, i]))
+        dbar = float(np.max(result.delta_bar[start:, i]))
+        m = (neighbourhood_radius_sq(float(np.max(eta0[:, i])), eta_star, s, alpha, dbar)
+             if alpha > 0 and np.isfinite(dbar) else math.inf)
+        worst = float(np.max(sq[:, i]))
+        out.append({"agent": i, "M": m, "max_sq_distance": worst, "inside": worst <= m})
+    return out
 
 
 def pairwise_min_distance(x: FloatArray) -> FloatArray:
@@ -291,5 +327,6 @@ def metrics(result: SimResult, scenario: Scenario, *, steady_fraction: float = 1
         "bound_checked": bool(np.any(finite_bound)),
         "bound_violations": violations,
         "bound_certified_fraction": float(np.mean(finite_bound[1:])),
+        "prop1": prop1_neighbourhoods(result, scenario, start),
         "degenerate_steps": int(np.count_nonzero(result.status != EstimateStatus.OK)),
     }

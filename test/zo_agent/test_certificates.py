@@ -24,3 +24,17 @@ def test_neighbourhood_is_four_times_the_papers_and_bounds_the_fixed_point() -> 
     b = recursive_bound(100.0, np.full(k, alpha), s, np.full(k, eta0), np.full(k, eta_s),
                         np.full(k, db))
     assert 2 * b[-1] / s == pytest.approx(m, rel=1e-9)
+
+
+def test_the_recursion_restarts_after_an_uncertified_step() -> None:
+    k, s, alpha = 50, 2.0, 0.1
+    dbar = np.full(k, 1.0)
+    dbar[10] = np.inf  # one degenerate step
+    errors = np.linspace(100.0, 1.0, k + 1)
+    kept = recursive_bound(100.0, np.full(k, alpha), s, np.zeros(k), np.zeros(k), dbar)
+    assert np.all(np.isinf(kept[11:]))  # without restart: uncertified for good
+    b = recursive_bound(100.0, np.full(k, alpha), s, np.zeros(k), np.zeros(k), dbar,
+                        restart=errors)
+    assert np.isinf(b[11]) and np.all(np.isfinite(b[12:]))  # one iteration uncertified
+    np.testing.assert_allclose(b[12], (1 - s * alpha) * errors[11] + 0.5 * alpha)
+    np.testing.assert_array_equal(b[:11], kept[:11])

@@ -64,6 +64,10 @@ def test_paper_method_stays_under_its_recursive_bound_and_apart() -> None:
     assert m["bound_checked"] and m["bound_violations"] == 0
     assert m["bound_certified_fraction"] == 1.0
     assert m["min_pairwise_distance"] > sc.agent.potential.r_safe
+    prop1 = m["prop1"]  # Prop. 1's neighbourhood, per agent, over the steady state
+    assert [r["agent"] for r in prop1] == list(range(sc.n))
+    assert all(0 < r["M"] < np.inf and r["inside"] == (r["max_sq_distance"] <= r["M"])
+               for r in prop1)
     assert m["formed_at"] is not None and m["formed_at"] < 300
 
 
@@ -80,7 +84,7 @@ def test_recursive_bound_fails_if_delta_is_understated() -> None:
                         0.05 * res.delta_bar)
     np.testing.assert_allclose(
         recursive_bound(res.error[0], res.alpha_eff, f.pl_constant, eta0, eta_star,
-                        res.delta_bar), res.bound)
+                        res.delta_bar, restart=res.error), res.bound)
     assert np.any(res.error > b)
 
 
