@@ -199,14 +199,43 @@ def test_verify_passes_on_a_real_run_and_names_an_altered_command(recorded: Path
     assert out.stdout.count("MISMATCH") == 1
 
 
+class _Probe:
+    """A node in this process on its own domain, to hear what a zo-replay publishes."""
+
+    def __init__(self, domain: int, name: str) -> None:
+        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+        self.domain = domain
+        self.ctx = rclpy.Context()
+        rclpy.init(context=self.ctx, domain_id=domain)
+        self.node = Node(name, context=self.ctx)
+        self.ex = SingleThreadedExecutor(context=self.ctx)
+        self.ex.add_node(self.node)
+
+    def replay(self, bag: Path, *args: str, linger: float = 0.0) -> dict:  # type: ignore[type-arg]
+        """Run ``zo-replay BAG ARGS --json`` while spinning; its JSON report."""
+        import json
+        env = dict(os.environ, ROS_DOMAIN_ID=str(self.domain))
+        proc = subprocess.Popen([sys.executable, "-m", "zo_field.replay", str(bag), *args,
+                                 "--json"], env=env, stdout=subprocess.PIPE, text=True)
+        try:
+            deadline = time.monotonic() + 60
+            while proc.poll() is None and time.monotonic() < deadline:
+                self.ex.spin_once(timeout_sec=0.01)
+            end = time.monotonic() + linger
+            while time.monotonic() < end:
+                self.ex.spin_once(timeout_sec=0.01)
+            assert proc.wait(timeout=10) == 0
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+            self.node.destroy_node()
+            rclpy.try_shutdown(context=self.ctx)
+        return json.loads(proc.stdout.read() if proc.stdout else "{}")  # type: ignore[no-any-return]
+
+
 def test_replay_delivers_every_message_in_order_on_time(recorded: Path) -> None:
-    domain = 215 + os.getpid() % 15
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=domain)
-    node = Node("replay_probe", context=ctx)
-    ex = SingleThreadedExecutor(context=ctx)
-    ex.add_node(node)
+    probe = _Probe(215 + os.getpid() % 15, "replay_probe")
+    node = probe.node
     got: list[tuple[float, int]] = []
     clocks: list[int] = []
     from geometry_msgs.msg import PointStamped
@@ -215,25 +244,8 @@ def test_replay_delivers_every_message_in_order_on_time(recorded: Path) -> None:
         (time.monotonic(), m.header.stamp.sec * 10**9 + m.header.stamp.nanosec)), 16)
     node.create_subscription(Clock, topics.CLOCK, lambda m: clocks.append(
         m.clock.sec * 10**9 + m.clock.nanosec), 16)
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
     # Like ros2 bag play: the recorded /clock (the run's simulated time) is replayed too.
-    proc = subprocess.Popen([sys.executable, "-m", "zo_field.replay", str(recorded), "--json"],
-                            env=env, stdout=subprocess.PIPE, text=True)
-    try:
-        deadline = time.monotonic() + 60
-        while proc.poll() is None and time.monotonic() < deadline:
-            ex.spin_once(timeout_sec=0.01)
-        end = time.monotonic() + 1.0
-        while time.monotonic() < end:
-            ex.spin_once(timeout_sec=0.01)
-        assert proc.wait(timeout=10) == 0
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-        node.destroy_node()
-        rclpy.try_shutdown(context=ctx)
-    import json
-    rep = json.loads(proc.stdout.read() if proc.stdout else "{}")
+    rep = probe.replay(recorded, linger=1.0)
     assert rep["sent"][topics.pose(3)] == K + 1
     assert [s for _, s in got] == [k * 10**8 for k in range(K + 1)]  # all, in order
     assert clocks == [k * 10**8 for k in range(K + 1)]
@@ -294,13 +306,8 @@ def test_a_run_time_parameter_change_is_recorded_and_verify_names_it(launched,
 
 def test_replay_takes_ros2_bag_play_flags(recorded: Path) -> None:
     """--start-offset, --playback-duration, --topics, --exclude-topics and --clock HZ."""
-    domain = 200 + os.getpid() % 10
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=domain)
-    node = Node("replay_flags_probe", context=ctx)
-    ex = SingleThreadedExecutor(context=ctx)
-    ex.add_node(node)
+    probe = _Probe(200 + os.getpid() % 10, "replay_flags_probe")
+    node = probe.node
     from rosgraph_msgs.msg import Clock
     clocks: list[int] = []
     node.create_subscription(Clock, topics.CLOCK, lambda m: clocks.append(
@@ -311,24 +318,9 @@ def test_replay_takes_ros2_bag_play_flags(recorded: Path) -> None:
         poses = [t for _, t, _ in r.messages(connections=con)]
     offset = (poses[0] - start) / 1e9 + 0.2  # the bag starts before the run: skip to it
     window = (start + offset * 1e9, start + (offset + 1.0) * 1e9)
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
-    proc = subprocess.Popen([sys.executable, "-m", "zo_field.replay", str(recorded), "-r", "1",
-                             "--start-offset", str(offset), "--playback-duration", "1.0",
-                             "--topics", topics.pose(0), topics.pose(1), "--exclude-topics",
-                             topics.pose(1), "--clock", "20", "--json"],
-                            env=env, stdout=subprocess.PIPE, text=True)
-    try:
-        deadline = time.monotonic() + 60
-        while proc.poll() is None and time.monotonic() < deadline:
-            ex.spin_once(timeout_sec=0.01)
-        assert proc.wait(timeout=10) == 0
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-        node.destroy_node()
-        rclpy.try_shutdown(context=ctx)
-    import json
-    rep = json.loads(proc.stdout.read() if proc.stdout else "{}")
+    rep = probe.replay(recorded, "-r", "1", "--start-offset", str(offset),
+                       "--playback-duration", "1.0", "--topics", topics.pose(0), topics.pose(1),
+                       "--exclude-topics", topics.pose(1), "--clock", "20")
     assert set(rep["sent"]) == {topics.pose(0), topics.CLOCK}
     in_window = sum(1 for t in poses if window[0] <= t <= window[1])
     assert in_window > 10 and abs(rep["sent"][topics.pose(0)] - in_window) <= 1
