@@ -152,7 +152,14 @@ def formation_potential(
         # Unit vectors from i towards each violator; −∇φ points away from them.
         towards = rel[inside] / np.maximum(r[inside], 1e-300)[:, None]
         grad = np.sum(towards, axis=0)
-        if not np.any(grad):  # coincident or symmetric violators: any fixed direction
+        # A violator at i's very position gives no direction, and both agents see the same
+        # data but for their own neighbours: each takes its own formation direction ∇γ_i
+        # (different slots, different directions), so that coincident agents separate,
+        # deterministically and identically in the nodes and the simulator.
+        coincident = int(np.count_nonzero(r[inside] <= _COINCIDENT * params.r_safe))
+        if coincident:
+            grad = grad + coincident * _tie_break(grad_gamma)
+        if not np.any(grad):  # symmetric violators and no pull: any fixed direction
             grad = np.zeros(d)
             grad[0] = 1.0
         if params.kind == "barrier":
@@ -188,6 +195,19 @@ def formation_potential(
     # Beyond floating point (so close to r_safe, or γ so large, that φ or ∇φ overflow):
     # φ = ∞ as at the safety distance, and ∇φ of unit length in its own direction.
     return Potential(math.inf, unit_vector(direction), gamma, beta, nearest)
+
+
+#: Violators closer than this fraction of r_safe count as at agent i's own position.
+_COINCIDENT = 1e-9
+
+
+def _tie_break(grad_gamma: FloatArray) -> FloatArray:
+    """The direction a coincident pair separates along: i's own ∇γ_i (unit), e_1 if 0."""
+    u = unit_vector(grad_gamma)
+    if not np.any(u):
+        u = np.zeros_like(u)
+        u[0] = 1.0
+    return u
 
 
 #: exp(x) overflows a double from about x = 709.8.

@@ -128,3 +128,15 @@ def test_alpha_within_theorem2_interval(seed: int, phi: float, c: float) -> None
 def test_laplacian_lipschitz_of_hexagon_ring() -> None:
     ring = [[(i - 1) % 6, (i + 1) % 6] for i in range(6)]
     assert laplacian_lipschitz(ring) == pytest.approx(8.0)  # λ_max(C6) = 4
+
+
+def test_coincident_agents_escape_along_their_own_formation_directions() -> None:
+    from zo_agent.formation import PotentialParams, formation_potential
+    here = np.zeros(2)
+    nb = np.array([[4.0, 0.0], [0.0, 4.0]])
+    same_spot = np.zeros((1, 2))  # the other agent, at this very position
+    a = formation_potential(here, nb, -nb, same_spot, PotentialParams())
+    b = formation_potential(here, nb, nb * [[1.0, -1.0]] - nb, same_spot, PotentialParams())
+    assert a.value == b.value == np.inf
+    assert np.all(np.isfinite(a.gradient)) and np.all(np.isfinite(b.gradient))
+    assert not np.allclose(a.gradient, b.gradient)  # different slots: they separate

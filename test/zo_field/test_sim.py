@@ -128,3 +128,18 @@ def test_reproduction_writes_every_figure_and_the_table(tmp_path) -> None:
     assert len(claims) == 5
     by_text = {c.text.split(" (")[0]: c.holds for c in claims}
     assert by_text["the group forms before it tracks"]
+
+
+def test_coincident_agents_separate_within_a_few_iterations_deterministically() -> None:
+    doc = copy.deepcopy(DEFAULT)
+    pos = parse(doc).initial.copy()
+    pos[1] = pos[0]  # agents 0 and 1 start at one point
+    pos[3] = pos[2] + [1e-9, 0.0]  # agents 2 and 3 nearly so
+    doc["iterations"] = 40
+    doc["initial"] = {"kind": "given", "positions": pos.tolist()}
+    sc = parse(doc)
+    a, b = sim.simulate(sc), sim.simulate(sc)
+    np.testing.assert_array_equal(a.x, b.x)  # no randomness in the tie-break
+    for i, j in ((0, 1), (2, 3)):
+        dist = np.linalg.norm(a.x[:, i] - a.x[:, j], axis=1)
+        assert dist[0] < 1e-8 and np.all(dist[15:] > sc.agent.potential.r_safe), (i, j, dist[:16])
