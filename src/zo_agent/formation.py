@@ -39,7 +39,8 @@ import numpy as np
 import numpy.typing as npt
 
 FloatArray = npt.NDArray[np.float64]
-PotentialKind = Literal["barrier", "exponential"]
+PotentialKind = Literal["barrier", "additive", "exponential"]
+POTENTIAL_KINDS = ("barrier", "additive", "exponential")
 
 #: Defaults from paper-notes.md, "Settings that reproduced the paper's claims".
 DEFAULT_R_SAFE = 1.0
@@ -55,7 +56,8 @@ class PotentialParams:
     """Parameters of φ^i.
 
     Attributes:
-        kind: ``"barrier"`` (default, keeps agents apart) or ``"exponential"`` (the
+        kind: ``"barrier"`` (default, keeps agents apart), ``"additive"`` (the same barrier
+            as a sum of pairwise terms, whose gradients sum to zero) or ``"exponential"`` (the
             paper's literal γ/e^β, for comparison).
         r_safe: Safety distance: the barrier is infinite there.
         margin: The barrier is inactive beyond ``r_safe + margin``.
@@ -68,8 +70,8 @@ class PotentialParams:
     offset: float = DEFAULT_OFFSET
 
     def __post_init__(self) -> None:
-        if self.kind not in ("barrier", "exponential"):
-            raise ValueError(f"potential kind {self.kind!r} is not 'barrier' or 'exponential'")
+        if self.kind not in POTENTIAL_KINDS:
+            raise ValueError(f"potential kind {self.kind!r} is not one of {POTENTIAL_KINDS}")
         for name in ("r_safe", "margin", "offset"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
@@ -162,7 +164,7 @@ def formation_potential(
         if not np.any(grad):  # symmetric violators and no pull: any fixed direction
             grad = np.zeros(d)
             grad[0] = 1.0
-        if params.kind == "barrier":
+        if params.kind in ("barrier", "additive"):
             return Potential(math.inf, grad, gamma, 0.0, nearest)
         escape: FloatArray | None = grad
     else:
@@ -176,6 +178,9 @@ def formation_potential(
     # ∇_{x_i} r_k = (x_i − x_k)/r_k = −rel_k/r_k; ∇ log β = Σ_k b'_k/b_k ∇r_k.
     unit_away = -rel / np.maximum(r, 1e-300)[:, None]
     dlog_beta = np.sum((db[active] / b[active])[:, None] * unit_away[active], axis=0)
+    if params.kind == "additive":
+        return _additive(gamma, grad_gamma, b[active], db[active], unit_away[active], params,
+                         beta, nearest)
     if params.kind == "exponential":
         # Paper's literal eq. (formationPotential): γ / e^β.
         scale = math.exp(-beta)
@@ -195,6 +200,25 @@ def formation_potential(
     # Beyond floating point (so close to r_safe, or γ so large, that φ or ∇φ overflow):
     # φ = ∞ as at the safety distance, and ∇φ of unit length in its own direction.
     return Potential(math.inf, unit_vector(direction), gamma, beta, nearest)
+
+
+def _additive(gamma: float, grad_gamma: FloatArray, b: FloatArray, db: FloatArray,
+              unit_away: FloatArray, params: PotentialParams, beta: float,
+              nearest: float) -> Potential:
+    """φ_i = γ_i + ρ Σ_k (1/b_k − 1): the barrier as a sum of pairwise terms.
+
+    ∇_{x_i} φ_i = ∇γ_i − ρ Σ_k (b'_k / b_k²) (x_i − x_k)/r_k. Each pair's term is the same
+    function of the same distance for both agents, with opposite gradients, and Σ_i ∇γ_i = 0
+    since c_ji = −c_ij: so Σ_i ∇_{x_i} φ_i = 0 for agents that sense each other, and forming
+    (λ = 0, equal α) does not move the group's centroid, unlike the ratio barrier, whose
+    1/β_i weights differ from agent to agent.
+    """
+    rho = params.offset
+    value = gamma + rho * float(np.sum(1.0 / b - 1.0))
+    grad = grad_gamma - rho * np.sum((db / (b * b))[:, None] * unit_away, axis=0)
+    if math.isfinite(value) and np.all(np.isfinite(grad)):
+        return Potential(max(value, 0.0), grad, gamma, beta, nearest)
+    return Potential(math.inf, unit_vector(grad), gamma, beta, nearest)
 
 
 #: Violators closer than this fraction of r_safe count as at agent i's own position.

@@ -39,7 +39,7 @@ import numpy as np
 import numpy.typing as npt
 import yaml
 
-from zo_agent.formation import SIGMAS, PotentialParams, laplacian_lipschitz
+from zo_agent.formation import POTENTIAL_KINDS, SIGMAS, PotentialParams, laplacian_lipschitz
 from zo_agent.step import AgentParams
 from zo_field import fields, shapes
 
@@ -312,8 +312,8 @@ def _agent(sec: _Section, field: fields.Field, form: shapes.Formation) -> AgentP
     try:
         pot = PotentialParams(
             kind=sec.get("potential", "str", "barrier",
-                         check=lambda v: v in ("barrier", "exponential"),
-                         why="'barrier' or 'exponential'"),
+                         check=lambda v: v in POTENTIAL_KINDS,
+                         why=f"one of {', '.join(POTENTIAL_KINDS)}"),
             r_safe=sec.positive("r_safe", 1.0),
             margin=sec.positive("barrier_margin", 1.5),
             offset=sec.positive("barrier_offset", 1.0),

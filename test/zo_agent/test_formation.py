@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 
@@ -43,7 +43,7 @@ def _fd_gradient(fun, x: np.ndarray, h: float = 1e-6) -> np.ndarray:
     return out
 
 
-@pytest.mark.parametrize("kind", ["barrier", "exponential"])
+@pytest.mark.parametrize("kind", ["barrier", "additive", "exponential"])
 @given(seed=seeds, d=st.integers(2, 3))
 def test_gradient_matches_finite_differences(kind: str, seed: int, d: int) -> None:
     rng = np.random.default_rng(seed)
@@ -140,3 +140,47 @@ def test_coincident_agents_escape_along_their_own_formation_directions() -> None
     assert a.value == b.value == np.inf
     assert np.all(np.isfinite(a.gradient)) and np.all(np.isfinite(b.gradient))
     assert not np.allclose(a.gradient, b.gradient)  # different slots: they separate
+
+
+def _all_gradients(kind: str, seed: int, shape: str, crowd: float) -> np.ndarray:
+    """∇_{x_i} φ_i of every agent of a random crowded configuration of ``shape``."""
+    from zo_field import shapes
+    from zo_field.sim import sensed_relative
+    form = shapes.build(shape, side=4.0, rings=2)
+    rng = np.random.default_rng(seed)
+    n, d = form.n, form.dimension
+    x = np.empty((n, d))
+    placed = 0
+    while placed < n:  # agents at least 1.05 apart (outside r_safe = 1) in a small box
+        p = rng.uniform(0.0, crowd, d)
+        if placed == 0 or np.min(np.linalg.norm(x[:placed] - p, axis=1)) > 1.05:
+            x[placed] = p
+            placed += 1
+    params = PotentialParams(kind=kind)  # type: ignore[arg-type]
+    out = np.empty((n, d))
+    for i in range(n):
+        nb = list(form.neighbours[i])
+        pot = formation_potential(x[i], x[nb], form.displacements(i),
+                                  sensed_relative(x, i, 4.0), params)
+        assert np.isfinite(pot.value)
+        out[i] = pot.gradient
+    return out
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=seeds, shape=st.sampled_from(["hexagon", "hexagon_centre", "lattice", "octahedron"]),
+       crowd=st.floats(6.0, 20.0))
+def test_the_additive_barrier_moves_nobody_but_the_formation(seed: int, shape: str,
+                                                             crowd: float) -> None:
+    """Σ_i ∇_{x_i} φ_i = 0 with the additive barrier, so equal formation-only steps keep the
+    centroid where it is."""
+    g = _all_gradients("additive", seed, shape, crowd)
+    total = np.linalg.norm(g, axis=1).sum()
+    assert np.linalg.norm(g.sum(axis=0)) <= 1e-9 * max(total, 1.0)
+
+
+def test_the_ratio_barrier_does_move_the_group() -> None:
+    """Why the additive form exists: the ratio barrier's 1/β_i weights differ per agent."""
+    worst = max(np.linalg.norm(g.sum(axis=0)) / np.linalg.norm(g, axis=1).sum()
+                for g in (_all_gradients("barrier", s, "lattice", 9.0) for s in range(10)))
+    assert worst > 0.05
