@@ -169,6 +169,15 @@ def step_cap(distances: npt.ArrayLike, params: AgentParams) -> float:
     return cap
 
 
+def accepted_step(params: AgentParams) -> float:
+    """The longest step an agent with these constants can take, with room for rounding:
+    the cap with no sensed agent, step_fraction · (R_s − r_safe) (``inf`` when the cap is
+    off). The hub refuses longer commands; reading a bag applies the same limit."""
+    if params.step_fraction == 0.0:
+        return math.inf
+    return params.step_fraction * (params.sensing_radius - params.potential.r_safe) * (1 + 1e-9)
+
+
 def velocity_command(u: npt.ArrayLike, dt: float) -> FloatArray:
     """The velocity u/dt an agent sends for a step u (``TwistStamped.linear``)."""
     return np.asarray(u, dtype=np.float64) / dt

@@ -19,7 +19,7 @@ import yaml
 from rosbags.highlevel import AnyReader
 
 from zo_agent.estimator import EstimateStatus
-from zo_agent.step import displacement
+from zo_agent.step import accepted_step, displacement
 from zo_field.recorder import SCENARIO_ATTACHMENT, read_attachments
 from zo_field.scenario import Scenario, ScenarioError, parse
 from zo_field.sim import SimResult, certified_bound
@@ -259,19 +259,10 @@ def scenario_of(bag: Path) -> Scenario:
     return parse(yaml.safe_load(data.decode()), source=f"{bag}:{SCENARIO_ATTACHMENT}")
 
 
-def max_step(sc: Scenario) -> float:
-    """The longest command the hub accepts by default: the agents' own step cap
-    step_fraction · (R_s − r_safe), with room for rounding."""
-    ag = sc.agent
-    if ag.step_fraction == 0:
-        return math.inf
-    return ag.step_fraction * (ag.sensing_radius - ag.potential.r_safe) * (1 + 1e-9)
-
-
 def load_run(bag: Path) -> tuple[Scenario, RunRecord]:
     """The scenario and the run of a bag made by this project."""
     sc = scenario_of(bag)
-    return sc, read_run(bag, sc.n, sc.dimension, sc.dt, max_step(sc))
+    return sc, read_run(bag, sc.n, sc.dimension, sc.dt, accepted_step(sc.agent))
 
 
 def to_result(run: RunRecord, scenario: Scenario, method: str = "paper") -> SimResult:

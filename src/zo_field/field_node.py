@@ -53,9 +53,7 @@ class FieldNode(Node):
         self.announced = -1
         self.started = False
         self.k_max = int(self.get_parameter("iterations").value) or sc.iterations
-        self.refused = 0
-        self.refused_reported = 0
-        self.last_refusal = ""
+        self.refusals = runtime.Refusals()
         self.answered = [-1] * sc.n
         self.meas_pubs = []
         self.ready = runtime.Readiness()
@@ -98,11 +96,11 @@ class FieldNode(Node):
         self.diag_pub.publish(runtime.status_array(self, msg))
 
     def on_graph_check(self) -> None:
-        if self.refused > self.refused_reported:  # at most one status a second
-            self.refused_reported = self.refused
+        r = self.refusals
+        if r.due():
             self.diag_pub.publish(runtime.status_array(
-                self, f"refused {self.refused} poses so far; last: {self.last_refusal}",
-                DiagnosticStatus.WARN, {"refused": str(self.refused), "event": "refused"}))
+                self, f"refused {r.count} poses so far; last: {r.last}",
+                DiagnosticStatus.WARN, r.values()))
         for topic, text in self.watch.check():
             self.get_logger().error(text)
             self.diag_pub.publish(runtime.status_array(self, text, DiagnosticStatus.ERROR,
@@ -117,8 +115,7 @@ class FieldNode(Node):
                 raise convert.ConversionError(f"pose of agent {i} for iteration {k}, beyond "
                                               f"the run's {self.k_max}")
         except convert.ConversionError as exc:
-            self.refused += 1
-            self.last_refusal = str(exc)
+            self.refusals.add(str(exc))
             self.get_logger().warning(f"refused {exc}", throttle_duration_sec=5.0)
             return
         if k <= self.answered[i]:

@@ -55,6 +55,7 @@ from sensor_msgs.msg import JointState, Temperature
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
+from zo_agent.step import accepted_step
 from zo_field.live_view import LiveView
 from zo_field.provenance import run_provenance
 from zo_field.recorder import (
@@ -125,9 +126,7 @@ class HubNode(Node):
             "/" + topics.FIELD_NODE}
         self.x_star: np.ndarray | None = None
         self.held = 0
-        self.refused = 0
-        self.refused_reported = 0
-        self.last_refusal = ""
+        self.refusals = runtime.Refusals()
         self.absent: set[int] = set()
         #: Set when the bag could not be written (the run then ends).
         self.write_error: BagWriteError | None = None
@@ -169,11 +168,8 @@ class HubNode(Node):
         self._raw(topics.ROSOUT, Log, topics.ROSOUT_TYPE, profile=qos.ROSOUT, expect=0)
         self._raw(topics.PARAMETER_EVENTS, ParameterEvent, topics.PARAMETER_EVENTS_TYPE,
                   profile=qos.PARAMETER_EVENTS, expect=0)
-        ag = sc.agent
-        default_max = (ag.step_fraction * (ag.sensing_radius - ag.potential.r_safe)
-                       if ag.step_fraction > 0 else math.inf)
         given = float(self.get_parameter("max_step").value)
-        self.max_step = given if given > 0 else default_max * (1 + 1e-9)
+        self.max_step = given if given > 0 else accepted_step(sc.agent)
         self.timer = self.create_timer(0.02, self.on_timer)
         self.watch = runtime.PublisherWatch(self, [topics.command(i) for i in range(self.n)])
         self.graph_timer = self.create_timer(1.0, self.on_graph_check)
@@ -301,16 +297,15 @@ class HubNode(Node):
         """Count a refused message; its text goes to the log and, with the count, to
         /diagnostics at most once a second (a flood of bad messages is not a flood of
         statuses)."""
-        self.refused += 1
-        self.last_refusal = text
+        self.refusals.add(text)
         self.get_logger().warning(f"refused {text}", throttle_duration_sec=5.0)
 
     def report_refusals(self) -> None:
-        if self.refused > self.refused_reported:
-            self.refused_reported = self.refused
+        r = self.refusals
+        if r.due():
             self.report(DiagnosticStatus.WARN,
-                        f"refused {self.refused} commands so far; last: {self.last_refusal}",
-                        {"refused": str(self.refused), "event": "refused"}, log=False)
+                        f"refused {r.count} commands so far; last: {r.last}", r.values(),
+                        log=False)
 
     def on_graph_check(self) -> None:
         self.report_refusals()
@@ -445,9 +440,7 @@ class HubNode(Node):
         self.progress(time.monotonic())
         elapsed = time.monotonic() - self.t_start
         try:
-            self.recorder.close({"iterations": str(self.iterations), "held": str(self.held),
-                                 "refused": str(self.refused), "seconds": f"{elapsed:.3f}",
-                                 "scenario": self.scenario.name, **self.provenance})
+            self.recorder.close(self.bag_facts(self.iterations, seconds=f"{elapsed:.3f}"))
         except BagWriteError as exc:
             self.stop_recording(exc)
             return
@@ -455,6 +448,16 @@ class HubNode(Node):
         cpu = time.process_time() - self.cpu_at_start
         print(f"DONE k={self.iterations} seconds={elapsed:.3f} held={self.held} "
               f"cpu_s={cpu:.3f} record_s={self.record_seconds:.3f}", flush=True)
+
+    @property
+    def refused(self) -> int:
+        return self.refusals.count
+
+    def bag_facts(self, iterations: int, **extra: str) -> dict[str, str]:
+        """The bag's metadata ``custom_data``: counts, scenario, provenance."""
+        return {"iterations": str(iterations), "held": str(self.held),
+                "refused": str(self.refused), **extra, "scenario": self.scenario.name,
+                **self.provenance}
 
     def close(self) -> None:
         """Close the bag if the run was interrupted (SIGINT/SIGTERM), and the live view."""
@@ -464,9 +467,7 @@ class HubNode(Node):
         if not self.finished:
             self.finished = True
             try:
-                self.recorder.close({"iterations": str(max(self.k, 0)), "held": str(self.held),
-                                     "refused": str(self.refused), "interrupted": "true",
-                                     "scenario": self.scenario.name, **self.provenance})
+                self.recorder.close(self.bag_facts(max(self.k, 0), interrupted="true"))
             except BagWriteError as exc:
                 self.write_error = exc
 

@@ -233,6 +233,32 @@ def run(prog: str, args: list[str] | None, make_nodes: Callable[[], Iterator[Nod
     return 0
 
 
+@dataclass
+class Refusals:
+    """A node's refused messages: how many, the last reason, and whether a count is still to
+    be reported (:meth:`due`, called once a second, so a flood of bad messages is not a
+    flood of statuses)."""
+
+    count: int = 0
+    last: str = ""
+    reported: int = 0
+
+    def add(self, reason: str) -> None:
+        self.count += 1
+        self.last = reason
+
+    def due(self) -> bool:
+        """Whether there are refusals since the last report (and mark them reported)."""
+        if self.count <= self.reported:
+            return False
+        self.reported = self.count
+        return True
+
+    def values(self) -> dict[str, str]:
+        """The /diagnostics key-values of a report."""
+        return {"refused": str(self.count), "event": "refused"}
+
+
 #: After a stop signal, how long the callbacks of messages already delivered may still run
 #: (the hub records them before it closes its bag).
 DRAIN_SECONDS = 0.2
