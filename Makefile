@@ -28,7 +28,7 @@ reproduce: $(VENV)/.installed
 	$(BIN)/zo-reproduce --out runs/paper
 
 lint: $(VENV)/.installed
-	$(BIN)/ruff check src test scripts
+	$(BIN)/ruff check src test scripts bench
 	$(BIN)/mypy
 
 test: lint

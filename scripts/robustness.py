@@ -24,7 +24,8 @@ from typing import Any
 import numpy as np
 import yaml
 
-from zo_field import scenario, sim
+from zo_field import sim
+from zo_field.world import scenario
 
 DEFAULT: dict[str, Any] = yaml.safe_load(scenario.builtin("default").read_text())
 LATTICE = {"formation": {"shape": "lattice", "rings": 2, "side": 4.0},

@@ -25,10 +25,9 @@ from pathlib import Path
 import numpy as np
 from mcap.reader import make_reader
 
-from zo_field import scenario
+from zo_field.world import scenario
 from zo_msgs_py import topics
-
-PROGRESS = re.compile(rb"PROGRESS k=(\d+)")
+from zo_msgs_py.status import STATUS_FILE, StatusReader
 
 
 def rss_kib(pid: int) -> int | None:
@@ -41,15 +40,10 @@ def rss_kib(pid: int) -> int | None:
     return None
 
 
-def hub_iteration(folder: Path) -> int:
-    log = folder / "logs" / "hub.log"
-    try:
-        with log.open("rb") as f:
-            f.seek(max(0, log.stat().st_size - 4096))
-            found = PROGRESS.findall(f.read())
-    except OSError:
-        return -1
-    return int(found[-1]) if found else -1
+def hub_iteration(status: StatusReader) -> int:
+    """The newest iteration on the run's status channel (−1 before any)."""
+    status.poll()
+    return status.iteration()
 
 
 def expected_counts(n: int, iterations: int) -> dict[str, int]:
@@ -62,6 +56,8 @@ def expected_counts(n: int, iterations: int) -> dict[str, int]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """The soak, start to verdict. Long on purpose: one sampling loop and one check of
+    the bag, read top to bottom as the protocol of the measurement."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--iterations", type=int, default=100_000)
     p.add_argument("--period", type=float, default=5.0, help="seconds between samples")
@@ -78,6 +74,7 @@ def main(argv: list[str] | None = None) -> int:
                                  str(args.runs_dir), "--name", args.name],
                                 stdout=log, stderr=subprocess.STDOUT, env=env)
         folder: Path | None = None
+        status: StatusReader | None = None
         samples: list[dict[str, object]] = []
         t0 = time.monotonic()
         try:
@@ -88,11 +85,13 @@ def main(argv: list[str] | None = None) -> int:
                     if not m:
                         continue
                     folder = Path(m.group(1))
+                    status = StatusReader(folder / STATUS_FILE)
                 pids_file = folder / "pids.json"
                 if not pids_file.exists():
                     continue
                 pids = json.loads(pids_file.read_text())
-                k = hub_iteration(folder)
+                assert status is not None
+                k = hub_iteration(status)
                 if k < 0:
                     continue
                 samples.append({"t": time.monotonic() - t0, "k": k,

@@ -3,7 +3,7 @@
 The nodes publish and subscribe the lockstep topics raw (``create_subscription(...,
 raw=True)``, ``publish(bytes)``) and encode and decode them here with rosbags' typestore,
 for speed: a PointStamped decodes in about 2.6 µs this way against 10 µs through rclpy's
-message objects, a 4-pose PoseArray in 9.6 µs against 31 µs (``python scripts/bench.py``,
+message objects, a 4-pose PoseArray in 9.6 µs against 31 µs (``python -m bench``,
 docs/benchmarks.md). The bytes are the standard CDR of the common_interfaces types, so
 ``ros2 topic echo`` and every other node read them as usual; the tests check each encoder
 against rclpy's own ``deserialize_message`` and each decoder against ``serialize_message``.
@@ -25,8 +25,8 @@ import numpy.typing as npt
 from builtin_interfaces.msg import Time
 from rosbags.typesys import Stores, get_typestore
 
-from zo_agent.step import displacement, velocity_command
 from zo_msgs_py import topics
+from zo_msgs_py.units import displacement, velocity_command
 
 FloatArray = npt.NDArray[np.float64]
 

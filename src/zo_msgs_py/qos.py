@@ -1,4 +1,10 @@
-"""QoS profiles of the system, named and built field by field.
+"""QoS of the system: one representation, :class:`Qos`, and the named profiles.
+
+A :class:`Qos` is what every part needs to know of a topic's QoS: the nodes build their
+rclpy profile from it (:attr:`Qos.profile`), the recorder writes it as rosbag2's
+``offered_qos_profiles`` (:meth:`Qos.as_rosbag2`), and replay reads it back
+(:meth:`Qos.from_rosbag2`). Deadline, lifespan and lease duration are always the RMW
+default, liveliness automatic.
 
 * :data:`LOCKSTEP`: poses, measurements, range readings, commands, telemetry and ground
   truth. Reliable, because the lockstep waits for every message of an iteration; volatile,
@@ -11,43 +17,89 @@
 * :data:`ROSOUT`, :data:`PARAMETER_EVENTS`: what the hub records them with; rcl's own
   profiles (rosout: reliable, transient local, depth 1000, so the log lines written before
   the hub joined arrive too; parameter events: reliable, volatile, depth 1000).
+
+Importing this module loads no ROS; the first use of :attr:`Qos.profile` imports rclpy.
 """
 
 from __future__ import annotations
 
-from rclpy.duration import Duration
-from rclpy.qos import (
-    DurabilityPolicy,
-    HistoryPolicy,
-    LivelinessPolicy,
-    QoSProfile,
-    ReliabilityPolicy,
-)
+import functools
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from rclpy.qos import QoSProfile
+
+RELIABILITIES = ("reliable", "best_effort")
+DURABILITIES = ("volatile", "transient_local")
 
 
-def _profile(depth: int, reliability: ReliabilityPolicy,
-             durability: DurabilityPolicy = DurabilityPolicy.VOLATILE) -> QoSProfile:
-    return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST,
-        depth=depth,
-        reliability=reliability,
-        durability=durability,
-        liveliness=LivelinessPolicy.AUTOMATIC,
-        deadline=Duration(),
-        lifespan=Duration(),
-        liveliness_lease_duration=Duration(),
-    )
+@dataclass(frozen=True)
+class Qos:
+    """A topic's QoS: keep-last history of ``depth``, a reliability and a durability."""
+
+    depth: int
+    reliability: str = "reliable"
+    durability: str = "volatile"
+
+    def __post_init__(self) -> None:
+        if self.reliability not in RELIABILITIES:
+            raise ValueError(f"QoS reliability must be one of {RELIABILITIES}, "
+                             f"got {self.reliability!r}")
+        if self.durability not in DURABILITIES:
+            raise ValueError(f"QoS durability must be one of {DURABILITIES}, "
+                             f"got {self.durability!r}")
+        if self.depth < 1:
+            raise ValueError(f"QoS depth must be ≥ 1, got {self.depth!r}")
+
+    @functools.cached_property
+    def profile(self) -> QoSProfile:
+        """The rclpy profile (built once)."""
+        from rclpy.duration import Duration
+        from rclpy.qos import (
+            DurabilityPolicy,
+            HistoryPolicy,
+            LivelinessPolicy,
+            QoSProfile,
+            ReliabilityPolicy,
+        )
+
+        return QoSProfile(
+            history=HistoryPolicy.KEEP_LAST, depth=self.depth,
+            reliability=ReliabilityPolicy[self.reliability.upper()],
+            durability=DurabilityPolicy[self.durability.upper()],
+            liveliness=LivelinessPolicy.AUTOMATIC, deadline=Duration(), lifespan=Duration(),
+            liveliness_lease_duration=Duration())
+
+    def as_rosbag2(self) -> dict[str, Any]:
+        """The rosbag2 ``offered_qos_profiles`` entry (durations 0: the RMW default)."""
+        def zero() -> dict[str, int]:  # fresh dicts: no YAML anchors in the output
+            return {"sec": 0, "nsec": 0}
+        return {
+            "history": "keep_last", "depth": self.depth, "reliability": self.reliability,
+            "durability": self.durability, "deadline": zero(), "lifespan": zero(),
+            "liveliness": "automatic", "liveliness_lease_duration": zero(),
+            "avoid_ros_namespace_conventions": False,
+        }
+
+    @classmethod
+    def from_rosbag2(cls, entry: dict[str, Any]) -> Qos:
+        """The inverse of :meth:`as_rosbag2`, lenient as a reader of other tools' bags
+        must be: unknown policies read as the defaults."""
+        rel = str(entry.get("reliability", "reliable")).lower()
+        dur = str(entry.get("durability", "volatile")).lower()
+        return cls(max(1, int(entry.get("depth", 16))),
+                   rel if rel in RELIABILITIES else "reliable",
+                   dur if dur in DURABILITIES else "volatile")
+
+    def describe(self) -> str:
+        """Short human description, e.g. ``reliable, volatile, keep_last(16)``."""
+        return f"{self.reliability}, {self.durability}, keep_last({self.depth})"
 
 
-LOCKSTEP = _profile(16, ReliabilityPolicy.RELIABLE)
-CLOCK = _profile(1, ReliabilityPolicy.RELIABLE)
-MARKERS = _profile(4, ReliabilityPolicy.RELIABLE)
-DIAGNOSTICS = _profile(64, ReliabilityPolicy.RELIABLE)
-ROSOUT = _profile(1000, ReliabilityPolicy.RELIABLE, DurabilityPolicy.TRANSIENT_LOCAL)
-PARAMETER_EVENTS = _profile(1000, ReliabilityPolicy.RELIABLE)
-
-
-def describe(profile: QoSProfile) -> str:
-    """Short human description, e.g. ``reliable, volatile, keep_last(16)``."""
-    return (f"{profile.reliability.name.lower()}, {profile.durability.name.lower()}, "
-            f"{profile.history.name.lower()}({profile.depth})")
+LOCKSTEP = Qos(16)
+CLOCK = Qos(1)
+MARKERS = Qos(4)
+DIAGNOSTICS = Qos(64)
+ROSOUT = Qos(1000, durability="transient_local")
+PARAMETER_EVENTS = Qos(1000)

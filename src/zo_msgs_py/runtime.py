@@ -1,6 +1,6 @@
 """Plumbing every node process shares: the executor, the spin loop, readiness heartbeats.
 
-Executors (measured in this project's prototype, see issue #3): rclpy's
+Executors (measured in this project's prototype): rclpy's
 ``EventsExecutor`` is about 3× faster than ``SingleThreadedExecutor`` here, but in this
 build it can busy-loop and ignore SIGTERM when spun without a timeout while messages
 cross processes, so :func:`spin` always spins with a finite timeout and re-checks
@@ -55,28 +55,7 @@ def make_executor(kind: str | None = None) -> Executor:
 
 
 def spin(executor: Executor, done: Callable[[], bool] = lambda: False) -> None:
-    """Spin with a finite timeout until shutdown or ``done()``.
-
-    With ``ZO_PROFILE=DIR`` in the environment the loop runs under cProfile and the
-    statistics go to ``DIR/<pid>.prof`` (used by the benchmarks to say where time goes).
-    """
-    folder = os.environ.get("ZO_PROFILE")
-    if folder:
-        import cProfile
-
-        prof = cProfile.Profile(time.process_time)  # CPU time, not wall time
-        prof.enable()
-        try:
-            _spin(executor, done)
-        finally:
-            prof.disable()
-            os.makedirs(folder, exist_ok=True)
-            prof.dump_stats(os.path.join(folder, f"{os.getpid()}.prof"))
-        return
-    _spin(executor, done)
-
-
-def _spin(executor: Executor, done: Callable[[], bool]) -> None:
+    """Spin with a finite timeout until shutdown or ``done()``."""
     try:
         while rclpy.ok(context=executor.context) and not done():
             try:

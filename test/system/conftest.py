@@ -9,7 +9,6 @@ from __future__ import annotations
 import itertools
 import json
 import os
-import re
 import signal
 import subprocess
 import sys
@@ -19,8 +18,9 @@ from pathlib import Path
 
 import pytest
 
+from zo_msgs_py.status import STATUS_FILE, StatusReader
+
 _domains = itertools.count(120 + os.getpid() % 50)
-PROGRESS_RE = re.compile(r"PROGRESS k=(\d+)")
 
 
 def wait_for(predicate: Callable[[], bool], timeout: float, what: str,
@@ -60,15 +60,16 @@ class LaunchedRun:
              *chosen, *args],
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env)
         self.output = ""
+        self.status = StatusReader(self.folder / STATUS_FILE)
 
     def pids(self) -> dict[str, int]:
         path = self.folder / "pids.json"
         return json.loads(path.read_text()) if path.exists() else {}
 
     def iteration(self) -> int:
-        log = self.folder / "logs" / "hub.log"
-        found = PROGRESS_RE.findall(log.read_text()) if log.exists() else []
-        return int(found[-1]) if found else -1
+        """The newest iteration on the run's status channel (−1 before any)."""
+        self.status.poll()
+        return self.status.iteration()
 
     def wait(self, timeout: float) -> int:
         try:

@@ -1,4 +1,4 @@
-"""Working with recorded runs (issue #4): info, recover, report, verify, replay.
+"""Working with recorded runs: info, recover, report, verify, replay.
 
 One real distributed run (real processes, real DDS) is recorded once for the module.
 """
@@ -28,9 +28,12 @@ from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2 import Writer as RosbagsWriter
 from rosbags.typesys import Stores, get_typestore
 
-from zo_field import bagtools, report, scenario, sim
-from zo_field.recorder import BAG_FILE, SCENARIO_ATTACHMENT, Recorder, read_attachments, recover
-from zo_msgs_py import topics
+from zo_field import sim
+from zo_field.analysis import report
+from zo_field.bag import tools as bagtools
+from zo_field.bag.recorder import BAG_FILE, SCENARIO_ATTACHMENT, Recorder, read_attachments, recover
+from zo_field.world import scenario
+from zo_msgs_py import convert, topics
 
 from .conftest import wait_for
 
@@ -134,7 +137,7 @@ def test_recover_a_truncated_real_bag(recorded: Path, tmp_path: Path) -> None:
         kept.append(got.messages)
     # The end of the file is its summary (indexes, statistics), which a cut may lose alone.
     assert kept == sorted(kept) and 0.5 * total <= kept[-1] <= total
-    out = subprocess.run([sys.executable, "-m", "zo_field.bagtools", "recover",
+    out = subprocess.run([sys.executable, "-m", "zo_field.bag.tools", "recover",
                           str(tmp_path / "cut0.5"), "--out", str(tmp_path / "cli")],
                          capture_output=True, text=True)
     assert out.returncode == 0 and f"kept {kept[1]} messages" in out.stdout
@@ -142,7 +145,7 @@ def test_recover_a_truncated_real_bag(recorded: Path, tmp_path: Path) -> None:
 
 def test_report_makes_every_figure_and_agrees_with_the_simulator(recorded: Path,
                                                                   tmp_path: Path) -> None:
-    out = subprocess.run([sys.executable, "-m", "zo_field.report", str(recorded), "--out",
+    out = subprocess.run([sys.executable, "-m", "zo_field.analysis.report", str(recorded), "--out",
                           str(tmp_path / "rep")], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     for name in report.FIGURES:
@@ -186,12 +189,45 @@ def _altered_copy(src: Path, dst: Path, agent: int, iteration: int) -> None:
     rec.close()
 
 
+def _copy_without(src: Path, dst: Path, topic: str, iteration: int,
+                  custom_data: dict[str, str]) -> None:
+    """Copy a bag without one message of ``topic`` at ``iteration``, closed with
+    ``custom_data`` (as the hub closes an interrupted run)."""
+    rec = Recorder(dst, attachments=read_attachments(src))
+    with (src / BAG_FILE).open("rb") as f:
+        for schema, channel, message in make_reader(f).iter_messages():
+            rec.add_topic(channel.topic, schema.name)
+            if channel.topic == topic and convert.decode_scalar(
+                    message.data, convert.dt_nanoseconds(DEFAULT.dt))[0] == iteration:
+                continue
+            rec.write(channel.topic, message.data, message.log_time, message.publish_time)
+    rec.close(custom_data)
+
+
+def test_verify_leaves_the_cut_iteration_of_an_interrupted_bag_unchecked(recorded: Path,
+                                                                         tmp_path: Path) -> None:
+    last = K - 1
+    users = 1 + len(DEFAULT.formation.neighbours[1])  # agent 1 and its neighbours read it
+    _copy_without(recorded, tmp_path / "cut", topics.measurement(1), last,
+                  {"interrupted": "true"})
+    checked, bad = bagtools.verify(tmp_path / "cut")
+    assert bad == [] and checked == K * DEFAULT.n - users
+    _copy_without(recorded, tmp_path / "whole", topics.measurement(1), last, {})
+    _, bad = bagtools.verify(tmp_path / "whole")  # a finished run must hold every input
+    assert len(bad) == users and all(m.iteration == last for m in bad)
+    assert "inputs are not all in the bag" in bad[0].detail
+    _copy_without(recorded, tmp_path / "early", topics.measurement(1), last - 5,
+                  {"interrupted": "true"})
+    _, bad = bagtools.verify(tmp_path / "early")  # before the cut, missing inputs count
+    assert len(bad) == users and all(m.iteration == last - 5 for m in bad)
+
+
 def test_verify_passes_on_a_real_run_and_names_an_altered_command(recorded: Path,
                                                                   tmp_path: Path) -> None:
     checked, bad = bagtools.verify(recorded)
     assert checked == K * DEFAULT.n and bad == []
     _altered_copy(recorded, tmp_path / "altered", agent=2, iteration=57)
-    out = subprocess.run([sys.executable, "-c", "import sys; from zo_field.bagtools import "
+    out = subprocess.run([sys.executable, "-c", "import sys; from zo_field.bag.tools import "
                           "verify_main; sys.exit(verify_main())", str(tmp_path / "altered")],
                          capture_output=True, text=True)
     assert out.returncode == 1, out.stdout
@@ -215,7 +251,7 @@ class _Probe:
         """Run ``zo-replay BAG ARGS --json`` while spinning; its JSON report."""
         import json
         env = dict(os.environ, ROS_DOMAIN_ID=str(self.domain))
-        proc = subprocess.Popen([sys.executable, "-m", "zo_field.replay", str(bag), *args,
+        proc = subprocess.Popen([sys.executable, "-m", "zo_field.bag.replay", str(bag), *args,
                                  "--json"], env=env, stdout=subprocess.PIPE, text=True)
         try:
             deadline = time.monotonic() + 60

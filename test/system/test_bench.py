@@ -1,4 +1,4 @@
-"""The benchmark's middleware probes (issue #5) run over real processes and DDS.
+"""The benchmark's middleware probes run over real processes and DDS.
 
 They print figures, so nothing here checks a speed: only that the ring closes, that a
 burst of several messages per hop completes rounds, that the skeleton of the lockstep
@@ -12,8 +12,7 @@ import subprocess
 import sys
 
 import pytest
-
-from zo_field import bench
+from bench import suite as bench
 
 
 @pytest.mark.parametrize(("roles", "fan"), [(3, 1), (2, 4)])
@@ -27,7 +26,7 @@ def test_ring_completes_rounds(monkeypatch: pytest.MonkeyPatch, domain: int, rol
 
 @pytest.mark.parametrize("args", [["0", "1", "1"], ["2", "2", "1"], ["0", "3", "1", "0"]])
 def test_ring_refuses_bad_arguments(args: list[str]) -> None:
-    res = subprocess.run([sys.executable, "-m", "zo_field.bench_ring", *args],
+    res = subprocess.run([sys.executable, "-m", "bench.ring", *args],
                          capture_output=True, text=True, timeout=60,
                          env=dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST"))
     assert res.returncode == 2
@@ -50,7 +49,7 @@ def test_skeleton_runs_the_lockstep_graph(monkeypatch: pytest.MonkeyPatch, domai
 
 
 def test_skeleton_refuses_a_bad_role() -> None:
-    res = subprocess.run([sys.executable, "-m", "zo_field.bench_skeleton", "agent_7", "10"],
+    res = subprocess.run([sys.executable, "-m", "bench.skeleton", "agent_7", "10"],
                          capture_output=True, text=True, timeout=60,
                          env=dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST"))
     assert res.returncode == 2

@@ -10,9 +10,10 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from zo_field import scenario, sim
-from zo_field.bagdata import read_run
-from zo_field.bagtools import info
+from zo_field import sim
+from zo_field.bag.reader import read_run
+from zo_field.bag.tools import info
+from zo_field.world import scenario
 
 from .conftest import LaunchedRun, alive
 

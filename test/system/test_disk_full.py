@@ -15,9 +15,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from zo_field import scenario, sim
-from zo_field.bagdata import read_run
-from zo_field.recorder import recover
+from zo_field import sim
+from zo_field.bag.reader import read_run
+from zo_field.bag.recorder import recover
+from zo_field.world import scenario
 
 from .conftest import LaunchedRun, alive, wait_for
 

@@ -1,4 +1,4 @@
-"""The distributed system: real processes, real Fast DDS, an isolated domain (issue #3).
+"""The distributed system: real processes, real Fast DDS, an isolated domain.
 
 1. The default scenario as 9 processes: every topic and iteration in the bag, and the
    trajectory equal to the reference simulator's.
@@ -29,9 +29,11 @@ from rclpy.parameter_client import AsyncParameterClient
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
-from zo_field import bagtools, scenario, sim
-from zo_field.bagdata import read_run
-from zo_field.recorder import recover
+from zo_field import sim
+from zo_field.bag import tools as bagtools
+from zo_field.bag.reader import read_run
+from zo_field.bag.recorder import recover
+from zo_field.world import scenario
 from zo_msgs_py import topics
 
 from .conftest import alive, wait_for
@@ -184,7 +186,7 @@ def test_sigkill_to_the_hub_leaves_a_recoverable_bag(launched, tmp_path: Path) -
     assert run.wait(timeout=60) == 1
     assert "node hub exited with status -9" in run.output
     assert f"--- last lines of {run.folder / 'logs' / 'hub.log'} ---" in run.output
-    assert "PROGRESS k=" in run.output  # the tail is the hub's own log
+    assert "nodes ready; iteration 0" in run.output  # the tail is the hub's own log
     assert not any(alive(p) for p in pids.values())
     got = recover(run.folder / "bag", tmp_path / "recovered")
     assert got.truncated and got.messages > 50 * 40

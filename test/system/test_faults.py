@@ -1,4 +1,4 @@
-"""Faults with real processes (issue #6): agents killed, the field killed, bad input."""
+"""Faults with real processes: agents killed, the field killed, bad input."""
 
 from __future__ import annotations
 
@@ -15,10 +15,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from mcap.reader import make_reader
 
-from zo_field import scenario
-from zo_field.bagdata import read_run
-from zo_field.bagtools import info
-from zo_field.launch import main as launch_main
+from zo_field.bag.reader import read_run
+from zo_field.bag.tools import info
+from zo_field.launch.launcher import main as launch_main
+from zo_field.world import scenario
+from zo_msgs_py.status import STATUS_FILE, StatusReader
 
 from .conftest import alive, wait_for
 
@@ -105,8 +106,9 @@ def _hub_log(folder: Path) -> str:
 
 
 def _hub_k(folder: Path) -> int:
-    found = re.findall(r"PROGRESS k=(\d+)", _hub_log(folder))
-    return int(found[-1]) if found else -1
+    reader = StatusReader(folder / STATUS_FILE)
+    reader.poll()
+    return reader.iteration()
 
 
 def test_the_field_killed_ends_the_run_naming_it_with_a_valid_bag(launched) -> None:

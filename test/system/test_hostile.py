@@ -21,8 +21,9 @@ from rclpy.executors import SingleThreadedExecutor
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState, Temperature
 
-from zo_field import scenario, sim
-from zo_field.bagdata import load_run
+from zo_field import sim
+from zo_field.bag.reader import load_run
+from zo_field.world import scenario
 from zo_msgs_py import convert, qos, topics
 
 from .conftest import wait_for
@@ -47,17 +48,18 @@ class Intruder:
         rclpy.init(context=self.ctx, domain_id=domain)
         self.node = rclpy.create_node("intruder", context=self.ctx)
         pub = self.node.create_publisher
-        self.pubs = {j: {"pose": pub(PointStamped, topics.pose(j), qos.LOCKSTEP),
-                         "meas": pub(Temperature, topics.measurement(j), qos.LOCKSTEP),
-                         "prox": pub(PoseArray, topics.proximity(j), qos.LOCKSTEP),
-                         "cmd": pub(TwistStamped, topics.command(j), qos.LOCKSTEP),
-                         "tel": pub(JointState, topics.telemetry(j), qos.LOCKSTEP)}
+        self.pubs = {j: {"pose": pub(PointStamped, topics.pose(j), qos.LOCKSTEP.profile),
+                         "meas": pub(Temperature, topics.measurement(j), qos.LOCKSTEP.profile),
+                         "prox": pub(PoseArray, topics.proximity(j), qos.LOCKSTEP.profile),
+                         "cmd": pub(TwistStamped, topics.command(j), qos.LOCKSTEP.profile),
+                         "tel": pub(JointState, topics.telemetry(j), qos.LOCKSTEP.profile)}
                      for j in TARGETS}
         self.sent = 0
         self.iterations_heard = 0
         self.crowd = {j: convert.encode_proximity(np.ones((10_000, 2)), FAR, DT_NS, j)
                       for j in TARGETS}
-        self.node.create_subscription(Clock, topics.CLOCK, self.on_clock, qos.CLOCK, raw=True)
+        self.node.create_subscription(Clock, topics.CLOCK, self.on_clock, qos.CLOCK.profile,
+                                      raw=True)
         self.ex = SingleThreadedExecutor(context=self.ctx)
         self.ex.add_node(self.node)
         self.stop = threading.Event()

@@ -1,4 +1,4 @@
-"""Several hosts (issue #6, item 4): three network namespaces joined by veth links.
+"""Several hosts: three network namespaces joined by veth links.
 
 Namespace A holds the field, the hub and agents 0–2; B agents 3–4; C agents 5–6. They
 reach each other only through a bridge in A and a veth link to each of B and C, with
@@ -24,9 +24,10 @@ import pytest
 import yaml
 from mcap.reader import make_reader
 
-from zo_field import scenario
-from zo_field.bagtools import info
-from zo_field.launch import node_parameters, ros_env
+from zo_field.bag.tools import info
+from zo_field.launch.launcher import node_parameters, ros_env
+from zo_field.world import scenario
+from zo_msgs_py.status import STATUS_FILE, StatusReader
 
 from .conftest import alive, wait_for
 
@@ -86,14 +87,16 @@ def test_agents_on_three_hosts_survive_link_cuts(hosts: dict[str, str], tmp_path
     sc = scenario.load(sc_path)
     params = tmp_path / "params.yaml"
     params.write_text(yaml.safe_dump(node_parameters(
-        sc, sc_path, tmp_path / "bag", 1_000_000, command_timeout=1.0, neighbour_timeout=1.0)))
+        sc, sc_path, tmp_path / "bag", 1_000_000, command_timeout=1.0, neighbour_timeout=1.0,
+        status_file=tmp_path / STATUS_FILE)))
+    status = StatusReader(tmp_path / STATUS_FILE)
     peers = ";".join(ADDR.values())
     env = ros_env(90, "subnet", peers)
     ros = ["--ros-args", "--params-file", str(params)]
-    plan = [("a", "field", ["zo_field.field_node"]), ("a", "hub", ["zo_field.hub"]),
-            ("a", "agents_0-2", ["zo_agent.node", "--ids", "0,1,2"]),
-            ("b", "agents_3-4", ["zo_agent.node", "--ids", "3,4"]),
-            ("c", "agents_5-6", ["zo_agent.node", "--ids", "5,6"])]
+    plan = [("a", "field", ["zo_field.ros.field_node"]), ("a", "hub", ["zo_field.ros.hub"]),
+            ("a", "agents_0-2", ["zo_agent.ros.node", "--ids", "0,1,2"]),
+            ("b", "agents_3-4", ["zo_agent.ros.node", "--ids", "3,4"]),
+            ("c", "agents_5-6", ["zo_agent.ros.node", "--ids", "5,6"])]
     procs: dict[str, subprocess.Popen[bytes]] = {}
     logs = {name: tmp_path / f"{name}.log" for _, name, _ in plan}
     try:
@@ -104,8 +107,8 @@ def test_agents_on_three_hosts_survive_link_cuts(hosts: dict[str, str], tmp_path
                     env=env, stdout=log, stderr=subprocess.STDOUT)
 
         def k() -> int:
-            found = re.findall(r"PROGRESS k=(\d+)", logs["hub"].read_text())
-            return int(found[-1]) if found else -1
+            status.poll()
+            return status.iteration()
 
         def hub_log() -> str:
             return logs["hub"].read_text()

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from zo_agent.certificates import delta_bar, neighbourhood_radius_sq, recursive_bound
+from zo_agent.core.certificates import delta_bar, neighbourhood_radius_sq, recursive_bound
 
 
 def test_delta_bar_adds_the_formation_part() -> None:

@@ -11,7 +11,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 
-from zo_agent.estimator import (
+from zo_agent.core.estimator import (
     EstimateStatus,
     estimate_gradient,
     slab_bound,

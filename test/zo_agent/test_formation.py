@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 
-from zo_agent.formation import (
+from zo_agent.core.formation import (
     PotentialParams,
     formation_potential,
     formation_weight,
@@ -131,7 +131,7 @@ def test_laplacian_lipschitz_of_hexagon_ring() -> None:
 
 
 def test_coincident_agents_escape_along_their_own_formation_directions() -> None:
-    from zo_agent.formation import PotentialParams, formation_potential
+    from zo_agent.core.formation import PotentialParams, formation_potential
     here = np.zeros(2)
     nb = np.array([[4.0, 0.0], [0.0, 4.0]])
     same_spot = np.zeros((1, 2))  # the other agent, at this very position
@@ -144,8 +144,8 @@ def test_coincident_agents_escape_along_their_own_formation_directions() -> None
 
 def _all_gradients(kind: str, seed: int, shape: str, crowd: float) -> np.ndarray:
     """∇_{x_i} φ_i of every agent of a random crowded configuration of ``shape``."""
-    from zo_field import shapes
-    from zo_field.sim import sensed_relative
+    from zo_field.world import shapes
+    from zo_field.world.sensing import sensed_relative
     form = shapes.build(shape, side=4.0, rings=2)
     rng = np.random.default_rng(seed)
     n, d = form.n, form.dimension

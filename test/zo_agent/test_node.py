@@ -1,7 +1,7 @@
 """The agent node with injected messages (real rclpy, real DDS, an isolated domain).
 
 Late, duplicated, reordered and stale messages; non-finite readings; a silent neighbour;
-a second publisher on an input topic (issue #6, items 3 and 5).
+a second publisher on an input topic.
 """
 
 from __future__ import annotations
@@ -20,10 +20,11 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState, Temperature
 
-from zo_agent.node import AgentNode, agent_parameters
-from zo_agent.step import agent_step, velocity_command
-from zo_field import scenario
+from zo_agent.core.step import agent_step
+from zo_agent.ros.node import AgentNode
+from zo_field.world import scenario
 from zo_msgs_py import convert, qos, topics
+from zo_msgs_py.units import velocity_command
 
 SC = scenario.load(scenario.builtin("default"))
 AGENT = 1  # a ring agent: neighbours 0, 2, 6
@@ -44,7 +45,7 @@ class World:
                   "desired_displacements": [float(v) for v in
                                             SC.formation.displacements(AGENT).reshape(-1)],
                   "neighbour_timeout": timeout, "iterations": 100, "agents": SC.n,
-                  **agent_parameters(SC.agent)}
+                  **SC.agent.values()}
         self.agent = AgentNode(AGENT, context=self.ctx, parameter_overrides=[
             Parameter(k, value=v) for k, v in params.items()])
         self.node = Node("world", context=self.ctx)
@@ -52,21 +53,22 @@ class World:
         self.ex.add_node(self.agent)
         self.ex.add_node(self.node)
         ids = [AGENT, *NB]
-        self.pose = {j: self.node.create_publisher(PointStamped, topics.pose(j), qos.LOCKSTEP)
+        lockstep = qos.LOCKSTEP.profile
+        self.pose = {j: self.node.create_publisher(PointStamped, topics.pose(j), lockstep)
                      for j in ids}
         self.meas = {j: self.node.create_publisher(Temperature, topics.measurement(j),
-                                                   qos.LOCKSTEP) for j in ids}
-        self.prox = self.node.create_publisher(PoseArray, topics.proximity(AGENT), qos.LOCKSTEP)
+                                                   qos.LOCKSTEP.profile) for j in ids}
+        self.prox = self.node.create_publisher(PoseArray, topics.proximity(AGENT), lockstep)
         self.cmds: list[TwistStamped] = []
         self.tel: list[JointState] = []
         self.diag: list[str] = []
         self.node.create_subscription(TwistStamped, topics.command(AGENT), self.cmds.append,
-                                      qos.LOCKSTEP)
+                                      qos.LOCKSTEP.profile)
         self.node.create_subscription(JointState, topics.telemetry(AGENT), self.tel.append,
-                                      qos.LOCKSTEP)
+                                      qos.LOCKSTEP.profile)
         self.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, lambda m:
                                       self.diag.extend(s.message for s in m.status),
-                                      qos.DIAGNOSTICS)
+                                      qos.DIAGNOSTICS.profile)
         self.spin_until(lambda: not self.agent.ready.missing(), 15, "the agent's endpoints")
         self.spin_until(lambda: self.node.count_subscribers(topics.pose(AGENT)) >= 1 and all(
             p.get_subscription_count() >= 1 for p in [*self.pose.values(), *self.meas.values()])
@@ -91,7 +93,7 @@ class World:
     def inputs(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         x = SC.initial + 0.01 * k
         y = SC.field.value(x, k)
-        from zo_field.sim import sensed_relative
+        from zo_field.world.sensing import sensed_relative
         return x, y, sensed_relative(x, AGENT, SC.agent.sensing_radius)
 
     def send(self, k: int, x: np.ndarray, y: np.ndarray, rel: np.ndarray,
@@ -144,7 +146,7 @@ def test_duplicates_first_wins_and_stale_messages_are_ignored(world: World) -> N
     bad_x = x.copy()
     bad_x[AGENT] += 5.0  # a conflicting duplicate of the agent's own pose
     world.pose[AGENT].publish(convert.encode_point(bad_x[AGENT], 0, DT_NS))
-    world.spin_until(lambda: world.agent.pending.get(0) is not None, 5, "pending iteration")
+    world.spin_until(lambda: world.agent.buffer.pending.get(0) is not None, 5, "pending iteration")
     world.pose[NB[0]].publish(convert.encode_point(x[NB[0]], 0, DT_NS))
     world.meas[NB[0]].publish(convert.encode_scalar(float(y[NB[0]]), 0, DT_NS))
     world.spin_until(lambda: len(world.cmds) >= 1, 10, "the command")
@@ -197,7 +199,7 @@ def test_forged_inputs_first_do_not_displace_the_real_ones(world: World) -> None
     np.testing.assert_array_equal(_vel(world.cmds[0]), world.expected(x, y, rel))
     tel = convert.telemetry_values(world.tel[0])
     assert tel["refused"] == 8.0 and tel["timeouts"] == 0.0
-    assert 10**9 not in world.agent.pending  # nothing kept for the bogus iteration
+    assert 10**9 not in world.agent.buffer.pending  # nothing kept for the bogus iteration
 
 
 def test_silent_neighbour_is_left_out_after_the_timeout(world: World) -> None:
@@ -216,7 +218,8 @@ def test_silent_neighbour_is_left_out_after_the_timeout(world: World) -> None:
 
 
 def test_second_publisher_on_an_input_topic_is_flagged(world: World) -> None:
-    rogue = world.node.create_publisher(Temperature, topics.measurement(NB[0]), qos.LOCKSTEP)
+    rogue = world.node.create_publisher(Temperature, topics.measurement(NB[0]),
+                                        qos.LOCKSTEP.profile)
     world.spin_until(lambda: any(f"{topics.measurement(NB[0])} has 2 publishers" in d
                                  for d in world.diag), 10, "the rogue publisher flagged")
     world.node.destroy_publisher(rogue)
@@ -228,3 +231,26 @@ def test_second_publisher_on_an_input_topic_is_flagged(world: World) -> None:
 def test_bad_neighbour_timeout_is_refused(world: World) -> None:
     res = world.agent.set_parameters([Parameter("neighbour_timeout", value=-1.0)])[0]
     assert not res.successful and "neighbour_timeout" in res.reason and "-1.0" in res.reason
+
+
+def test_parameters_are_declared_from_the_table_with_their_ranges(world: World) -> None:
+    from zo_agent.core.params import PARAMETERS
+
+    described = world.agent.describe_parameters([p.name for p in PARAMETERS])
+    for p, d in zip(PARAMETERS, described, strict=True):
+        assert p.doc in d.description
+        assert d.read_only == (not p.runtime)
+        if p.kind is float:
+            (r,) = d.floating_point_range
+            assert r.from_value <= float(world.agent.get_parameter(p.name).value) <= r.to_value
+    # The open end of a range, which a descriptor cannot state, is refused by the node.
+    res = world.agent.set_parameters([Parameter("cond_limit", value=1.0)])
+    assert not res[0].successful and "cond_limit must be > 1, got 1.0" in res[0].reason
+    res = world.agent.set_parameters([Parameter("c", value=-3.0)])
+    assert not res[0].successful
+    # What the hub depends on too is read-only, and says so.
+    for name in ("sensing_radius", "r_safe", "step_fraction"):
+        res = world.agent.set_parameters([Parameter(name, value=0.3)])
+        assert not res[0].successful and "read-only" in res[0].reason
+    res = world.agent.set_parameters([Parameter("c", value=50.0)])
+    assert res[0].successful and world.agent.params.c == 50.0

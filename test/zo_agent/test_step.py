@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from zo_agent.estimator import EstimateStatus
-from zo_agent.step import AgentParams, agent_step, step_cap
+from zo_agent.core.estimator import EstimateStatus
+from zo_agent.core.step import AgentParams, agent_step, step_cap
 
 PARAMS = AgentParams(lipschitz=11.92, lipschitz_phi=14.0)
 X_I = np.zeros(2)
@@ -99,9 +99,9 @@ def test_two_capped_agents_cannot_cross_the_safety_distance() -> None:
 def test_bad_parameters_name_the_value() -> None:
     with pytest.raises(ValueError, match="lambda0 must be in"):
         AgentParams(lipschitz=1.0, lipschitz_phi=1.0, lambda0=1.5)
-    with pytest.raises(ValueError, match="lipschitz must be finite and > 0, got -1"):
+    with pytest.raises(ValueError, match="lipschitz must be > 0, got -1"):
         AgentParams(lipschitz=-1.0, lipschitz_phi=1.0)
-    with pytest.raises(ValueError, match="sigma 'cube'"):
+    with pytest.raises(ValueError, match="sigma must be one of identity, square, got 'cube'"):
         AgentParams(lipschitz=1.0, lipschitz_phi=1.0, sigma="cube")
 
 

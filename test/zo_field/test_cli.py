@@ -19,9 +19,9 @@ import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from zo_field import scenario
-from zo_field.cli import sim_main
-from zo_field.launch import main as launch_main
+from zo_field.analysis.cli import sim_main
+from zo_field.launch.launcher import main as launch_main
+from zo_field.world import scenario
 
 DEFAULT: dict[str, Any] = yaml.safe_load(scenario.builtin("default").read_text())
 VALID: list[dict[str, Any]] = [
@@ -141,16 +141,16 @@ def _lattice_in(box: float) -> dict[str, Any]:
     (_lattice_in(10.0), "cannot place 331 agents 1.5 apart in the box [0.0, 0.0]..[10.0, 10.0]"),
     (_lattice_in(31.0), "cannot place 331 agents 1.5 apart"),
 ])
-@pytest.mark.parametrize("tool", ["zo_field.cli", "zo_field.launch"])
+@pytest.mark.parametrize("tool", ["zo-sim", "zo-launch"])
 def test_bad_files_are_refused_in_one_line_without_traceback(tmp_path: Path, tool: str,
                                                              content: bytes | dict[str, Any],
                                                              message: str) -> None:
     path = _write(tmp_path, content)
-    code = ("import sys; from zo_field.cli import sim_main as m; sys.exit(m(sys.argv[1:]))"
-            if tool == "zo_field.cli" else
-            "import sys; from zo_field.launch import main as m; sys.exit(m(sys.argv[1:]))")
+    entry = ("zo_field.analysis.cli import sim_main" if tool == "zo-sim"
+             else "zo_field.launch.launcher import main")
+    code = f"import sys; from {entry} as m; sys.exit(m(sys.argv[1:]))"
     proc = subprocess.run([sys.executable, "-c", code, str(path), "--runs-dir"
-                           if tool == "zo_field.launch" else "--out", str(tmp_path / "out")],
+                           if tool == "zo-launch" else "--out", str(tmp_path / "out")],
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2, proc.stderr
     lines = proc.stderr.strip().splitlines()
@@ -208,7 +208,7 @@ def test_set_overrides_one_value_validated_like_the_file(tmp_path: Path, capsys)
 
 
 def test_reproduce_takes_set_too(tmp_path: Path, capsys) -> None:
-    from zo_field.cli import reproduce_main
+    from zo_field.analysis.cli import reproduce_main
     assert reproduce_main(["--seeds", "1", "--iterations", "20", "--methods", "paper",
                            "--set", "formation.shape=hexagon", "--out", str(tmp_path)]) == 0
     assert reproduce_main(["--set", "algorithm.c=0", "--out", str(tmp_path / "x")]) == 2

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from zo_field import fields
+from zo_field.world import fields
 
 Q2 = np.array([[3.89, 0.45], [0.45, 5.86]])
 Q3 = np.array([[3.0, 0.2, 0.1], [0.2, 4.0, 0.3], [0.1, 0.3, 5.0]])

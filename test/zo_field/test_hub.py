@@ -12,8 +12,8 @@ import pytest
 import rclpy
 from rclpy.parameter import Parameter
 
-from zo_field import scenario
-from zo_field.hub import HubNode
+from zo_field.ros.hub import HubNode
+from zo_field.world import scenario
 from zo_msgs_py import convert
 
 SC = scenario.load(scenario.builtin("default"))
@@ -40,46 +40,46 @@ def _cmd(u: list[float], k: int) -> bytes:
 
 
 def test_commands_advance_the_iteration_and_duplicates_are_ignored(hub: HubNode) -> None:
-    x0 = hub.x.copy()
+    x0 = hub.lockstep.x.copy()
     for i in range(SC.n - 1):
         hub.on_command(i, _cmd([0.1, 0.0], 0), 0)
         hub.on_command(i, _cmd([0.3, 0.0], 0), 0)  # duplicate: ignored
-    assert hub.k == 0
+    assert hub.lockstep.k == 0
     hub.on_command(SC.n - 1, _cmd([0.1, 0.0], 0), 0)
-    assert hub.k == 1
-    np.testing.assert_allclose(hub.x - x0, [[0.1, 0.0]] * SC.n, rtol=1e-12)
+    assert hub.lockstep.k == 1
+    np.testing.assert_allclose(hub.lockstep.x - x0, [[0.1, 0.0]] * SC.n, rtol=1e-12)
     hub.on_command(0, _cmd([0.2, 0.0], 0), 0)  # stale
-    assert not hub.have[0]
+    assert not hub.lockstep.have[0]
 
 
 @pytest.mark.parametrize("u", [[math.nan, 0.0], [math.inf, 0.0], [50.0, 0.0]])
 def test_non_finite_or_absurd_commands_are_refused_and_the_valid_one_used(hub: HubNode,
                                                                           u: list[float]) -> None:
-    x0 = hub.x.copy()
+    x0 = hub.lockstep.x.copy()
     hub.on_command(2, _cmd(u, 0), 0)  # a forged command first: refused, not heard
-    assert hub.refused == 1 and not hub.have[2]
+    assert hub.refused == 1 and not hub.lockstep.have[2]
     for i in range(SC.n):
         if i != 2:
             hub.on_command(i, _cmd([0.1, 0.0], 0), 0)
-    assert hub.k == 0  # still waiting for agent 2's valid command
+    assert hub.lockstep.k == 0  # still waiting for agent 2's valid command
     hub.on_command(2, _cmd([0.0, 0.2], 0), 0)
-    assert hub.k == 1
-    np.testing.assert_allclose(hub.x[2] - x0[2], [0.0, 0.2], rtol=1e-12)
-    assert np.all(np.isfinite(hub.x))
+    assert hub.lockstep.k == 1
+    np.testing.assert_allclose(hub.lockstep.x[2] - x0[2], [0.0, 0.2], rtol=1e-12)
+    assert np.all(np.isfinite(hub.lockstep.x))
 
 
 def test_a_refused_command_and_then_silence_holds_the_agent(hub: HubNode) -> None:
     hub.set_parameters([Parameter("command_timeout", value=0.01)])
-    x0 = hub.x.copy()
+    x0 = hub.lockstep.x.copy()
     hub.on_command(2, _cmd([math.nan, 0.0], 0), 0)
     hub.on_command(2, _cmd([0.1, 0.0], 10**9), 0)  # beyond the run: never the current one
     for i in range(SC.n):
         if i != 2:
             hub.on_command(i, _cmd([0.1, 0.0], 0), 0)
-    hub.sent_at -= 1.0
+    hub.lockstep.sent_at -= 1.0
     hub.on_timer()
-    assert hub.k == 1 and hub.absent == {2} and hub.refused == 1
-    np.testing.assert_array_equal(hub.x[2], x0[2])  # held in place
+    assert hub.lockstep.k == 1 and hub.lockstep.absent == {2} and hub.refused == 1
+    np.testing.assert_array_equal(hub.lockstep.x[2], x0[2])  # held in place
 
 
 def test_silent_agent_becomes_absent_then_rejoins(hub: HubNode) -> None:
@@ -87,18 +87,18 @@ def test_silent_agent_becomes_absent_then_rejoins(hub: HubNode) -> None:
     for i in range(SC.n):
         if i != 4:
             hub.on_command(i, _cmd([0.0, 0.1], 0), 0)
-    hub.sent_at -= 1.0
+    hub.lockstep.sent_at -= 1.0
     hub.on_timer()  # timeout: agent 4 absent, iteration 1 starts
-    assert hub.k == 1 and hub.absent == {4} and hub.held == 1
+    assert hub.lockstep.k == 1 and hub.lockstep.absent == {4} and hub.lockstep.held == 1
     for i in range(SC.n):
         if i != 4:
             hub.on_command(i, _cmd([0.0, 0.1], 1), 0)
-    assert hub.k == 2  # no waiting for the absent agent
+    assert hub.lockstep.k == 2  # no waiting for the absent agent
     hub.on_command(4, _cmd([0.0, 0.1], 1), 0)  # late, but alive: present again
-    assert hub.absent == set()
+    assert hub.lockstep.absent == set()
     for i in range(SC.n):
         hub.on_command(i, _cmd([0.0, 0.1], 2), 0)
-    assert hub.k == 3
+    assert hub.lockstep.k == 3
 
 
 def test_run_time_parameters_are_validated(hub: HubNode) -> None:

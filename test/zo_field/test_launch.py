@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from zo_field.launch import DOMAIN_IDS, DomainLock, run_folder
+from zo_field.launch.launcher import DOMAIN_IDS, DomainLock, run_folder
 
 
 def test_domain_locks_never_share_an_id_and_free_it_on_release(tmp_path: Path) -> None:

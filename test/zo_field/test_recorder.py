@@ -12,7 +12,7 @@ from mcap.reader import make_reader
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
-from zo_field.recorder import BAG_FILE, BagWriteError, Recorder, RecorderError, recover
+from zo_field.bag.recorder import BAG_FILE, BagWriteError, Recorder, RecorderError, recover
 from zo_msgs_py import convert, topics
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)

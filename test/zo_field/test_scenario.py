@@ -11,8 +11,8 @@ import yaml
 from hypothesis import given
 from hypothesis import strategies as st
 
-from zo_field import scenario
-from zo_field.scenario import ScenarioError, parse
+from zo_field.world import scenario
+from zo_field.world.scenario import ScenarioError, parse
 
 DEFAULT: dict[str, Any] = yaml.safe_load(scenario.builtin("default").read_text())
 
@@ -131,3 +131,18 @@ def test_any_mutation_is_accepted_or_refused_with_scenario_error(path: str, valu
         parse(_with(path, value))
     except ScenarioError as exc:
         assert "scenario" in str(exc)
+
+
+def test_replace_derives_a_validated_variant_without_reparsing() -> None:
+    base = scenario.load(scenario.builtin("default"))
+    same_seed = base.replace(iterations=10, name="short")
+    assert (same_seed.iterations, same_seed.name) == (10, "short")
+    assert same_seed.initial is base.initial and same_seed.field is base.field
+    other = base.replace(seed=3)
+    doc = dict(base.raw, seed=3)
+    np.testing.assert_array_equal(other.initial, scenario.parse(doc).initial)
+    assert not np.array_equal(other.initial, base.initial)
+    with pytest.raises(scenario.ScenarioError, match="'iterations' must be ≥ 1, got 0"):
+        base.replace(iterations=0)
+    with pytest.raises(scenario.ScenarioError, match="'formation' cannot be replaced"):
+        base.replace(formation={})

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from zo_field import shapes
+from zo_field.world import shapes
 
 
 @pytest.mark.parametrize(

@@ -9,9 +9,13 @@ import numpy as np
 import pytest
 import yaml
 
-from zo_agent.step import agent_step, displacement, velocity_command
-from zo_field import paper, scenario, sim
-from zo_field.scenario import parse
+from zo_agent.core.step import agent_step
+from zo_field import sim
+from zo_field.analysis import paper
+from zo_field.world import scenario
+from zo_field.world.scenario import parse
+from zo_field.world.sensing import sensed_relative
+from zo_msgs_py.units import displacement, velocity_command
 
 DEFAULT: dict[str, Any] = yaml.safe_load(scenario.builtin("default").read_text())
 
@@ -45,7 +49,7 @@ def test_each_step_is_the_agents_own_core_step() -> None:
         nb = list(form.neighbours[i])
         xk = res.x[k]
         r = agent_step(xk[i], res.y[k, i], xk[nb], res.y[k, nb], form.displacements(i),
-                       sim.sensed_relative(xk, i, sc.agent.sensing_radius), sc.agent)
+                       sensed_relative(xk, i, sc.agent.sensing_radius), sc.agent)
         # The simulator applies the command as the hub does: sent as u/dt, integrated · dt.
         assert np.array_equal(displacement(velocity_command(r.u, sc.dt), sc.dt), res.u[k, i])
         np.testing.assert_allclose(r.u, res.u[k, i], rtol=1e-15)
@@ -53,7 +57,7 @@ def test_each_step_is_the_agents_own_core_step() -> None:
 
 def test_sensed_relative_is_radius_limited_and_ordered() -> None:
     x = np.array([[0.0, 0.0], [1.0, 0.0], [5.0, 0.0], [0.0, -2.0]])
-    rel = sim.sensed_relative(x, 0, 4.0)
+    rel = sensed_relative(x, 0, 4.0)
     np.testing.assert_array_equal(rel, [[1.0, 0.0], [0.0, -2.0]])
 
 
@@ -73,7 +77,7 @@ def test_paper_method_stays_under_its_recursive_bound_and_apart() -> None:
 
 def test_recursive_bound_fails_if_delta_is_understated() -> None:
     """The bound check is not vacuous: shrink δ̄ and the certificate breaks."""
-    from zo_agent.certificates import recursive_bound
+    from zo_agent.core.certificates import recursive_bound
     sc = _short(600)
     res = sim.simulate(sc)
     f = sc.field
@@ -117,7 +121,7 @@ def test_three_dimensional_tetrahedron() -> None:
 
 def test_reproduction_writes_every_figure_and_the_table(tmp_path) -> None:
     doc = copy.deepcopy(DEFAULT)
-    claims = paper.reproduce(doc, tmp_path, seeds=[0, 1], methods=["paper", "no_formation"],
+    claims = paper.reproduce(parse(doc), tmp_path, seeds=[0, 1], methods=["paper", "no_formation"],
                              iterations=700)
     for name in ("fig1_trajectories_formation.png", "fig2_error_formation.png",
                  "fig3_trajectories_no_formation.png", "fig4_error_no_formation.png"):

@@ -117,6 +117,6 @@ def test_topic_names_and_types() -> None:
 
 
 def test_qos_profiles() -> None:
-    assert qos.LOCKSTEP.reliability == ReliabilityPolicy.RELIABLE
-    assert qos.describe(qos.LOCKSTEP) == "reliable, volatile, keep_last(16)"
-    assert qos.CLOCK.depth == 1
+    assert qos.LOCKSTEP.profile.reliability == ReliabilityPolicy.RELIABLE
+    assert qos.LOCKSTEP.describe() == "reliable, volatile, keep_last(16)"
+    assert qos.CLOCK.profile.depth == 1

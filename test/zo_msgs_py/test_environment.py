@@ -43,7 +43,7 @@ def test_a_sourced_system_ros_neither_breaks_nor_shadows_this_environment(
     shell = {k: v for k, v in os.environ.items()
              if k not in ("LD_LIBRARY_PATH", "_ROS_WHEELS_BOOTSTRAP_COMPLETE")}
     env = {**shell, **_fake_install(tmp_path / "ros")}
-    code = ("import os, zo_field.launch, rclpy; print(rclpy.__file__); "
+    code = ("import os, zo_field.launch.launcher, rclpy; print(rclpy.__file__); "
             "print(os.environ.get('LD_LIBRARY_PATH', '') + os.environ.get('PYTHONPATH', ''))")
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
                          text=True, timeout=120)
@@ -62,7 +62,7 @@ def test_a_python_path_entry_alone_is_scrubbed_from_sys_path(tmp_path: Path) -> 
                          text=True, timeout=120)
     assert out.returncode == 0, out.stderr  # the system rclpy would raise ImportError
     assert str(tmp_path / "ros") in out.stdout
-    check = subprocess.run([sys.executable, "-m", "zo_field.launch", "--check",
+    check = subprocess.run([sys.executable, "-m", "zo_field.launch.launcher", "--check",
                             "--runs-dir", str(tmp_path / "runs")], env=env, capture_output=True,
                            text=True, timeout=120)
     assert check.returncode == 0, check.stderr

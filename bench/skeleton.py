@@ -1,0 +1,252 @@
+"""The lockstep's graph with nothing but the messages: an upper bound on its rate.
+
+``python -m bench.skeleton ROLE ITERATIONS`` with ROLE ``hub``, ``field`` or
+``agent_I``: nine processes (for the default scenario) with the system's topics, message
+types, QoS, executor, raw codecs (:mod:`zo_msgs_py.convert`) and ``/clock`` subscriptions
+(``use_sim_time``), so exactly the deliveries of a real iteration, but callbacks that only
+count: no estimate, no formation term, no integration, no recording, no checks. The hub
+publishes every pose, range reading and ``/clock`` of iteration k, the field answers each
+pose with its measurement (and the ground truth once per iteration), each agent sends its
+telemetry and command once it has all its inputs of k, and the hub starts k + 1 when it
+has every command. After ITERATIONS the hub prints
+``SKELETON iterations=K seconds=S cpu_s=C`` (C: its CPU over those S seconds) and exits;
+the bench ends the others (SIGINT), and each prints ``SKELETON iterations=K cpu_s=C``:
+the iterations it answered and its CPU from its first input to its last answer. Nodes
+say ``ready`` on ``/skeleton/ready`` once their endpoints are matched, and the hub starts
+when all have.
+"""
+
+from __future__ import annotations
+
+import functools
+import sys
+import time
+from collections import defaultdict
+from collections.abc import Callable
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import PointStamped, PoseArray, TwistStamped
+from rclpy.executors import Executor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.publisher import Publisher
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState, Temperature
+from std_msgs.msg import String
+
+from zo_field.world import scenario
+from zo_msgs_py import convert, qos, runtime, topics
+
+READY = "/skeleton/ready"
+
+
+class _Skeleton(Node):
+    """Plumbing of every role: raw lockstep endpoints, counted by a Readiness."""
+
+    def __init__(self, role: str, sc: scenario.Scenario) -> None:
+        super().__init__(f"skeleton_{role}",
+                         parameter_overrides=[Parameter("use_sim_time", value=True)])
+        self.role, self.sc = role, sc
+        self.d, self.dt_ns = sc.dimension, convert.dt_nanoseconds(sc.dt)
+        self.x = np.zeros(sc.dimension)  # every position and vector sent: no computation
+        self.ready = runtime.Readiness()
+
+    def sub(self, msg_type: type, topic: str, callback: Callable[[bytes], None]) -> None:
+        s = self.create_subscription(msg_type, topic, callback, qos.LOCKSTEP.profile, raw=True)
+        self.ready.expect_publishers(s, 1)
+
+    def pub(self, msg_type: type, topic: str, expect: int) -> Publisher:
+        p = self.create_publisher(msg_type, topic, qos.LOCKSTEP.profile)
+        self.ready.expect_subscribers(p, expect)
+        return p
+
+
+class _Hub(_Skeleton):
+    """Publishes iteration k; starts k + 1 once it has every command of k."""
+
+    def __init__(self, sc: scenario.Scenario, iterations: int) -> None:
+        super().__init__("hub", sc)
+        n, nbs = sc.n, sc.formation.neighbours
+        self.iterations = iterations
+        self.poses = [self.pub(PointStamped, topics.pose(i), 2 + len(nbs[i])) for i in range(n)]
+        self.proxs = [self.pub(PoseArray, topics.proximity(i), 1) for i in range(n)]
+        self.clock = self.create_publisher(Clock, topics.CLOCK, qos.CLOCK.profile)
+        self.rel = np.zeros((len(nbs[0]), self.d))  # a range reading of the centre's size
+        self.have = [False] * n
+        self.k = -1
+        self.seen: set[str] = set()
+        self.done = False
+        self.t0 = self.cpu0 = self.seconds = self.cpu = 0.0
+        for i in range(n):
+            self.sub(TwistStamped, topics.command(i), functools.partial(self.on_command, i))
+            self.sub(Temperature, topics.measurement(i), self.ignore)  # the recorder's
+            self.sub(JointState, topics.telemetry(i), self.ignore)
+        self.sub(PointStamped, topics.FIELD_MINIMISER, self.ignore)
+        self.sub(Temperature, topics.FIELD_MIN_VALUE, self.ignore)
+        self.create_subscription(String, READY, self.on_ready, 64)
+
+    def ignore(self, _raw: bytes) -> None:
+        pass
+
+    def on_ready(self, msg: String) -> None:
+        self.seen.add(msg.data)
+
+    def publish(self, k: int) -> None:
+        self.k = k
+        self.have = [False] * len(self.have)
+        for p in self.poses:
+            p.publish(convert.encode_point(self.x, k, self.dt_ns))
+        for i, p in enumerate(self.proxs):
+            p.publish(convert.encode_proximity(self.rel, k, self.dt_ns, i))
+        self.clock.publish(convert.encode_clock(k, self.dt_ns))
+
+    def on_command(self, i: int, raw: bytes) -> None:
+        k, _ = convert.decode_command(raw, self.d, self.sc.dt, self.dt_ns)
+        if k != self.k or self.have[i]:
+            return
+        self.have[i] = True
+        if not all(self.have):
+            return
+        if k + 1 < self.iterations:
+            self.publish(k + 1)
+            return
+        self.done = True
+        self.seconds = time.monotonic() - self.t0
+        self.cpu = time.process_time() - self.cpu0
+
+    def run(self, executor: Executor) -> int:
+        others = {"field", *(f"agent_{i}" for i in range(self.sc.n))}
+        deadline = time.monotonic() + 60
+        while (self.ready.missing() or self.seen < others) and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        if self.ready.missing() or self.seen < others:
+            print(f"bench_skeleton: not ready: {self.ready.missing()}, heard "
+                  f"{sorted(self.seen)}", file=sys.stderr)
+            return 1
+        self.t0, self.cpu0 = time.monotonic(), time.process_time()
+        self.publish(0)
+        runtime.spin(executor, done=lambda: self.done)
+        print(f"SKELETON iterations={self.iterations} seconds={self.seconds:.3f} "
+              f"cpu_s={self.cpu:.3f}", flush=True)
+        return 0
+
+
+class _Answerer(_Skeleton):
+    """The field or an agent: says ``ready`` until its first input, and counts its CPU
+    from the first input to the last answer."""
+
+    def __init__(self, role: str, sc: scenario.Scenario) -> None:
+        super().__init__(role, sc)
+        self.announce = self.create_publisher(String, READY, 64)
+        self.started = False
+        self.cpu_first = self.cpu_last = 0.0
+        self.answers = 0
+        self.heartbeat = runtime.steady_timer(self, 0.2, self.on_heartbeat)
+
+    def on_heartbeat(self) -> None:
+        if self.started:
+            self.heartbeat.cancel()
+        elif not self.ready.missing():
+            self.announce.publish(String(data=self.role))
+
+    def heard(self) -> None:
+        if not self.started:
+            self.started, self.cpu_first = True, time.process_time()
+
+    def answered(self) -> None:
+        self.cpu_last = time.process_time()
+        self.answers += 1
+
+    def run(self, executor: Executor) -> int:
+        runtime.spin(executor)
+        print(f"SKELETON iterations={self.answers} cpu_s={self.cpu_last - self.cpu_first:.3f}",
+              flush=True)
+        return 0
+
+
+class _Field(_Answerer):
+    """Answers each pose with its measurement, and the ground truth once per iteration."""
+
+    def __init__(self, sc: scenario.Scenario) -> None:
+        super().__init__("field", sc)
+        nbs = sc.formation.neighbours
+        self.meas = [self.pub(Temperature, topics.measurement(i), 2 + len(nbs[i]))
+                     for i in range(sc.n)]
+        self.minimiser = self.pub(PointStamped, topics.FIELD_MINIMISER, 1)
+        self.min_value = self.pub(Temperature, topics.FIELD_MIN_VALUE, 1)
+        self.announced = -1
+        for i in range(sc.n):
+            self.sub(PointStamped, topics.pose(i), functools.partial(self.on_pose, i))
+
+    def on_pose(self, i: int, raw: bytes) -> None:
+        self.heard()
+        k, _ = convert.decode_point(raw, self.d, self.dt_ns)
+        self.meas[i].publish(convert.encode_scalar(0.0, k, self.dt_ns))
+        if k > self.announced:
+            self.announced = k
+            self.minimiser.publish(convert.encode_point(self.x, k, self.dt_ns))
+            self.min_value.publish(convert.encode_scalar(0.0, k, self.dt_ns))
+            self.answered()
+
+
+class _Agent(_Answerer):
+    """Sends telemetry and command of k once it has all its inputs of k."""
+
+    def __init__(self, sc: scenario.Scenario, i: int) -> None:
+        super().__init__(f"agent_{i}", sc)
+        self.i = i
+        self.cmd = self.pub(TwistStamped, topics.command(i), 1)
+        self.tel = self.pub(JointState, topics.telemetry(i), 1)
+        nbs = sc.formation.neighbours[i]
+        self.need = 2 * (1 + len(nbs)) + 1  # poses, measurements, the range reading
+        self.count: defaultdict[int, int] = defaultdict(int)
+        self.values = dict.fromkeys(topics.TELEMETRY_SCALARS, 0.0)
+        for j in (i, *nbs):
+            self.sub(PointStamped, topics.pose(j), self.on_pose)
+            self.sub(Temperature, topics.measurement(j), self.on_measurement)
+        self.sub(PoseArray, topics.proximity(i), self.on_proximity)
+
+    def on_pose(self, raw: bytes) -> None:
+        self.on_input(convert.decode_point(raw, self.d, self.dt_ns)[0])
+
+    def on_measurement(self, raw: bytes) -> None:
+        self.on_input(convert.decode_scalar(raw, self.dt_ns)[0])
+
+    def on_proximity(self, raw: bytes) -> None:
+        self.on_input(convert.decode_proximity(raw, self.d, self.dt_ns)[0])
+
+    def on_input(self, k: int) -> None:
+        self.heard()
+        self.count[k] += 1
+        if self.count[k] < self.need:
+            return
+        del self.count[k]
+        self.tel.publish(convert.encode_telemetry(self.values, self.x, self.x, k, self.dt_ns,
+                                                  self.i))
+        self.cmd.publish(convert.encode_command(self.x, k, self.sc.dt, self.dt_ns))
+        self.answered()
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv if argv is None else argv
+    role, iterations = argv[1], int(argv[2])
+    sc = scenario.load(scenario.builtin("default"))
+    agent = role[6:] if role.startswith("agent_") else ""
+    if not (role in ("hub", "field") or (agent.isdigit() and int(agent) < sc.n)):
+        print(f"bench_skeleton: role must be hub, field or agent_0 … agent_{sc.n - 1}, got "
+              f"{role!r}", file=sys.stderr)
+        return 2
+    rclpy.init(args=argv)
+    executor = runtime.make_executor()
+    node: _Hub | _Answerer = (_Hub(sc, iterations) if role == "hub" else
+                              _Field(sc) if role == "field" else _Agent(sc, int(agent)))
+    executor.add_node(node)
+    try:
+        return node.run(executor)
+    finally:
+        runtime.shutdown(executor, [node])
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,669 @@
+"""Benchmarks: the middleware's limit, lockstep rate, scale, recording, simulator, tracking.
+
+``python -m bench [--quick] [--out docs/benchmarks.md]`` runs everything on this
+machine and writes the figures, with the machine's description, as Markdown. Benchmarks
+print figures; nothing here passes or fails on a time.
+
+Every process gets ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and a ``ROS_DOMAIN_ID`` of
+the benchmark's own.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import math
+import os
+import platform
+import pstats
+import re
+import signal
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from zo_field import sim
+from zo_field.analysis import paper
+from zo_field.world import scenario
+from zo_msgs_py.status import STATUS_FILE, StatusReader
+
+DOMAIN = 200 + os.getpid() % 30
+#: Lockstep rate as a fraction of the 3-process ring rate, the first goal set for it.
+GOAL = 0.12
+DEFAULT_DOC: dict[str, Any] = yaml.safe_load(scenario.builtin("default").read_text())
+
+
+#: The project root, on the probes' import path (the benchmarks are not installed).
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _env(**extra: str) -> dict[str, str]:
+    path = os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH", "")) if p)
+    return dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+                PYTHONUNBUFFERED="1", PYTHONPATH=path, **extra)
+
+
+def machine() -> str:
+    cpu = "unknown CPU"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    mem = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
+    return (f"{cpu}, {os.cpu_count()} cores, {mem:.0f} GiB, {platform.system()} "
+            f"{platform.release()}, Python {platform.python_version()}, rclpy (ros-jazzy "
+            "wheels) with Fast DDS")
+
+
+# --------------------------------------------------------------------------- 1. the limit
+
+
+def ring(n_roles: int, executor: str, seconds: float = 3.0, fan: int = 1) -> tuple[float, float]:
+    """Rounds per second of a closed ring of ``n_roles`` processes passing bursts of ``fan``
+    messages, and the CPU seconds one process spends per delivery (take, callback,
+    publish; :mod:`bench.ring`)."""
+    env = _env(ZO_EXECUTOR=executor)
+    cmd = [sys.executable, "-m", "bench.ring"]
+    others = [subprocess.Popen([*cmd, str(r), str(n_roles), "1000", str(fan)], env=env,
+                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+              for r in range(1, n_roles)]
+    try:
+        out = subprocess.run([*cmd, "0", str(n_roles), str(seconds), str(fan)], env=env,
+                             capture_output=True, text=True, timeout=120).stdout
+    finally:
+        for p in others:
+            p.send_signal(2)
+        for p in others:
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+    m = re.search(r"RING rounds=(\d+) seconds=([\d.]+) cpu_s=([\d.]+)", out)
+    if not m:
+        raise RuntimeError(f"ring benchmark printed no result: {out!r}")
+    rounds = int(m.group(1))
+    return rounds / float(m.group(2)), float(m.group(3)) / max(rounds * fan, 1)
+
+
+def skeleton(executor: str, iterations: int = 2000) -> tuple[float, float]:
+    """Iterations per second of the lockstep's graph with callbacks that only count
+    (:mod:`bench.skeleton`), and its CPU milliseconds per iteration over all nine
+    processes."""
+    env = _env(ZO_EXECUTOR=executor)
+    cmd = [sys.executable, "-m", "bench.skeleton"]
+    n = scenario.parse(DEFAULT_DOC).n
+    others = [subprocess.Popen([*cmd, role, str(iterations)], env=env, text=True,
+                               stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
+              for role in ("field", *(f"agent_{i}" for i in range(n)))]
+    outs = []
+    try:
+        res = subprocess.run([*cmd, "hub", str(iterations)], env=env, capture_output=True,
+                             text=True, timeout=300)
+    finally:
+        for p in others:
+            p.send_signal(2)
+        for p in others:
+            try:
+                outs.append(p.communicate(timeout=10)[0])
+            except subprocess.TimeoutExpired:
+                p.kill()
+                outs.append(p.communicate()[0])
+    m = re.search(r"SKELETON iterations=(\d+) seconds=([\d.]+) cpu_s=([\d.]+)", res.stdout)
+    if not m:
+        raise RuntimeError(f"skeleton hub (exit {res.returncode}) printed no result: "
+                           f"{res.stdout!r} {res.stderr[-1000:]!r}")
+    k, seconds, cpu = int(m.group(1)), float(m.group(2)), float(m.group(3))
+    for out in outs:
+        mo = re.search(r"SKELETON iterations=(\d+) cpu_s=([\d.]+)", out)
+        if not mo or int(mo.group(1)) < k:
+            raise RuntimeError(f"a skeleton node answered too few iterations: {out!r}")
+        cpu += float(mo.group(2))
+    return k / seconds, cpu / k * 1e3
+
+
+# --------------------------------------------------------------------- 2.–4. the system
+
+
+def _process_cpu(pid: int) -> float | None:
+    """CPU seconds (user + system, all threads) of a process so far, from /proc."""
+    try:
+        f = Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()
+    except OSError:
+        return None
+    return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def launch(doc: dict[str, Any], iterations: int, *, executor: str = "events",
+           per_process: int = 1, profile: Path | None = None,
+           sample_rss: bool = False) -> dict[str, Any]:
+    """One distributed run; returns its figures. Everything is measured from outside: the
+    status channel (start, iterations, seconds), /proc (the hub's CPU, RSS), the bag; with
+    ``profile`` every node runs under :mod:`bench.profiled`'s wrapper from the start of
+    iteration 0 and leaves ``<pid>.prof`` there."""
+    with tempfile.TemporaryDirectory() as tmp:
+        src = Path(tmp) / "scenario.yaml"
+        src.write_text(yaml.safe_dump(doc))
+        env = _env()
+        if profile:
+            env["ZO_BENCH_PROFILE"] = str(profile)
+            env["PYTHONPATH"] = os.pathsep.join([str(ROOT / "bench" / "profiled"),
+                                                 env["PYTHONPATH"]])
+        t0 = time.monotonic()
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "zo_field.launch", str(src), "--runs-dir", tmp, "--name", "b",
+             "--iterations", str(iterations), "--executor", executor, "--agents-per-process",
+             str(per_process), "--no-report", "--domain-id", str(DOMAIN)],
+            env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+        folder = Path(tmp) / "b"
+        status = StatusReader(folder / STATUS_FILE)
+        started = None
+        rss: dict[str, float] = {}
+        hub_cpu: list[float] = []
+        while proc.poll() is None:
+            status.poll()
+            if started is None and status.last("started") is not None:
+                started = time.monotonic() - t0
+                pids = json.loads((folder / "pids.json").read_text())
+                if profile:
+                    for pid in pids.values():
+                        os.kill(pid, signal.SIGUSR1)
+            if started is not None and status.last("done") is None:
+                cpu = _process_cpu(pids["hub"])
+                if cpu is not None:
+                    hub_cpu.append(cpu)
+            if sample_rss and started is not None and not rss and status.last("progress"):
+                rss = _rss(folder)
+            time.sleep(0.05)
+        wall = time.monotonic() - t0
+        out = proc.stdout.read().decode() if proc.stdout else ""
+        if proc.returncode != 0:
+            raise RuntimeError(f"run failed ({proc.returncode}): {out[-2000:]}")
+        status.poll()
+        done = status.last("done")
+        assert done is not None, "the hub reported no end of the run on its status channel"
+        k, seconds = int(done["k"]), float(done["seconds"])
+        from zo_field.bag.tools import info
+
+        facts = info(folder / "bag")
+        n = scenario.parse(doc).n
+        bag_bytes = (folder / "bag" / "bag.mcap").stat().st_size
+        return {"compression": compression_ratio(folder / "bag" / "bag.mcap"),
+                "iterations": k, "seconds": seconds, "ips": k / seconds, "held": done["held"],
+                "hub_cpu_s": hub_cpu[-1] - hub_cpu[0] if len(hub_cpu) > 1 else math.nan,
+                "startup_s": started, "wall_s": wall,
+                "n": n, "messages": facts["messages"], "topics": facts["topics"],
+                "bag_bytes_per_iteration": bag_bytes / max(k, 1), "rss_mib": rss,
+                "processes": len(pids), "pids": pids}
+
+
+def compression_ratio(mcap_path: Path) -> float:
+    """Uncompressed over compressed bytes of a bag's chunks (from its summary)."""
+    from mcap.reader import make_reader
+
+    with mcap_path.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    if summary is None or not summary.chunk_indexes:
+        return 1.0
+    return (sum(c.uncompressed_size for c in summary.chunk_indexes)
+            / max(1, sum(c.compressed_size for c in summary.chunk_indexes)))
+
+
+def _rss(folder: Path) -> dict[str, float]:
+    out = {}
+    for name, pid in json.loads((folder / "pids.json").read_text()).items():
+        try:
+            for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+                if line.startswith("VmRSS:"):
+                    out[name] = int(line.split()[1]) / 1024
+        except OSError:
+            pass
+    return out
+
+
+def expected_messages(sc: scenario.Scenario, k: int) -> int:
+    """Messages the protocol publishes in a run of k iterations (what the bag must hold),
+    not counting /diagnostics."""
+    n = sc.n
+    per_iteration = 1 + 1 + n * 5 + 2  # clock, markers, (pose, proximity, measurement,
+    #                                    cmd_vel, telemetry) per agent, ground truth (2)
+    final = 1 + 1 + n * 2 + 2  # clock, markers, pose and measurement, ground truth
+    return per_iteration * k + final
+
+
+PROFILE_CATEGORIES = (
+    ("rclpy executor in C++: wait, take, deserialise (inside spin_once)", "spin_once"),
+    ("DDS write (publish)", "publish"),
+    ("CDR serialisation (rclpy, markers)", "rclpy_serialize"),
+    ("CDR deserialisation (rclpy, diagnostics)", "rclpy_deserialize"),
+)
+MESSAGES = "message encoding and decoding (Python: rosbags, convert, rclpy message classes)"
+
+
+def profile_split(folder: Path, pids: list[int] | None = None) -> dict[str, float]:
+    """CPU seconds by category over every profiled process (cProfile on process time), or
+    over those of ``pids``."""
+    cats = {name: 0.0 for name, _ in PROFILE_CATEGORIES}
+    cats |= {MESSAGES: 0.0, "math (core, fields)": 0.0,
+             "recording (mcap writer)": 0.0, "node callbacks (Python)": 0.0,
+             "rclpy Python layer": 0.0, "other": 0.0}
+    files = (folder.glob("*.prof") if pids is None
+             else [folder / f"{pid}.prof" for pid in pids if (folder / f"{pid}.prof").exists()])
+    for f in files:
+        st = pstats.Stats(str(f))
+        for (file, _line, func), (_cc, _nc, tt, _ct, _callers) in st.stats.items():  # type: ignore[attr-defined]
+            if file == "~":
+                for name, key in PROFILE_CATEGORIES:
+                    if key in func:
+                        cats[name] += tt
+                        break
+                else:
+                    if "numpy" in func or "linalg" in func:
+                        cats["math (core, fields)"] += tt
+                    elif "_struct" in func or "pack" in func or "memoryview" in func:
+                        cats[MESSAGES] += tt
+                    else:
+                        cats["other"] += tt
+            elif any(m in file for m in ("/msg/_", "zo_msgs_py/convert", "rosbags/")):
+                cats[MESSAGES] += tt
+            elif any(m in file for m in ("zo_agent/core/", "zo_field/world/", "zo_field/sim/",
+                                         "numpy/")):
+                cats["math (core, fields)"] += tt
+            elif "mcap/" in file or "recorder.py" in file:
+                cats["recording (mcap writer)"] += tt
+            elif any(m in file for m in ("zo_agent/ros/", "zo_field/ros/",
+                                         "zo_msgs_py/runtime")):
+                cats["node callbacks (Python)"] += tt
+            elif "rclpy/" in file:
+                cats["rclpy Python layer"] += tt
+            else:
+                cats["other"] += tt
+    return cats
+
+
+def _threads(pid: int) -> tuple[float, float, int]:
+    """(CPU s of all threads, CPU s of Fast DDS's own threads, voluntary context switches)
+    of a process, from /proc. Fast DDS names its threads ``dds.*``."""
+    total = dds = 0.0
+    switches = 0
+    tick = os.sysconf("SC_CLK_TCK")
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            stat = (task / "stat").read_text()
+            status = (task / "status").read_text()
+            name = (task / "comm").read_text().strip()
+        except OSError:
+            continue  # the thread ended meanwhile
+        f = stat.split(")")[-1].split()
+        cpu = (int(f[11]) + int(f[12])) / tick
+        total += cpu
+        if name.startswith("dds."):
+            dds += cpu
+        m = re.search(r"^voluntary_ctxt_switches:\s+(\d+)", status, re.M)
+        switches += int(m.group(1)) if m else 0
+    return total, dds, switches
+
+
+def cpu_per_iteration(doc: dict[str, Any],
+                      seconds: float = 8.0) -> tuple[dict[str, dict[str, float]], float]:
+    """Per process and iteration of a running run, from /proc (no profiler), over
+    ``seconds``: ``cpu_ms`` (all threads), ``dds_ms`` (Fast DDS's threads) and ``wakeups``
+    (voluntary context switches, all threads); and the run's iterations per second over
+    the same seconds."""
+    with tempfile.TemporaryDirectory() as tmp:
+        src = Path(tmp) / "scenario.yaml"
+        src.write_text(yaml.safe_dump(doc))
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "zo_field.launch", str(src), "--runs-dir", tmp, "--name", "c",
+             "--iterations", "1000000", "--no-report", "--domain-id", str(DOMAIN)],
+            env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        folder = Path(tmp) / "c"
+        status = StatusReader(folder / STATUS_FILE)
+        try:
+            def k() -> int:
+                status.poll()
+                return max(status.iteration(), 0)
+            deadline = time.monotonic() + 120
+            while k() < 50 and time.monotonic() < deadline:
+                time.sleep(0.1)
+            pids = json.loads((folder / "pids.json").read_text())
+            t0, k0, c0 = time.monotonic(), k(), {n: _threads(p) for n, p in pids.items()}
+            time.sleep(seconds)
+            t1, k1, c1 = time.monotonic(), k(), {n: _threads(p) for n, p in pids.items()}
+        finally:
+            proc.send_signal(2)
+            proc.wait(timeout=60)
+    it = max(k1 - k0, 1)
+    return {n: {"cpu_ms": (c1[n][0] - c0[n][0]) / it * 1e3,
+                "dds_ms": (c1[n][1] - c0[n][1]) / it * 1e3,
+                "wakeups": (c1[n][2] - c0[n][2]) / it} for n in pids}, it / (t1 - t0)
+
+
+# --------------------------------------------------------------------- 5. the simulator
+
+
+def lattice_doc(rings: int) -> dict[str, Any]:
+    doc = copy.deepcopy(DEFAULT_DOC)
+    doc["formation"] = {"shape": "lattice", "side": 4.0, "rings": rings}
+    n = 1 + 3 * rings * (rings + 1)
+    half = 2.0 * (n ** 0.5) + 5
+    doc["initial"] = {"kind": "random_box", "low": [-20 - 2 * half, -20 - 2 * half],
+                      "high": [-20.0, -20.0], "min_separation": 1.5}
+    return doc
+
+
+def simulator_rate(rings: int, iterations: int) -> tuple[int, float]:
+    sc = scenario.parse(dict(lattice_doc(rings), iterations=iterations))
+    t = time.perf_counter()
+    sim.simulate(sc)
+    return sc.n, sc.n * iterations / (time.perf_counter() - t)
+
+
+# --------------------------------------------------------------------- 7. replay
+
+
+def replay_loss(bag_doc: dict[str, Any], rates: list[float]) -> list[tuple[float, int, int]]:
+    """(rate, sent, received) for replays of a recorded default run into one subscriber
+    of every topic with the recorded QoS."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+
+    from zo_field.bag.replay import message_class, recorded_qos
+
+    out = []
+    with tempfile.TemporaryDirectory() as tmp:
+        src = Path(tmp) / "s.yaml"
+        src.write_text(yaml.safe_dump(bag_doc))
+        subprocess.run([sys.executable, "-m", "zo_field.launch", str(src), "--runs-dir", tmp,
+                        "--name", "r", "--iterations", "300", "--no-report", "--domain-id",
+                        str(DOMAIN)], env=_env(), check=True, capture_output=True)
+        bag = Path(tmp) / "r" / "bag"
+        from zo_field.bag.tools import info
+
+        topics_ = info(bag)["topics"]
+        qos = recorded_qos(bag)
+        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+        ctx = rclpy.Context()
+        rclpy.init(context=ctx, domain_id=DOMAIN)
+        node = Node("replay_counter", context=ctx)
+        ex = SingleThreadedExecutor(context=ctx)
+        ex.add_node(node)
+        count = [0]
+        for name, t in topics_.items():
+            if name == "/clock":
+                continue
+            node.create_subscription(message_class(t["type"]), name,
+                                     lambda _m: count.__setitem__(0, count[0] + 1),
+                                     qos.get(name, 16), raw=True)
+        stop = threading.Event()
+
+        def spin() -> None:
+            while not stop.is_set():
+                ex.spin_once(timeout_sec=0.05)
+
+        th = threading.Thread(target=spin, daemon=True)
+        th.start()
+        try:
+            for rate in rates:
+                count[0] = 0
+                res = subprocess.run([sys.executable, "-m", "zo_field.bag.replay", str(bag),
+                                      "--rate", str(rate), "--json"], env=_env(),
+                                     capture_output=True, text=True, timeout=300)
+                sent = json.loads(res.stdout[res.stdout.index("{"):])["messages"]
+                end = time.monotonic() + 2.0
+                while count[0] < sent and time.monotonic() < end:
+                    time.sleep(0.05)
+                out.append((rate, sent, count[0]))
+        finally:
+            stop.set()
+            th.join(timeout=5)
+            node.destroy_node()
+            rclpy.try_shutdown(context=ctx)
+    return out
+
+
+# --------------------------------------------------------------------- main
+
+
+def run(quick: bool) -> str:
+    """Every measurement, as the text of docs/benchmarks.md. One long function on
+    purpose: its sections share their measurements (the lockstep runs feed the CPU,
+    recording and tracking sections), and each section is marked and reads on its own."""
+    lines = ["# Benchmarks", "", f"Machine: {machine()}.", "",
+             f"Produced by `python -m bench{' --quick' if quick else ''}` on "
+             f"{time.strftime('%Y-%m-%d')}; every figure below comes from that run.", ""]
+    def log(msg: str) -> None:
+        print(msg, flush=True)
+
+    # 1 & 2: the limit and the lockstep, per executor. The ring rate drifts on a shared
+    # machine, so a 3-ring is measured right before every lockstep run and the ratio is
+    # median over median.
+    lines += ["## 1–2. The middleware's limit and the lockstep rate", "",
+              "Ring: a `PointStamped` token passed around a closed ring of processes with the "
+              "system's QoS; a lockstep iteration needs at least three sequential hops (pose → "
+              "measurement → command), so the 3-process ring rate is the ceiling. One-hop "
+              "latency = half a 2-process ping-pong round. The 3-ring is measured right before "
+              "each lockstep run (median and range below). CPU per delivery = one take, one "
+              "Python callback and one publish in one process: alone (the process sleeps "
+              "between deliveries, as in the ring) and with 12 arriving together (bursts of 12 "
+              "messages on 12 topics, about an agent's inputs of one iteration).", "",
+              "| executor | one-hop latency | 3-ring rounds/s: median (range) | CPU per "
+              "delivery: alone / 12 together | lockstep it/s (median) | runs | ratio to ring |",
+              "|---|---|---|---|---|---|---|"]
+    runs_n, k_lock = (2, 300) if quick else (3, 600)
+    lock: dict[str, list[dict[str, Any]]] = {}
+    ring_rate: dict[str, float] = {}
+    costs: dict[str, tuple[float, float]] = {}
+    bare: list[tuple[float, float]] = []  # the graph alone: (it/s, CPU ms per iteration)
+    for ex in ("events", "single"):
+        log(f"ring, {ex}")
+        two, _ = ring(2, ex)
+        _, alone = ring(3, ex)
+        _, batched = ring(3, ex, fan=12)
+        threes, lock[ex] = [], []
+        for _ in range(runs_n):
+            log(f"ring and lockstep, {ex}")
+            threes.append(ring(3, ex)[0])
+            lock[ex].append(launch(DEFAULT_DOC, k_lock, executor=ex))
+            if ex == "events":
+                log("skeleton")
+                bare.append(skeleton(ex))
+        three = statistics.median(threes)
+        ring_rate[ex], costs[ex] = three, (alone, batched)
+        med = statistics.median(r["ips"] for r in lock[ex])
+        each = ", ".join(f"{r['ips']:.1f}" for r in lock[ex])
+        lines.append(f"| {ex} | {1e6 / two / 2:.0f} µs | {three:.0f} ({min(threes):.0f}–"
+                     f"{max(threes):.0f}) | {alone * 1e6:.0f} / {batched * 1e6:.0f} µs "
+                     f"| {med:.1f} | {each} | {med / three:.3f} |")
+    ratio = statistics.median(r["ips"] for r in lock["events"]) / ring_rate["events"]
+    lines += ["", f"Lockstep: the default scenario (7 agents, 9 processes, recording on), "
+              f"{k_lock} iterations per run. First goal: at least {GOAL:.2f} of the ring "
+              f"rate with the same executor; measured {ratio:.3f} with the events executor: "
+              f"{'met' if ratio >= GOAL else 'not met'}. The ring rate itself varies between "
+              "runs on this machine (a shared virtual machine), so compare ratios taken in one "
+              "run.", ""]
+
+    log("cpu per iteration")
+    cpu, cpu_ips = cpu_per_iteration(DEFAULT_DOC)
+    total_ms = sum(v["cpu_ms"] for v in cpu.values())
+    dds_ms = sum(v["dds_ms"] for v in cpu.values())
+    wakeups = sum(v["wakeups"] for v in cpu.values())
+    form = scenario.parse(DEFAULT_DOC).formation
+    deliveries = 8 * form.n + 4 * len(form.edges()) + 3
+    cores = os.cpu_count() or 1
+    alone, batched = costs["events"]
+    need = cores / (GOAL * ring_rate["events"]) / deliveries  # CPU s per delivery, all in
+    bare_ips = statistics.median(b[0] for b in bare)
+    bare_ms = statistics.median(b[1] for b in bare)
+    lines += [f"The graph alone (`python -m bench.skeleton`: the same nine processes, "
+              f"topics, types, QoS, executor, codecs and /clock subscriptions, but callbacks that "
+              f"only count, no computation, recording or checks) runs at {bare_ips:.0f} it/s "
+              f"(median of {len(bare)} runs of 2000 iterations: "
+              f"{', '.join(f'{b[0]:.0f}' for b in bare)}), "
+              f"{bare_ips / ring_rate['events']:.3f} of the ring rate, and costs {bare_ms:.1f} ms "
+              f"of CPU per iteration over the nine processes.", ""]
+    per_delivery = total_ms * 1e-3 / deliveries
+    nearer = "lone" if abs(per_delivery - alone) < abs(per_delivery - batched) else "batched"
+    lines += [f"Why: one lockstep iteration of the default scenario has {deliveries} "
+              f"deliveries (section 3 counts them) and costs {total_ms:.1f} ms of CPU over the "
+              f"9 processes, {per_delivery * 1e6:.0f} µs per delivery with computation and "
+              f"recording included (measured in a run of its own, which went at "
+              f"{cpu_ips:.0f} it/s and kept the {cores} cores "
+              f"{cpu_ips * total_ms * 1e-3 / cores:.0%} busy), so {cores} cores allow at most "
+              f"{cores * 1e3 / total_ms:.0f} it/s: the lockstep is bound by CPU, the ring by "
+              f"latency with cores idle. {GOAL:.2f} of the ring's {ring_rate['events']:.0f} "
+              f"rounds/s would need at most {need * 1e6:.0f} µs of CPU per delivery, everything "
+              f"included. A bare delivery costs {alone * 1e6:.0f} µs alone and "
+              f"{batched * 1e6:.0f} µs in a batch of 12; the lockstep's processes wake "
+              f"{wakeups:.0f} times per iteration ({wakeups / deliveries:.1f} per delivery; "
+              f"voluntary context switches, all threads), and their all-in cost per delivery is "
+              f"nearer the {nearer} figure. Even at the batched cost the deliveries alone would "
+              f"take {deliveries * batched * 1e3:.1f} ms of CPU per iteration, "
+              f"{batched / need:.0%} of the goal's budget; the graph alone takes {bare_ms:.1f} "
+              f"ms, and the other {total_ms - bare_ms:.1f} ms come with the system's own work "
+              f"(the steps, the integration, recording, checks).", ""]
+
+    # profile
+    log("profile")
+    with tempfile.TemporaryDirectory() as prof:
+        profiled = launch(DEFAULT_DOC, 300, profile=Path(prof))
+        split = profile_split(Path(prof))
+        hub_split = profile_split(Path(prof), [profiled["pids"]["hub"]])
+    record_share = hub_split["recording (mcap writer)"] / max(sum(hub_split.values()), 1e-9)
+    total = sum(split.values())
+    agents = [v for n, v in cpu.items() if n.startswith("agent")]
+
+    def row(name: str, vals: list[dict[str, float]]) -> str:
+        return (f"| {name} | {statistics.mean(v['cpu_ms'] for v in vals):.2f} | "
+                f"{statistics.mean(v['dds_ms'] for v in vals):.2f} | "
+                f"{statistics.mean(v['wakeups'] for v in vals):.0f} |")
+
+    lines += ["### Where the time goes", "",
+              "Per iteration of each process, from `/proc` while the default run goes (no "
+              "profiler): CPU of all threads, the part in Fast DDS's own threads (`dds.*`: "
+              "receive, events), and wake-ups (voluntary context switches):", "",
+              "| process | CPU ms / iteration | of which DDS threads | wake-ups / iteration |",
+              "|---|---|---|---|",
+              row("hub", [cpu["hub"]]), row("field", [cpu["field"]]),
+              row(f"each agent (mean of {len(agents)})", agents),
+              f"| **all** | **{total_ms:.2f}** | **{dds_ms:.2f}** | **{wakeups:.0f}** |", "",
+              "Split by kind (cProfile on process time, all 9 processes, 300 iterations; the "
+              "profiler inflates the Python-level rows):", "",
+              "| category | CPU s | share |", "|---|---|---|"]
+    lines += [f"| {k} | {v:.2f} | {v / total:.0%} |" for k, v in
+              sorted(split.items(), key=lambda kv: -kv[1]) if v > 0]
+    lines += [""]
+
+    # 3: scale
+    log("scale")
+    lines += ["## 3. Scale", "", "| n | processes | iterations | ms / iteration | "
+              "µs / agent-iteration | start-up + discovery s | messages published / iteration "
+              "| deliveries / iteration | median RSS / process MiB |",
+              "|---|---|---|---|---|---|---|---|---|"]
+    for rings, per, k in ((1, 1, 200), (2, 5, 100), (3, 10, 60), (4, 16, 40)):
+        if quick and rings > 2:
+            break
+        doc = lattice_doc(rings)
+        r = launch(doc, k, per_process=per, sample_rss=True)
+        mem = statistics.median(r["rss_mib"].values()) if r["rss_mib"] else float("nan")
+        form = scenario.parse(doc).formation
+        deliveries = 8 * form.n + 4 * len(form.edges()) + 3
+        lines.append(f"| {r['n']} | {r['processes']} | {k} | {1e3 / r['ips']:.1f} | "
+                     f"{1e6 / r['ips'] / r['n']:.0f} | {r['startup_s']:.1f} | "
+                     f"{r['messages'] / k:.0f} | {deliveries} | {mem:.0f} |")
+    lines += ["", "n = 7 is the hexagon with centre (one agent per process); 19, 37, 61 are "
+              "hexagonal lattices with 5, 10, 16 agents per process. Deliveries per iteration "
+              "(subscriber callbacks) are 8n + 4|E| + 3: each pose goes to the field, its agent "
+              "and its neighbours; each reading to its agent, its neighbours and the recorder; "
+              "range reading, command and telemetry once; /clock to n + 1 nodes; ground truth "
+              "twice. They grow linearly in n (|E| ≤ 3n on a lattice), and so does the time: "
+              "the time per agent-iteration stays flat.", ""]
+
+    # 4: recording
+    r = lock["events"][0]
+    sc = scenario.parse(DEFAULT_DOC)
+    exp = expected_messages(sc, r["iterations"])
+    # Statuses and logs are recorded too, in numbers the protocol does not fix.
+    in_bag = r["messages"] - sum(r["topics"].get(t, {}).get("count", 0)
+                                 for t in ("/diagnostics", "/rosout", "/parameter_events"))
+    lines += ["## 4. Recording", "", "| published (protocol) | in the bag | lost | bag bytes / "
+              "iteration | zstd compression | recorder's share of the hub's CPU (profiled) |",
+              "|---|---|---|---|---|---|",
+              f"| {exp} | {in_bag} | {exp - in_bag} | {r['bag_bytes_per_iteration']:.0f} | "
+              f"{r['compression']:.2f} | {record_share:.0%} |", ""]
+
+    # 5: simulator
+    log("simulator")
+    lines += ["## 5. Reference simulator", "", "| n | agent-iterations / s |", "|---|---|"]
+    for rings in (1, 2, 3, 4, 5, 6):
+        n, rate = simulator_rate(rings, 30 if quick else 60)
+        lines.append(f"| {n} | {rate:.0f} |")
+    t = time.perf_counter()
+    sim.simulate(sc, iterations=k_lock)
+    t_sim = time.perf_counter() - t
+    t_dist = statistics.median(x["seconds"] for x in lock["events"])
+    lines += ["", f"Default scenario, {k_lock} iterations: distributed {t_dist:.2f} s, "
+              f"simulator {t_sim:.2f} s, ratio {t_dist / t_sim:.1f}.", ""]
+
+    # 6: tracking quality
+    log("tracking quality")
+    lines += ["## 6. Tracking quality (reference simulator, 5 seeds)", "",
+              "Steady state = the last third of the run. Readings per agent per iteration: "
+              "1 for the paper's method, no formation and centralised; 0 (a gradient instead) "
+              "for the exact oracle; 2 for the two-point estimator.", ""]
+    other = copy.deepcopy(DEFAULT_DOC)
+    other["name"] = "sinusoidal"
+    other["field"] = {"kind": "sinusoidal", "scale": 1.0,
+                      "path": {"kind": "circle", "centre": [0.0, 0.0], "radius": 10.0,
+                               "speed": 0.05}}
+    k_track = 1500 if quick else 3000
+    for doc in (DEFAULT_DOC, other):
+        table, _, _ = paper.run_seeds(scenario.parse(doc), list(range(5)), list(sim.METHODS),
+                                      k_track)
+        lines += [f"**{doc['name']}** ({doc['field']['kind']} field, {k_track} iterations)", "",
+                  "| method | readings / agent-iteration | mean f − f* | mean ‖x̄ − x*‖ | "
+                  "min distance |", "|---|---|---|---|---|"]
+        for m, rows in table.items():
+            lines.append(f"| {m} | {sim.METHODS[m][1]} | "
+                         f"{np.mean([r['mean_error'] for r in rows]):.3g} | "
+                         f"{np.mean([r['mean_centroid_distance'] for r in rows]):.3g} | "
+                         f"{np.min([r['min_pairwise_distance'] for r in rows]):.3g} |")
+        lines.append("")
+
+    # 7: replay
+    log("replay")
+    rates = [1.0, 2.0, 5.0, 10.0] if quick else [1.0, 2.0, 5.0, 10.0, 20.0, 50.0]
+    lines += ["## 7. Replay (zo-replay)", "", "A recorded 300-iteration default run replayed "
+              "into one subscriber of every topic (recorded QoS):", "",
+              "| rate | sent | received | lost |", "|---|---|---|---|"]
+    for rate, sent, got in replay_loss(DEFAULT_DOC, rates):
+        lines.append(f"| {rate:g}× | {sent} | {got} | {sent - got} |")
+    lines.append("")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="bench", description=__doc__.splitlines()[0])
+    p.add_argument("--quick", action="store_true", help="fewer runs and sizes")
+    p.add_argument("--out", type=Path, default=Path("docs/benchmarks.md"))
+    args = p.parse_args(argv)
+    text = run(args.quick)
+    args.out.write_text(text)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""The agent's rclpy node: topics in, :func:`zo_agent.core.step.agent_step`, topics out."""

@@ -1,0 +1,2 @@
+"""What runs mean, for people: reports, figures, the paper's reproduction and the
+``zo-sim``/``zo-reproduce`` console scripts."""

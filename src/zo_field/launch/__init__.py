@@ -1,0 +1,1 @@
+"""``zo-launch``: the scenario's nodes as separate OS processes, watched and stopped."""

@@ -1,0 +1,578 @@
+"""The launcher: one scenario, the field, the hub and n agents, each its own OS process.
+
+``zo-launch [SCENARIO]`` (also ``scripts/zo_launch.py``):
+
+* validates the scenario first (exit status 2 and a message naming key and value);
+* creates ``runs/<name>/`` (``runs/<name>-2``, … if it exists: nothing is overwritten,
+  and launchers started together never share one)
+  with ``scenario.yaml``, ``params.yaml`` (standard ROS 2 parameters file for every node),
+  ``logs/<node>.log``, the bag ``bag/``, ``summary.json`` and the figures;
+* isolates DDS by default: its own ``ROS_DOMAIN_ID`` (one of 1–101 that no other run on
+  the machine holds, :class:`DomainLock`) and ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``;
+  ``--discovery subnet`` with ``--peers`` for a multi-machine run (``ROS_STATIC_PEERS``);
+* refuses before anything starts a run the machine has no memory or disk for, and says
+  so if the disk fills up during the run (the hub exits with ``EXIT_BAG_WRITE``);
+* shows progress on a terminal (iteration, iterations per second, tracking error);
+* stops every child cleanly: SIGINT, then SIGTERM, then SIGKILL after a grace period, on
+  Ctrl-C, SIGTERM, the end of the run, or when a node dies (then it exits 1 and prints the
+  node's name and the tail of its log). Children get SIGKILL if the launcher itself dies
+  (``PR_SET_PDEATHSIG``), so no orphan is left.
+* ``--agents-per-process K`` hosts K agent nodes per process (one executor), same topics.
+* ``--on-agent-death stop|continue|respawn``: when an agent process dies the run stops
+  (default), goes on without it (the hub holds it in place, its neighbours use what they
+  still hear), or restarts it (``--respawn`` for short; at most ``--max-respawns`` times
+  each) so that it rejoins at the current iteration from the hub's pose. When the field or
+  the hub dies the run always stops.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import ctypes
+import fcntl
+import json
+import os
+import shlex
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+import yaml
+
+from zo_field.analysis import paper
+from zo_field.analysis.report import write_report
+from zo_field.bag.reader import load_run
+from zo_field.bag.recorder import EXIT_BAG_WRITE
+from zo_field.world.scenario import (
+    Scenario,
+    ScenarioError,
+    apply_overrides,
+    builtin,
+    check_resources,
+    parse,
+    read_document,
+)
+from zo_msgs_py import environment, topics
+from zo_msgs_py.status import STATUS_FILE, StatusReader
+
+#: Foxglove's default WebSocket port (zo_field.ros.live_view.DEFAULT_PORT, without importing
+#: foxglove-sdk into the launcher).
+LIVE_VIEW_PORT = 8765
+DEFAULT_GRACE = 5.0
+_PR_SET_PDEATHSIG = 1
+
+
+#: Domain ids the launcher picks from: 1–101 (0 is every ROS shell's default, and ids
+#: above 101 put Fast DDS's unicast ports into Linux's ephemeral range).
+DOMAIN_IDS = range(1, 102)
+
+
+class DomainLock:
+    """Holds one ROS_DOMAIN_ID for this process: an exclusive ``flock`` on a file per id
+    in a directory every user of the machine shares. The kernel drops the lock when the
+    process ends, however it ends, so a crashed run never keeps its id."""
+
+    def __init__(self, directory: Path | None = None) -> None:
+        self.directory = directory or Path(tempfile.gettempdir()) / "zo-formation-domains"
+        self.domain: int | None = None
+        self._file: IO[bytes] | None = None
+
+    def _try(self, domain: int) -> bool:
+        self.directory.mkdir(parents=True, exist_ok=True)
+        with contextlib.suppress(OSError):
+            self.directory.chmod(0o1777)  # shared by every user, like /tmp
+        try:  # held open for the whole run
+            f = open(self.directory / f"{domain}.lock", "a+b")
+        except OSError:  # another user's lock file: that id is not ours to take
+            return False
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            f.close()
+            return False
+        f.truncate(0)
+        f.write(f"{os.getpid()}\n".encode())
+        f.flush()
+        self._file, self.domain = f, domain
+        return True
+
+    def acquire(self, domain: int | None = None) -> int:
+        """Take ``domain``, or the first free id of :data:`DOMAIN_IDS` (starting from one
+        derived from the PID, so that runs started together do not all try the same id).
+
+        Raises:
+            RuntimeError: If ``domain`` is held by another run, or every id is.
+        """
+        if domain is not None:
+            if not self._try(domain):
+                raise RuntimeError(f"ROS_DOMAIN_ID {domain} is in use by another run "
+                                   f"(lock {self.directory / f'{domain}.lock'})")
+            return domain
+        ids = list(DOMAIN_IDS)
+        start = os.getpid() % len(ids)
+        for candidate in ids[start:] + ids[:start]:
+            if self._try(candidate):
+                return candidate
+        raise RuntimeError(f"every ROS_DOMAIN_ID in {DOMAIN_IDS.start}..{DOMAIN_IDS.stop - 1} "
+                           f"is in use by another run (locks in {self.directory})")
+
+    def release(self) -> None:
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+
+
+def run_folder(runs: Path, name: str) -> Path:
+    """Create and return ``runs/name``, or the first free ``runs/name-N``. Creating is the
+    test, so two launchers started at the same moment never share a folder."""
+    runs.mkdir(parents=True, exist_ok=True)
+    out, n = runs / name, 2
+    while True:
+        try:
+            out.mkdir()
+            return out
+        except FileExistsError:
+            out = runs / f"{name}-{n}"
+            n += 1
+
+
+def node_parameters(sc: Scenario, scenario_path: Path, bag: Path, iterations: int,
+                    command_timeout: float, neighbour_timeout: float = 2.0,
+                    foxglove_port: int = -1, status_file: Path | None = None) -> dict[str, Any]:
+    """The standard ROS 2 parameters file content for every node of the run."""
+    out: dict[str, Any] = {
+        "/" + topics.HUB_NODE: {"ros__parameters": {
+            "scenario": str(scenario_path), "bag": str(bag), "iterations": iterations,
+            "command_timeout": command_timeout, "foxglove_port": foxglove_port,
+            "status_file": str(status_file or "")}},
+        "/" + topics.FIELD_NODE: {"ros__parameters": {
+            "scenario": str(scenario_path), "iterations": iterations, "use_sim_time": True}},
+    }
+    for i in range(sc.n):
+        c = sc.formation.displacements(i)
+        params = {"agent_id": i, "neighbours": list(sc.formation.neighbours[i]),
+                  "desired_displacements": [float(v) for v in c.reshape(-1)],
+                  "dimension": sc.dimension, "dt": sc.dt, "use_sim_time": True,
+                  "iterations": iterations, "agents": sc.n,
+                  "neighbour_timeout": neighbour_timeout}
+        params.update(sc.agent.values())
+        out[topics.agent_node_fqn(i)] = {"ros__parameters": params}
+    return out
+
+
+def ros_env(domain_id: int, discovery: str, peers: str | None,
+            executor: str = "events") -> dict[str, str]:
+    """The environment of every child: isolated DDS, the executor, unbuffered output, and
+    no entry of another ROS install (:mod:`zo_msgs_py.environment`)."""
+    env, _ = environment.clean(os.environ)
+    env["ZO_EXECUTOR"] = executor
+    env["ROS_DOMAIN_ID"] = str(domain_id)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = discovery.upper()
+    if peers:
+        env["ROS_STATIC_PEERS"] = peers
+    else:
+        env.pop("ROS_STATIC_PEERS", None)
+    env["PYTHONUNBUFFERED"] = "1"
+    env["RMW_IMPLEMENTATION"] = RMW_IMPLEMENTATION
+    return env
+
+
+#: The middleware of every run (the Fast DDS of the ROS 2 Jazzy wheels).
+RMW_IMPLEMENTATION = "rmw_fastrtps_cpp"
+
+
+def write_ros_env(folder: Path, env: dict[str, str]) -> Path:
+    """``folder/ros_env.sh``: what a shell needs to attach the ros2 CLI to the run."""
+    lines = ["# Attach the ros2 CLI (or RViz, rqt) of a ROS 2 Jazzy install to this run:",
+             f"#   source {folder / 'ros_env.sh'} && ros2 topic list"]
+    for key in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "RMW_IMPLEMENTATION",
+                "ROS_STATIC_PEERS"):
+        if key in env:
+            lines.append(f"export {key}={shlex.quote(env[key])}")
+        else:
+            lines.append(f"unset {key}")
+    path = folder / "ros_env.sh"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def _die_with_parent() -> None:  # runs in the child between fork and exec
+    try:
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
+    except OSError:
+        pass
+
+
+@dataclass
+class Child:
+    """One node process."""
+
+    name: str
+    argv: list[str]
+    log_path: Path
+    proc: subprocess.Popen[bytes] | None = None
+    log: IO[bytes] | None = None
+    respawns: int = 0
+
+    def start(self, env: dict[str, str]) -> None:
+        if self.log is not None:
+            self.log.close()
+        self.log = open(self.log_path, "ab")  # appends across respawns
+        self.proc = subprocess.Popen(self.argv, stdout=self.log, stderr=subprocess.STDOUT,
+                                     stdin=subprocess.DEVNULL, env=env, start_new_session=True,
+                                     preexec_fn=_die_with_parent)
+
+    def alive(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
+
+    def signal(self, sig: int) -> None:
+        if self.alive():
+            assert self.proc is not None
+            try:
+                self.proc.send_signal(sig)
+            except ProcessLookupError:
+                pass
+
+    def tail(self, lines: int = 20) -> str:
+        try:
+            return "\n".join(self.log_path.read_text(errors="replace").splitlines()[-lines:])
+        except OSError:
+            return ""
+
+
+@dataclass
+class Launch:
+    """A running system (see the module docstring)."""
+
+    children: list[Child] = field(default_factory=list)
+    interrupted: bool = False
+    #: Agent processes that died and are left dead (--on-agent-death continue).
+    lost: list[Child] = field(default_factory=list)
+
+    def stop(self, grace: float = DEFAULT_GRACE) -> None:
+        """SIGINT, then SIGTERM, then SIGKILL; waits for every child."""
+        for sig, wait in ((signal.SIGINT, grace), (signal.SIGTERM, 3.0), (signal.SIGKILL, 5.0)):
+            for c in self.children:
+                c.signal(sig)
+            deadline = time.monotonic() + wait
+            while time.monotonic() < deadline and any(c.alive() for c in self.children):
+                time.sleep(0.05)
+            if not any(c.alive() for c in self.children):
+                break
+        for c in self.children:
+            if c.proc is not None:
+                try:
+                    c.proc.wait(timeout=5.0)
+                except subprocess.TimeoutExpired:
+                    pass
+            if c.log is not None:
+                c.log.close()
+
+
+def build_children(sc: Scenario, folder: Path, params: Path,
+                   agents_per_process: int) -> list[Child]:
+    py = [sys.executable, "-m"]
+    ros = ["--ros-args", "--params-file", str(params)]
+    logs = folder / "logs"
+    logs.mkdir()
+    out = [Child("field", [*py, "zo_field.ros.field_node", *ros], logs / "field.log"),
+           Child("hub", [*py, "zo_field.ros.hub", *ros], logs / "hub.log")]
+    ids = list(range(sc.n))
+    for s in range(0, sc.n, agents_per_process):
+        group = ids[s:s + agents_per_process]
+        name = f"agent_{group[0]}" if len(group) == 1 else f"agents_{group[0]}-{group[-1]}"
+        out.append(Child(name, [*py, "zo_agent.ros.node", "--ids", ",".join(map(str, group)), *ros],
+                         logs / f"{name}.log"))
+    return out
+
+
+#: Free bytes under which a dead node's file system counts as full.
+DISK_FULL_BYTES = 1 << 20
+
+
+def _disk_full_note(folder: Path, child: Child, code: int | None) -> str:
+    """What to tell when a node died because the run folder's disk filled up."""
+    free = shutil.disk_usage(folder).free
+    if code != EXIT_BAG_WRITE and free >= DISK_FULL_BYTES:
+        return ""
+    why = "the disk is full" if free < DISK_FULL_BYTES else "it could not write its bag"
+    return (f"\nzo-launch: {why}: {free} bytes free under {folder} ({child.name} stopped "
+            f"recording). The bag written so far is salvageable, on a disk with room: "
+            f"zo-bag recover {folder / 'bag'} --out NEW_FOLDER")
+
+
+def summarise(folder: Path) -> dict[str, Any]:
+    """``zo-report`` of the run's bag, into the run folder (summary.json, figures)."""
+    sc, run = load_run(folder / "bag")
+    return write_report(sc, run, folder, title=f"{sc.name} (distributed)", bag=folder / "bag")
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="zo-launch", description=__doc__.splitlines()[0])
+    p.add_argument("scenario", nargs="?", default=None,
+                   help="scenario YAML (default: the packaged default.yaml)")
+    p.add_argument("--name", default=None, help="run name (default: the scenario's)")
+    p.add_argument("--runs-dir", type=Path, default=Path("runs"))
+    p.add_argument("--iterations", type=int, default=0, help="override the iteration count")
+    p.add_argument("--domain-id", type=int, default=None,
+                   help="ROS_DOMAIN_ID (default: one of this launcher's own)")
+    p.add_argument("--discovery", choices=["localhost", "subnet", "system_default"],
+                   default="localhost", help="ROS_AUTOMATIC_DISCOVERY_RANGE (default localhost)")
+    p.add_argument("--peers", default=None, help="ROS_STATIC_PEERS for a multi-host run")
+    p.add_argument("--agents-per-process", type=int, default=1)
+    p.add_argument("--executor", choices=["events", "single"], default="events")
+    p.add_argument("--command-timeout", type=float, default=5.0,
+                   help="seconds the hub waits for an agent's command before holding it")
+    p.add_argument("--neighbour-timeout", type=float, default=2.0,
+                   help="seconds an agent waits for a silent neighbour")
+    p.add_argument("--startup-timeout", type=float, default=60.0,
+                   help="seconds for every node to start and match its peers (default 60)")
+    p.add_argument("--grace", type=float, default=DEFAULT_GRACE,
+                   help="seconds between SIGINT and SIGTERM when stopping")
+    p.add_argument("--no-report", action="store_true", help="skip summary.json and figures")
+    p.add_argument("--on-agent-death", choices=["stop", "continue", "respawn"], default="stop",
+                   help="what to do when an agent process dies (default stop)")
+    p.add_argument("--respawn", action="store_true", help="same as --on-agent-death respawn")
+    p.add_argument("--max-respawns", type=int, default=5)
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one scenario value, e.g. --set algorithm.c=50 (repeatable)")
+    p.add_argument("--foxglove", type=int, nargs="?", const=LIVE_VIEW_PORT, default=None,
+                   metavar="PORT", help="serve the live topics to Foxglove on "
+                   f"ws://127.0.0.1:PORT (default {LIVE_VIEW_PORT}; 0: any free port)")
+    p.add_argument("--check", action="store_true",
+                   help="validate the scenario and this machine's room for the run, then exit")
+    return p
+
+
+def _bad_argument(args: argparse.Namespace) -> str | None:
+    """What is wrong with the command line, if anything."""
+    checks = [
+        (args.agents_per_process >= 1, f"--agents-per-process must be ≥ 1, got "
+                                       f"{args.agents_per_process}"),
+        (args.iterations >= 0, f"--iterations must be ≥ 0, got {args.iterations}"),
+        (args.command_timeout > 0, f"--command-timeout must be > 0, got {args.command_timeout}"),
+        (args.neighbour_timeout > 0,
+         f"--neighbour-timeout must be > 0, got {args.neighbour_timeout}"),
+        (args.foxglove is None or 0 <= args.foxglove <= 65535,
+         f"--foxglove port must be in 0..65535, got {args.foxglove}"),
+        (args.startup_timeout > 0, f"--startup-timeout must be > 0, got {args.startup_timeout}"),
+        (args.max_respawns >= 0, f"--max-respawns must be ≥ 0, got {args.max_respawns}"),
+        (args.domain_id is None or 0 <= args.domain_id <= 232,
+         f"--domain-id must be in 0..232, got {args.domain_id}"),
+    ]
+    return next((msg for ok, msg in checks if not ok), None)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+
+    def bad(msg: str) -> int:
+        print(f"zo-launch: {msg}", file=sys.stderr)
+        return 2
+
+    problem = _bad_argument(args)
+    if problem:
+        return bad(problem)
+    if args.respawn:
+        args.on_agent_death = "respawn"
+    src = Path(args.scenario) if args.scenario else builtin("default")
+    try:
+        doc = apply_overrides(read_document(src), args.set)
+        sc = parse(doc, source=str(src))
+        iterations = args.iterations or sc.iterations
+        check_resources(sc, iterations, bag_dir=args.runs_dir)
+    except ScenarioError as exc:
+        return bad(str(exc))
+    if args.check:
+        print(f"zo-launch: {src}: {sc.n} agents, {iterations} iterations: valid, and this "
+              "machine has room for the run")
+        return 0
+    lock = DomainLock()
+    try:
+        domain = lock.acquire(args.domain_id)
+    except RuntimeError as exc:
+        return bad(str(exc))
+    try:
+        return _run(args, sc, doc if args.set else src, iterations, domain)
+    finally:
+        lock.release()
+
+
+def _prepare(args: argparse.Namespace, sc: Scenario, src: Path | dict[str, Any],
+             iterations: int) -> tuple[Path, Path]:
+    """The run folder with the scenario as run and the parameters file of every node."""
+    folder = run_folder(args.runs_dir, args.name or sc.name)
+    scenario_copy = folder / "scenario.yaml"
+    if isinstance(src, Path):
+        shutil.copyfile(src, scenario_copy)
+    else:  # what the nodes load and the bag carries: the scenario as run
+        scenario_copy.write_text(f"# the scenario with the overrides --set {args.set!r}\n"
+                                 + yaml.safe_dump(src, sort_keys=False))
+    params = folder / "params.yaml"
+    params.write_text(yaml.safe_dump(node_parameters(
+        sc, scenario_copy.resolve(), (folder / "bag").resolve(), iterations,
+        args.command_timeout, args.neighbour_timeout,
+        -1 if args.foxglove is None else args.foxglove,
+        (folder / STATUS_FILE).resolve()), sort_keys=False))
+    return folder, params
+
+
+def _announce(args: argparse.Namespace, sc: Scenario, launch: Launch, folder: Path,
+              env: dict[str, str], iterations: int, domain: int) -> None:
+    foreign = environment.foreign_entries(os.environ)
+    if foreign:
+        print("zo-launch: another ROS install is sourced in this shell; its entries are left "
+              f"out of every node's environment (and of this process's import path): "
+              f"{environment.describe(foreign)}", file=sys.stderr, flush=True)
+    attach = write_ros_env(folder, env)
+    print(f"zo-launch: {sc.name}: {sc.n} agents, {iterations} iterations, "
+          f"{len(launch.children)} processes, ROS_DOMAIN_ID={domain}, output {folder}",
+          flush=True)
+    print(f"zo-launch: attach the ros2 CLI with: source {attach}", flush=True)
+    if args.foxglove:
+        print(f"zo-launch: live view for Foxglove on ws://127.0.0.1:{args.foxglove}", flush=True)
+
+
+def _run(args: argparse.Namespace, sc: Scenario, src: Path | dict[str, Any], iterations: int,
+         domain: int) -> int:
+    """Start, watch and stop the run of ``main`` (its arguments already checked); ``src``
+    is the scenario file, or the document with the ``--set`` overrides applied."""
+    folder, params = _prepare(args, sc, src, iterations)
+    launch = Launch(build_children(sc, folder, params, args.agents_per_process))
+    env = ros_env(domain, args.discovery, args.peers, args.executor)
+    env["ROS_LOG_DIR"] = str((folder / "logs" / "ros").resolve())  # rcl's own log files
+
+    def on_signal(signum: int, _frame: object) -> None:
+        launch.interrupted = True
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    _announce(args, sc, launch, folder, env, iterations, domain)
+    t0 = time.monotonic()
+    try:
+        for c in launch.children:
+            c.start(env)
+        _write_pids(folder, launch)
+        status = Watch(args, launch, folder, env, StatusReader(folder / STATUS_FILE)).run()
+    finally:
+        launch.stop(args.grace)
+        for s, h in old.items():
+            signal.signal(s, h)
+    wall = time.monotonic() - t0
+    if status == 0 and not args.no_report:
+        summary = summarise(folder)
+        summary["wall_seconds"] = wall
+        (folder / "summary.json").write_text(json.dumps(paper.clean_json(summary), indent=2))
+        print(f"zo-launch: done in {wall:.1f} s: {summary['iterations']} iterations; steady "
+              f"mean f−f* {summary['mean_error']:.4g}, mean ‖centroid − x*‖ "
+              f"{summary['mean_centroid_distance']:.3g}, min distance "
+              f"{summary['min_pairwise_distance']:.3g}, bound violations "
+              f"{summary['bound_violations']}; {folder}/report.md, summary.json, figures, bag/",
+              flush=True)
+    elif status == 130:
+        print(f"zo-launch: stopped; the bag in {folder / 'bag'} is closed", flush=True)
+    return status
+
+
+def _write_pids(folder: Path, launch: Launch) -> None:
+    (folder / "pids.json").write_text(json.dumps(
+        {c.name: c.proc.pid for c in launch.children if c.proc is not None}, indent=2))
+
+
+@dataclass
+class Watch:
+    """The launcher's loop while the nodes run: deaths, start-up deadline, progress."""
+
+    args: argparse.Namespace
+    launch: Launch
+    folder: Path
+    env: dict[str, str]
+    status: StatusReader
+    t0: float = field(default_factory=time.monotonic)
+    tty: bool = field(default_factory=sys.stdout.isatty)
+
+    def run(self) -> int:
+        """Until the hub ends the run (0), a node dies (1), start-up fails (1) or the
+        launcher is interrupted (130)."""
+        hub = self.launch.children[1]
+        try:
+            while True:
+                if self.launch.interrupted:
+                    print("\nzo-launch: interrupted; stopping every node", flush=True)
+                    return 130
+                dead = [c for c in self.launch.children if not c.alive()]
+                if hub in dead and hub.proc is not None and hub.proc.returncode == 0:
+                    return 0
+                if self.fatal(self.handle_agent_deaths(dead)) or self.late():
+                    return 1
+                self.show_progress()
+                time.sleep(0.1)
+        finally:
+            if self.tty:
+                print()
+
+    def handle_agent_deaths(self, dead: list[Child]) -> list[Child]:
+        """Apply --on-agent-death to dead agents; returns the deaths that end the run."""
+        revived = []
+        for c in dead:
+            if not c.name.startswith("agent") or c in self.launch.lost:
+                continue
+            code = c.proc.returncode if c.proc is not None else None
+            if self.args.on_agent_death == "continue":
+                print(f"\nzo-launch: node {c.name} exited with status {code}; going on "
+                      "without it", flush=True)
+                self.launch.lost.append(c)
+            elif self.args.on_agent_death == "respawn" and c.respawns < self.args.max_respawns:
+                c.respawns += 1
+                print(f"\nzo-launch: node {c.name} exited with status {code}; restarting it "
+                      f"({c.respawns}/{self.args.max_respawns})", flush=True)
+                c.start(self.env)
+                revived.append(c)
+        if revived:
+            _write_pids(self.folder, self.launch)
+        return [c for c in dead if c not in revived and c not in self.launch.lost]
+
+    def fatal(self, dead: list[Child]) -> bool:
+        if not dead:
+            return False
+        c = dead[0]
+        code = c.proc.returncode if c.proc is not None else None
+        print(f"\nzo-launch: node {c.name} exited with status {code}; stopping the run."
+              f"{_disk_full_note(self.folder, c, code)}"
+              f"\n--- last lines of {c.log_path} ---\n{c.tail()}", file=sys.stderr, flush=True)
+        return True
+
+    def late(self) -> bool:
+        """Whether the nodes missed the start-up deadline (said so)."""
+        self.status.poll()
+        if self.status.last("started") is not None:
+            return False
+        if time.monotonic() - self.t0 <= self.args.startup_timeout:
+            return False
+        waiting = self.status.last("waiting")
+        print(f"\nzo-launch: the nodes did not all start within "
+              f"{self.args.startup_timeout:g} s (--startup-timeout); stopping the run. "
+              f"Not ready: {waiting['waiting_for'] if waiting else 'no node heard yet'}",
+              file=sys.stderr, flush=True)
+        return True
+
+    def show_progress(self) -> None:
+        last = self.status.last("progress")
+        if last is None or not self.tty:
+            return
+        err = last["centroid_error"]
+        line = (f"iteration {last['k']}/{last['iterations']}  {last['ips']:.0f} it/s  "
+                f"‖centroid − x*‖ = {'–' if err is None else f'{err:.4g}'}  "
+                f"held {last['held']}")
+        print("\r" + line.ljust(78), end="", flush=True)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,499 @@
+"""The hub: owns the agents' states, runs the lockstep, simulates range sensors, records.
+
+Iteration k: publish ``/clock`` = k·dt, then every agent's ``/agent_i/proximity`` and
+``/agent_i/pose`` and ``/markers``; wait for every ``/agent_i/cmd_vel`` of k (or
+``command_timeout`` seconds, then hold each silent agent in place and report it on
+``/diagnostics``); integrate x_{k+1} = x_k + linear·dt; repeat. After the last iteration
+it publishes the final poses, closes the bag and exits.
+
+Iteration 0 starts only when every agent and the field have reported ``ready`` on
+``/diagnostics`` (all their endpoints matched) and the hub's own endpoints are matched.
+
+Recording: every topic of the run goes into a rosbag2 MCAP bag (:mod:`zo_field.bag.recorder`).
+Topics published by other nodes are recorded from raw subscriptions, as received; the
+hub's own messages are recorded as the very CDR bytes it publishes.
+
+Parameters:
+    ``scenario`` (string, read-only): the scenario YAML.
+    ``bag`` (string, read-only): bag folder to create (must not exist).
+    ``iterations`` (int, read-only): overrides the scenario's count when > 0.
+    ``command_timeout`` (double, s, > 0): how long to wait for the commands of one iteration.
+    ``marker_every`` (int, ≥ 1): publish /markers every this many iterations.
+    ``progress_period`` (double, s, > 0): how often progress is reported.
+    ``status_file`` (string, read-only): the run's status channel
+    (:mod:`zo_msgs_py.status`: waiting, started, progress, done, failed); empty: none.
+    ``max_step`` (double, read-only): largest accepted ‖u‖; 0 = the agents' own step cap
+    step_fraction · (sensing_radius − r_safe).
+
+The lockstep itself (who is waited for, who is held) is :class:`zo_field.ros.lockstep.Lockstep`.
+
+Faults: an agent that misses ``command_timeout`` becomes *absent*: it is held
+in place and the hub no longer waits for it, until any command of it arrives again (it
+rejoins at the current iteration). Each change is a WARN status on ``/diagnostics`` (so in
+the bag). A command that is not a TwistStamped of an iteration, not finite, or longer than
+``max_step`` is refused and does not count as heard: the agent's valid command may still
+come, and if none does within ``command_timeout`` the agent is held. Refusals are counted
+(``refused`` on ``/diagnostics`` at most once a second, and in the bag's metadata). Once a
+second the hub checks that each ``/agent_i/cmd_vel`` has one publisher and flags any other
+on ``/diagnostics``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import Point, PointStamped, PoseArray, TwistStamped
+from rcl_interfaces.msg import Log, ParameterDescriptor, ParameterEvent, SetParametersResult
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.serialization import deserialize_message, serialize_message
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState, Temperature
+from std_msgs.msg import ColorRGBA
+from visualization_msgs.msg import Marker, MarkerArray
+
+from zo_agent.core.step import accepted_step
+from zo_field.bag.provenance import run_provenance
+from zo_field.bag.recorder import (
+    EXIT_BAG_WRITE,
+    SCENARIO_ATTACHMENT,
+    BagWriteError,
+    Recorder,
+)
+from zo_field.ros.live_view import LiveView
+from zo_field.ros.lockstep import Lockstep
+from zo_field.ros.lockstep import Refused as LockstepRefused
+from zo_field.world.scenario import Scenario, ScenarioError, load
+from zo_field.world.sensing import sensed_relative
+from zo_msgs_py import convert, qos, runtime, topics
+from zo_msgs_py.qos import Qos
+from zo_msgs_py.status import StatusWriter
+
+#: Longest wait, after the last iteration, for messages still in flight.
+DRAIN_TIMEOUT = 2.0
+#: How often, before iteration 0, the hub logs whom it still waits for.
+WAITING_PERIOD = 2.0
+
+
+class HubNode(Node):
+    """See the module docstring."""
+
+    def __init__(self, **kwargs: object) -> None:
+        super().__init__(topics.HUB_NODE, **kwargs)  # type: ignore[arg-type]
+        self._declare_parameters()
+        self.scenario: Scenario = load(self.get_parameter("scenario").value)
+        sc = self.scenario
+        bag = self.get_parameter("bag").value
+        if not bag:
+            raise ValueError("parameter 'bag' (the bag folder to create) is required")
+        want = int(self.get_parameter("iterations").value)
+        self.iterations = want if want > 0 else sc.iterations
+        self.n, self.d, self.dt = sc.n, sc.dimension, sc.dt
+        self.dt_ns = convert.dt_nanoseconds(sc.dt)
+        given = float(self.get_parameter("max_step").value)
+        self.lockstep = Lockstep(sc.initial, self.iterations,
+                                 given if given > 0 else accepted_step(sc.agent))
+        self.finished = False
+        #: After the last iteration: when the hub began waiting for the last telemetry,
+        #: measurements and ground truth still in flight (at most DRAIN_TIMEOUT seconds).
+        self.draining_since: float | None = None
+        self.ready_nodes: set[str] = set()
+        #: Each node's last status on /diagnostics before the run starts.
+        self.node_status: dict[str, str] = {}
+        self.last_waiting = time.monotonic()
+        self.expected = {topics.agent_node_fqn(i) for i in range(self.n)} | {
+            "/" + topics.FIELD_NODE}
+        self.x_star: np.ndarray | None = None
+        self.refusals = runtime.Refusals()
+        #: Set when the bag could not be written (the run then ends).
+        self.write_error: BagWriteError | None = None
+        self.t_start = 0.0
+        self.last_progress = 0.0
+        self.status = StatusWriter(self.get_parameter("status_file").value)
+
+        #: How the run is made (stored in the bag's metadata at close).
+        self.provenance = run_provenance()
+        scenario_text = Path(self.get_parameter("scenario").value).read_bytes()
+        self.recorder = Recorder(bag, attachments={SCENARIO_ATTACHMENT: scenario_text})
+        port = int(self.get_parameter("foxglove_port").value)
+        self.view: LiveView | None = None
+        if port >= 0:
+            self.view = LiveView(port, f"zo-formation {sc.name}")
+            self.get_logger().info(f"live view: foxglove websocket on "
+                                   f"ws://127.0.0.1:{self.view.port}")
+        self.ready = runtime.Readiness()
+        self._create_endpoints()
+        self.timer = self.create_timer(0.02, self.on_timer)
+        self.watch = runtime.PublisherWatch(self, [topics.command(i) for i in range(self.n)])
+        self.graph_timer = self.create_timer(1.0, self.on_graph_check)
+
+    def _declare_parameters(self) -> None:
+        ro = ParameterDescriptor(read_only=True)
+        self.declare_parameter("scenario", "", ro)
+        self.declare_parameter("bag", "", ro)
+        self.declare_parameter("iterations", 0, ro)
+        self.declare_parameter("command_timeout", 5.0)
+        self.declare_parameter("marker_every", 1)
+        self.declare_parameter("progress_period", 1.0)
+        self.declare_parameter("max_step", 0.0, ro)
+        self.declare_parameter("status_file", "", ParameterDescriptor(
+            read_only=True, description="JSON-lines status channel of the run (empty: none)"))
+        self.declare_parameter("foxglove_port", -1, ParameterDescriptor(
+            read_only=True, description="serve every topic over the Foxglove WebSocket "
+                                        "protocol on this port of 127.0.0.1 (0: any free "
+                                        "port, -1: off)"))
+        self.add_on_set_parameters_callback(self.on_set_parameters)
+
+    def _create_endpoints(self) -> None:
+        """Publishers of the lockstep and raw, recorded subscriptions of everything else."""
+        self.clock_pub = self._pub(Clock, topics.CLOCK, qos.CLOCK, 0)
+        self.marker_pub = self._pub(MarkerArray, topics.MARKERS, qos.MARKERS, 0)
+        self.diag_pub = self._pub(DiagnosticArray, topics.DIAGNOSTICS, qos.DIAGNOSTICS, 0)
+        self.pose_pubs, self.prox_pubs = [], []
+        nbs = self.scenario.formation.neighbours
+        for i in range(self.n):
+            self.pose_pubs.append(self._pub(PointStamped, topics.pose(i), qos.LOCKSTEP,
+                                            2 + len(nbs[i])))  # field, agent i, neighbours
+            self.prox_pubs.append(self._pub(PoseArray, topics.proximity(i), qos.LOCKSTEP, 1))
+            self._raw(topics.command(i), TwistStamped, topics.COMMAND_TYPE,
+                      lambda data, t, i=i: self.on_command(i, data, t))
+            self._raw(topics.measurement(i), Temperature, topics.MEASUREMENT_TYPE)
+            self._raw(topics.telemetry(i), JointState, topics.TELEMETRY_TYPE)
+        self._raw(topics.FIELD_MINIMISER, PointStamped, topics.POSE_TYPE, self.on_minimiser)
+        self._raw(topics.FIELD_MIN_VALUE, Temperature, topics.MEASUREMENT_TYPE)
+        self._raw(topics.DIAGNOSTICS, DiagnosticArray, topics.DIAGNOSTICS_TYPE,
+                  self.on_diagnostics, qos.DIAGNOSTICS, expect=0)
+        # Every node's log and every parameter change (a run-time `ros2 param set`).
+        self._raw(topics.ROSOUT, Log, topics.ROSOUT_TYPE, profile=qos.ROSOUT, expect=0)
+        self._raw(topics.PARAMETER_EVENTS, ParameterEvent, topics.PARAMETER_EVENTS_TYPE,
+                  profile=qos.PARAMETER_EVENTS, expect=0)
+
+    # -- plumbing -----------------------------------------------------------------------
+
+    def _pub(self, msg_type: type, topic: str, profile: Qos, expect: int):  # type: ignore[no-untyped-def]
+        pub = self.create_publisher(msg_type, topic, profile.profile)
+        self._register(topic, _type_name(msg_type), profile)
+        if expect:
+            self.ready.expect_subscribers(pub, expect)
+        return pub
+
+    def _raw(self, topic: str, msg_type: type, type_name: str, handler=None,  # type: ignore[no-untyped-def]
+             profile: Qos = qos.LOCKSTEP, expect: int = 1) -> None:
+        self._register(topic, type_name, profile)
+
+        def on_raw(data: bytes, topic: str = topic) -> None:
+            now = time.time_ns()
+            self._record(topic, data, now)
+            if handler is not None and not self.finished:
+                handler(data, now)
+
+        sub = self.create_subscription(msg_type, topic, on_raw, profile.profile, raw=True)
+        if expect:
+            self.ready.expect_publishers(sub, expect)
+
+    def _register(self, topic: str, type_name: str, profile: Qos) -> None:
+        self.recorder.add_topic(topic, type_name, profile)
+        if self.view is not None:
+            self.view.add_topic(topic, type_name)
+
+    def _send(self, pub, data: bytes) -> None:  # type: ignore[no-untyped-def]
+        """Publish CDR bytes and record the same bytes."""
+        pub.publish(data)
+        self._record(pub.topic_name, data)
+
+    def _record(self, topic: str, data: bytes, now: int | None = None) -> None:
+        if self.finished:
+            return
+        now = time.time_ns() if now is None else now
+        try:
+            self.recorder.write(topic, data, now)
+        except BagWriteError as exc:
+            self.stop_recording(exc)
+        if self.view is not None:
+            self.view.log(topic, data, now)
+
+    def stop_recording(self, exc: BagWriteError) -> None:
+        """The bag cannot be written: end the run (exit status EXIT_BAG_WRITE); what was
+        written stays a salvageable prefix of the bag."""
+        self.finished = True
+        self.write_error = exc
+        text = f"{exc}; stopping the run at iteration {self.lockstep.k}"
+        self.get_logger().error(text)
+        self.status.write("failed", reason=text, k=self.lockstep.k)
+        self.diag_pub.publish(runtime.status_array(self, text, DiagnosticStatus.ERROR,
+                                                   {"event": "bag_write_error"}))
+
+    def on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        for p in params:
+            if p.name in ("command_timeout", "progress_period"):
+                if not isinstance(p.value, float) or not (math.isfinite(p.value) and p.value > 0):
+                    return SetParametersResult(
+                        successful=False, reason=f"{p.name} must be a number > 0, got {p.value!r}")
+            if p.name == "marker_every" and (not isinstance(p.value, int) or p.value < 1):
+                reason = f"marker_every must be an integer ≥ 1, got {p.value!r}"
+                return SetParametersResult(successful=False, reason=reason)
+        return SetParametersResult(successful=True)
+
+    # -- callbacks -----------------------------------------------------------------------
+
+    def on_diagnostics(self, data: bytes, _t: int) -> None:
+        if self.lockstep.k >= 0:
+            return
+        arr = deserialize_message(data, DiagnosticArray)
+        for st in arr.status:
+            if st.name in self.expected:
+                self.node_status[st.name] = st.message
+                if st.message == runtime.READY:
+                    self.ready_nodes.add(st.name)
+
+    def waiting_for(self) -> str:
+        """Who is not ready yet, and what each still misses (its last status)."""
+        parts = [f"{name} ({self.node_status.get(name, 'no status heard')})"
+                 for name in sorted(self.expected - self.ready_nodes)]
+        parts += [f"hub ({m})" for m in self.ready.missing()]
+        return "; ".join(parts)
+
+    def on_minimiser(self, data: bytes, _t: int) -> None:
+        try:
+            _, self.x_star = convert.decode_point(data, self.d, self.dt_ns)
+        except convert.ConversionError as exc:
+            self.get_logger().warning(f"minimiser refused: {exc}")
+
+    def on_command(self, i: int, data: bytes, _t: int) -> None:
+        step = self.lockstep
+        if step.k < 0 or self.finished or self.draining_since is not None:
+            return
+        try:
+            k, u = convert.decode_command(data, self.d, self.dt, self.dt_ns)
+            got = step.offer(i, k, u)
+        except (convert.ConversionError, LockstepRefused) as exc:
+            # Not heard: the agent's valid command may still come (a forged one must not
+            # displace it); if none does, command_timeout holds the agent in place.
+            self.refuse(f"command on {topics.command(i)}: {exc}")
+            return
+        if got.rejoined:
+            self.report(DiagnosticStatus.WARN, f"agent {i} is back at iteration {step.k}",
+                        {"iteration": str(step.k), "agent": str(i), "event": "rejoined"})
+        if got.complete:
+            self.advance()
+
+    def refuse(self, text: str) -> None:
+        """Count a refused message; its text goes to the log and, with the count, to
+        /diagnostics at most once a second (a flood of bad messages is not a flood of
+        statuses)."""
+        self.refusals.add(text)
+        self.get_logger().warning(f"refused {text}", throttle_duration_sec=5.0)
+
+    def report_refusals(self) -> None:
+        r = self.refusals
+        if r.due():
+            self.report(DiagnosticStatus.WARN,
+                        f"refused {r.count} commands so far; last: {r.last}", r.values(),
+                        log=False)
+
+    def on_graph_check(self) -> None:
+        self.report_refusals()
+        for topic, text in self.watch.check():
+            self.report(DiagnosticStatus.ERROR, text, {"topic": topic,
+                                                       "event": "rogue_publisher"})
+
+    def on_timer(self) -> None:
+        if self.finished:
+            return
+        now = time.monotonic()
+        if self.draining_since is not None:
+            if self.drained() or now - self.draining_since > DRAIN_TIMEOUT:
+                self.finish()
+            return
+        if self.lockstep.k < 0:
+            self.maybe_start(now)
+            return
+        timeout = float(self.get_parameter("command_timeout").value)
+        silent = self.lockstep.overdue(timeout)
+        if silent is not None:
+            self.report(DiagnosticStatus.WARN,
+                        f"iteration {self.lockstep.k}: no command from agents {silent} within "
+                        f"{timeout:g} s; held in place until they are heard again",
+                        {"iteration": str(self.lockstep.k), "agents": ",".join(map(str, silent)),
+                         "event": "absent"})
+            self.advance()
+        if now - self.last_progress >= float(self.get_parameter("progress_period").value):
+            self.progress(now)
+
+    def maybe_start(self, now: float) -> None:
+        """Start iteration 0 once every node and the hub's own endpoints are ready; until
+        then say every WAITING_PERIOD whom the hub waits for."""
+        if now - self.last_waiting >= WAITING_PERIOD:
+            self.last_waiting = now
+            waiting = self.waiting_for()
+            if waiting:
+                self.get_logger().info(f"waiting for: {waiting}")
+                self.status.write("waiting", waiting_for=waiting)
+        if self.ready_nodes >= self.expected and not self.ready.missing():
+            self.t_start = now
+            self.get_logger().info(f"all {len(self.expected)} nodes ready; iteration 0")
+            self.publish_iteration(0)
+            self.status.write("started", nodes=len(self.expected))
+
+    # -- the lockstep ---------------------------------------------------------------------
+
+    def advance(self) -> None:
+        nxt = self.lockstep.advance()
+        if nxt >= self.iterations:
+            self.report_refusals()  # the last count, recorded while the run drains
+            self.publish_iteration(nxt, final=True)
+            self.draining_since = time.monotonic()
+        else:
+            self.publish_iteration(nxt)
+
+    def publish_iteration(self, k: int, final: bool = False) -> None:
+        x = self.lockstep.x
+        # Poses first: the field answers them, which is the next hop of the critical path;
+        # the range readings, /clock and the markers follow while it does.
+        for i in range(self.n):
+            self._send(self.pose_pubs[i], convert.encode_point(x[i], k, self.dt_ns))
+        if not final:
+            radius = self.scenario.agent.sensing_radius
+            for i in range(self.n):
+                self._send(self.prox_pubs[i], convert.encode_proximity(
+                    sensed_relative(x, i, radius), k, self.dt_ns, i))
+        self._send(self.clock_pub, convert.encode_clock(k, self.dt_ns))
+        if final or k % int(self.get_parameter("marker_every").value) == 0:
+            self._send(self.marker_pub, serialize_message(self.markers(k)))
+        self.lockstep.begin(k)
+
+    def markers(self, k: int) -> MarkerArray:
+        stamp = convert.stamp_of(k, self.dt_ns)
+        pts = [Point(x=float(p[0]), y=float(p[1]), z=float(p[2]) if self.d == 3 else 0.0)
+               for p in self.lockstep.x]
+
+        def marker(mid: int, ns: str, kind: int, scale: float, rgba: tuple[float, ...]) -> Marker:
+            m = Marker()
+            m.header.stamp = stamp
+            m.header.frame_id = topics.WORLD_FRAME
+            m.ns, m.id, m.type, m.action = ns, mid, kind, Marker.ADD
+            m.pose.orientation.w = 1.0
+            m.scale.x = m.scale.y = m.scale.z = scale
+            m.color = ColorRGBA(r=rgba[0], g=rgba[1], b=rgba[2], a=rgba[3])
+            return m
+
+        agents = marker(0, "agents", Marker.SPHERE_LIST, 0.6, (0.1, 0.4, 0.9, 1.0))
+        agents.points = pts
+        edges = marker(1, "edges", Marker.LINE_LIST, 0.08, (0.3, 0.3, 0.3, 1.0))
+        edges.points = [pts[a] for e in self.scenario.formation.edges() for a in e]
+        out = MarkerArray()
+        out.markers = [agents, edges]
+        if self.x_star is not None:
+            star = marker(2, "minimiser", Marker.SPHERE, 0.8, (1.0, 0.8, 0.0, 1.0))
+            xs = self.x_star
+            star.pose.position = Point(x=float(xs[0]), y=float(xs[1]),
+                                       z=float(xs[2]) if self.d == 3 else 0.0)
+            out.markers.append(star)
+        return out
+
+    def report(self, level: bytes, message: str, values: dict[str, str],
+               log: bool = True) -> None:
+        if log:
+            self.get_logger().warning(message)
+        # Recorded by the raw /diagnostics subscription, like every other node's status.
+        self.diag_pub.publish(runtime.status_array(self, message, level, values))
+
+    def progress(self, now: float) -> None:
+        self.last_progress = now
+        k = self.lockstep.k
+        if k < 0:
+            return
+        rate = k / max(now - self.t_start, 1e-9)
+        err = (float(np.linalg.norm(self.lockstep.x.mean(axis=0) - self.x_star))
+               if self.x_star is not None else None)
+        self.status.write("progress", k=k, iterations=self.iterations, ips=round(rate, 2),
+                          centroid_error=err, held=self.lockstep.held)
+
+    def drained(self) -> bool:
+        """Whether the bag holds every agent's telemetry of the last iteration and the
+        field's answer to the final poses."""
+        counts = self.recorder.counts()
+        final = self.iterations + 1
+        return (all(counts[topics.telemetry(i)] >= self.iterations for i in range(self.n))
+                and all(counts[topics.measurement(i)] >= final for i in range(self.n))
+                and counts[topics.FIELD_MINIMISER] >= final
+                and counts[topics.FIELD_MIN_VALUE] >= final)
+
+    def finish(self) -> None:
+        self.progress(time.monotonic())
+        elapsed = time.monotonic() - self.t_start
+        try:
+            self.recorder.close(self.bag_facts(self.iterations, seconds=f"{elapsed:.3f}"))
+        except BagWriteError as exc:
+            self.stop_recording(exc)
+            return
+        self.finished = True
+        self.get_logger().info(f"done: {self.iterations} iterations in {elapsed:.3f} s, "
+                               f"{self.lockstep.held} agent-iterations held; bag closed")
+        self.status.write("done", k=self.iterations, seconds=round(elapsed, 3),
+                          held=self.lockstep.held, refused=self.refused)
+
+    @property
+    def refused(self) -> int:
+        return self.refusals.count
+
+    def bag_facts(self, iterations: int, **extra: str) -> dict[str, str]:
+        """The bag's metadata ``custom_data``: counts, scenario, provenance."""
+        return {"iterations": str(iterations), "held": str(self.lockstep.held),
+                "refused": str(self.refused), **extra, "scenario": self.scenario.name,
+                **self.provenance}
+
+    def close(self) -> None:
+        """Close the bag if the run was interrupted (SIGINT/SIGTERM), and the live view."""
+        if self.view is not None:
+            self.view.close()
+            self.view = None
+        if not self.finished:
+            self.finished = True
+            try:
+                self.recorder.close(self.bag_facts(max(self.lockstep.k, 0),
+                                                   interrupted="true"))
+            except BagWriteError as exc:
+                self.write_error = exc
+        self.status.close()
+
+
+def _type_name(msg_type: type) -> str:
+    module = msg_type.__module__.split(".")[0]
+    return f"{module}/msg/{msg_type.__name__}"
+
+
+def main(args: list[str] | None = None) -> int:
+    hubs: list[HubNode] = []
+
+    def close(nodes: list[Node]) -> None:
+        for node in nodes:
+            if isinstance(node, HubNode):
+                node.close()
+
+    def make() -> Iterator[HubNode]:
+        hubs.append(HubNode())
+        yield hubs[-1]
+
+    status = runtime.run("zo-hub", sys.argv if args is None else args, make,
+                         errors=(ScenarioError, ValueError),
+                         done=lambda nodes: bool(nodes) and all(
+                             isinstance(n, HubNode) and n.finished for n in nodes),
+                         before_shutdown=close)
+    failed = next((h.write_error for h in hubs if h.write_error is not None), None)
+    if failed is not None:
+        with contextlib.suppress(OSError):  # the log may sit on the full disk too
+            print(f"zo-hub: {failed}", file=sys.stderr, flush=True)
+        return EXIT_BAG_WRITE
+    return status
+
+
+if __name__ == "__main__":
+    sys.exit(main())

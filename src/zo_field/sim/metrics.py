@@ -1,0 +1,120 @@
+"""What a run means: the summary numbers of one simulated or recorded run.
+
+``formed``, ``tracking``, the steady-state error, the certificates' violations and Prop. 1's
+neighbourhoods, from a :class:`~zo_field.sim.simulator.SimResult` (the simulator's, or one
+read back from a bag).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from zo_agent.core.certificates import neighbourhood_radius_sq
+from zo_agent.core.estimator import EstimateStatus
+from zo_field.sim.simulator import SimResult
+from zo_field.world.scenario import Scenario
+
+FloatArray = npt.NDArray[np.float64]
+
+
+def prop1_neighbourhoods(result: SimResult, scenario: Scenario,
+                         start: int) -> list[dict[str, Any]] | None:
+    """Prop. 1's neighbourhood of each agent over the steady state (iterations ``start`` on).
+
+    M_i = 2(η0 + η*)/(s²α) + δ̄²/s² (corrected constant,
+    :func:`zo_agent.core.certificates.neighbourhood_radius_sq`) with the steady state's largest
+    η0_k^i = |f_{k+1}(x_{k+1}^i) − f_k(x_{k+1}^i)|, largest η*_k, smallest applied α^i and
+    largest δ̄^i (each the conservative end), against the largest ‖x_k^i − x*_k‖² there.
+
+    Returns:
+        Per agent ``{"agent", "M", "max_sq_distance", "inside"}`` (M = ∞ when a steady step
+        was uncertified), or None for a field without a PL constant.
+    """
+    field = scenario.field
+    s = field.pl_constant
+    k_total = result.iterations
+    if s is None or start >= k_total:
+        return None
+    ks = range(start, k_total)
+    eta0 = np.abs(np.stack([field.value(result.x[k + 1], k + 1) - field.value(result.x[k + 1], k)
+                            for k in ks]))
+    eta_star = float(np.max(np.abs(np.diff(result.f_star[start:]))))
+    sq = np.sum((result.x[start:] - result.x_star[start:, None, :]) ** 2, axis=2)
+    out = []
+    for i in range(result.x.shape[1]):
+        alpha = float(np.min(result.alpha_eff[start:, i]))
+        dbar = float(np.max(result.delta_bar[start:, i]))
+        m = (neighbourhood_radius_sq(float(np.max(eta0[:, i])), eta_star, s, alpha, dbar)
+             if alpha > 0 and np.isfinite(dbar) else math.inf)
+        worst = float(np.max(sq[:, i]))
+        out.append({"agent": i, "M": m, "max_sq_distance": worst, "inside": worst <= m})
+    return out
+
+
+def pairwise_min_distance(x: FloatArray) -> FloatArray:
+    """Minimum distance between any two agents at each iteration: (K, n, d) → (K,)."""
+    diff = x[:, :, None, :] - x[:, None, :, :]
+    dist = np.linalg.norm(diff, axis=3)
+    n = x.shape[1]
+    dist[:, np.arange(n), np.arange(n)] = np.inf
+    return np.asarray(dist.reshape(x.shape[0], -1).min(axis=1))
+
+
+def first_stays(flags: npt.NDArray[np.bool_]) -> int | None:
+    """First index from which ``flags`` holds to the end, None if it never settles."""
+    if flags.size == 0 or not flags[-1]:
+        return None
+    bad = np.flatnonzero(~flags)
+    return int(bad[-1] + 1) if bad.size else 0
+
+
+def metrics(result: SimResult, scenario: Scenario, *, steady_fraction: float = 1.0 / 3.0,
+            tracking_radius: float | None = None) -> dict[str, Any]:
+    """Summary numbers of one run (steady state = the last ``steady_fraction``).
+
+    ``formed_at``: first iteration at which every agent has φ_i ≤ Φ (Theorem 2 then
+    only promises φ_i ≤ Φ + c, so the group may later stretch while it tracks).
+    ``tracking_at``: first iteration from which ‖centroid − x*_k‖ ≤ ``tracking_radius``
+    (default: the formation side, i.e. the minimiser inside the group) to the end.
+    ``bound_violations``: agent-iterations whose error exceeds its recursive bound.
+    """
+    k_total = result.iterations
+    start = math.floor(k_total * (1.0 - steady_fraction))
+    err = result.error[start:]
+    centroid = result.x.mean(axis=1)
+    cdist = np.linalg.norm(centroid - result.x_star, axis=1)
+    min_pair = pairwise_min_distance(result.x)
+    phi_bound = scenario.agent.phi_bound
+    formed_flags = np.all(result.phi <= phi_bound, axis=1)
+    formed = int(np.argmax(formed_flags)) if np.any(formed_flags) else None
+    if tracking_radius is None:
+        nb_dist = np.linalg.norm(scenario.formation.displacements(0), axis=1)
+        tracking_radius = float(np.min(nb_dist))
+    tracking = first_stays(cdist <= tracking_radius)
+    finite_bound = np.isfinite(result.bound)
+    tol = 1e-9 * (1.0 + np.abs(result.bound))
+    violations = int(np.count_nonzero(finite_bound & (result.error > result.bound + tol)))
+    return {
+        "method": result.method,
+        "iterations": k_total,
+        "mean_error": float(np.mean(err)),
+        "max_error": float(np.max(err)),
+        "mean_centroid_distance": float(np.mean(cdist[start:])),
+        "max_centroid_distance": float(np.max(cdist[start:])),
+        "min_pairwise_distance": float(np.min(min_pair)),
+        "mean_potential": float(np.mean(np.sum(result.phi[start:], axis=1))),
+        "formed_at": formed,
+        "max_potential_after_formed": (
+            float(np.max(result.phi[formed:])) if formed is not None else None
+        ),
+        "tracking_at": tracking,
+        "bound_checked": bool(np.any(finite_bound)),
+        "bound_violations": violations,
+        "bound_certified_fraction": float(np.mean(finite_bound[1:])),
+        "prop1": prop1_neighbourhoods(result, scenario, start),
+        "degenerate_steps": int(np.count_nonzero(result.status != EstimateStatus.OK)),
+    }

@@ -1,0 +1,93 @@
+"""The run's status channel: one JSON-lines file that the hub writes and others read.
+
+The hub appends one JSON object per line, each with ``event`` and ``time`` (Unix seconds):
+
+* ``waiting``: before iteration 0, every 2 s; ``waiting_for`` names the nodes (and their
+  last status) and the hub endpoints not ready yet;
+* ``started``: iteration 0 was published; ``nodes``;
+* ``progress``: about once a second; ``k``, ``iterations``, ``ips`` (iterations per
+  second since the start), ``centroid_error`` (‖centroid − x*‖, null before x* is heard),
+  ``held`` (agent-iterations held in place);
+* ``done``: the bag is closed; ``k``, ``seconds``, ``held``, ``refused``;
+* ``failed``: the run stopped early (the bag could not be written); ``reason``.
+
+The launcher, the benchmarks and the tests read it with :class:`StatusReader`; logs are for
+people and are parsed by nobody. A line is written whole and flushed, so a reader sees
+whole lines only (a partial last line is left for the next poll).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import time
+from pathlib import Path
+from typing import Any, TextIO
+
+#: The file's name in a run folder.
+STATUS_FILE = "status.jsonl"
+EVENTS = ("waiting", "started", "progress", "done", "failed")
+
+
+class StatusWriter:
+    """Appends events to a status file (none when ``path`` is empty)."""
+
+    def __init__(self, path: str | Path | None) -> None:
+        self._file: TextIO | None = open(path, "a", encoding="utf-8") if path else None
+
+    def write(self, event: str, **fields: Any) -> None:
+        if event not in EVENTS:
+            raise ValueError(f"status event {event!r} is not one of {EVENTS}")
+        if self._file is None:
+            return
+        line = json.dumps({"event": event, "time": time.time(), **fields}, allow_nan=False)
+        with contextlib.suppress(OSError):  # a full disk must not stop the run: the bag says
+            self._file.write(line + "\n")
+            self._file.flush()
+
+    def close(self) -> None:
+        if self._file is not None:
+            with contextlib.suppress(OSError):
+                self._file.close()
+            self._file = None
+
+
+class StatusReader:
+    """Reads a status file as it grows: :meth:`poll` returns the events added since."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self._offset = 0
+        #: Every event read so far, in order.
+        self.events: list[dict[str, Any]] = []
+
+    def poll(self) -> list[dict[str, Any]]:
+        try:
+            with self.path.open("rb") as f:
+                f.seek(self._offset)
+                data = f.read()
+        except FileNotFoundError:
+            return []
+        end = data.rfind(b"\n") + 1  # whole lines only
+        self._offset += end
+        new = [json.loads(line) for line in data[:end].splitlines() if line.strip()]
+        self.events += new
+        return new
+
+    def last(self, event: str) -> dict[str, Any] | None:
+        """The newest event of a kind read so far."""
+        return next((e for e in reversed(self.events) if e["event"] == event), None)
+
+    def iteration(self) -> int:
+        """The newest iteration reported (``progress`` or ``done``), −1 before any."""
+        for e in reversed(self.events):
+            if e["event"] in ("progress", "done"):
+                return int(e["k"])
+        return -1
+
+
+def read_status(path: str | Path) -> list[dict[str, Any]]:
+    """Every event of a status file."""
+    reader = StatusReader(path)
+    reader.poll()
+    return reader.events
