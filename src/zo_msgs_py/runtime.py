@@ -156,6 +156,28 @@ def status_array(node: Node, message: str, level: bytes = DiagnosticStatus.OK,
     return arr
 
 
+class Heartbeat:
+    """A node's readiness on /diagnostics (``ready`` or ``waiting: …``, what the hub
+    starts on) every ``period`` seconds until ``started()`` holds; logs once when ready."""
+
+    def __init__(self, node: Node, ready: Readiness, diag_pub: Publisher,
+                 started: Callable[[], bool], period: float = 0.2) -> None:
+        self.node, self.ready, self.diag_pub, self.started = node, ready, diag_pub, started
+        self.said_ready = False
+        self.timer = steady_timer(node, period, self.beat)
+
+    def beat(self) -> None:
+        if self.started():
+            self.timer.cancel()
+            return
+        missing = self.ready.missing()
+        msg = READY if not missing else "waiting: " + "; ".join(missing)
+        if not missing and not self.said_ready:
+            self.said_ready = True
+            self.node.get_logger().info("ready: every endpoint matched its peers")
+        self.diag_pub.publish(status_array(self.node, msg))
+
+
 def steady_timer(node: Node, period: float, callback: Callable[[], None]) -> Timer:
     """A timer on the steady clock: it fires even while sim time (use_sim_time and no
     /clock yet) stands still, which a timer on the node's ROS clock would not."""

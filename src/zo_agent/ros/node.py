@@ -100,9 +100,9 @@ class AgentNode(Node):
         self.refused = 0
         self.timeouts = 0
         self.ready = runtime.Readiness()
-        self.said_ready = False
         self._create_endpoints()
-        self.heartbeat = runtime.steady_timer(self, 0.2, self.on_heartbeat)
+        self.heartbeat = runtime.Heartbeat(self, self.ready, self.diag_pub,
+                                           lambda: self.buffer.last_done >= 0)
         self.watchdog = runtime.steady_timer(self, 0.05, self.on_watchdog)
         #: The input topics, each of which must have its one publisher (hub's or field's).
         self.inputs = [topics.pose(agent_id), topics.measurement(agent_id),
@@ -288,16 +288,6 @@ class AgentNode(Node):
             self.cmd_pub.publish(convert.encode_command(r.u, k, self.dt, self.dt_ns))
             k = self.buffer.next_complete()
 
-    def on_heartbeat(self) -> None:
-        if self.buffer.last_done >= 0:
-            self.heartbeat.cancel()
-            return
-        missing = self.ready.missing()
-        msg = runtime.READY if not missing else "waiting: " + "; ".join(missing)
-        if not missing and not self.said_ready:
-            self.said_ready = True
-            self.get_logger().info("ready: every endpoint matched its peers")
-        self.diag_pub.publish(runtime.status_array(self, msg))
 
 
 def main(args: list[str] | None = None) -> int:

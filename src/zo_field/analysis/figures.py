@@ -7,6 +7,7 @@ and, later, a recorded bag can both be drawn by the same code.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -16,6 +17,13 @@ import numpy as np
 import numpy.typing as npt
 
 FloatArray = npt.NDArray[np.float64]
+
+
+def _save(fig: Any, path: Path, dpi: int) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path
 
 
 def trajectories(path: Path, x: FloatArray, x_star: FloatArray, edges: list[tuple[int, int]],
@@ -48,10 +56,7 @@ def trajectories(path: Path, x: FloatArray, x_star: FloatArray, edges: list[tupl
     ax.set_title(title)
     ax.legend(loc="best", fontsize=8)
     ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(fig, path, 120)
 
 
 def error_vs_bound(path: Path, error: FloatArray, bound: FloatArray, title: str) -> Path:
@@ -74,10 +79,7 @@ def error_vs_bound(path: Path, error: FloatArray, bound: FloatArray, title: str)
     if n <= 10:
         ax.legend(loc="upper right", fontsize=7, ncol=2)
     ax.grid(alpha=0.3, which="both")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(fig, path, 120)
 
 
 def lambda_alpha(path: Path, lam: FloatArray, alpha_eff: FloatArray, dt: float,
@@ -98,10 +100,7 @@ def lambda_alpha(path: Path, lam: FloatArray, alpha_eff: FloatArray, dt: float,
         a.grid(alpha=0.3)
     if n <= 10:
         a1.legend(fontsize=7, ncol=4, loc="best")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path, 110)
 
 
 def gradient_error(path: Path, gerr: FloatArray, delta: FloatArray, dt: float,
@@ -122,7 +121,4 @@ def gradient_error(path: Path, gerr: FloatArray, delta: FloatArray, dt: float,
     ax.set_ylabel("gradient error ‖Λ − ∇f_k(x_i)‖")
     ax.set_title(f"{title}: gradient estimate error and its bound")
     ax.grid(alpha=0.3, which="both")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path, 110)

@@ -57,15 +57,14 @@ class FieldNode(Node):
         self.answered = [-1] * sc.n
         self.meas_pubs = []
         self.ready = runtime.Readiness()
-        self.said_ready = False
         for i in range(sc.n):
             pub = self.create_publisher(Temperature, topics.measurement(i), qos.LOCKSTEP.profile)
             # agent i, its neighbours, and the hub's recorder
             self.ready.expect_subscribers(pub, 2 + len(sc.formation.neighbours[i]))
             self.meas_pubs.append(pub)
             sub = self.create_subscription(PointStamped, topics.pose(i),
-                                           functools.partial(self.on_pose, i), qos.LOCKSTEP.profile,
-                                           raw=True)
+                                           functools.partial(self.on_pose, i),
+                                           qos.LOCKSTEP.profile, raw=True)
             self.ready.expect_publishers(sub, 1)
         lockstep = qos.LOCKSTEP.profile
         self.min_pub = self.create_publisher(PointStamped, topics.FIELD_MINIMISER, lockstep)
@@ -73,7 +72,8 @@ class FieldNode(Node):
         self.ready.expect_subscribers(self.min_pub, 1)
         self.diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS,
                                               qos.DIAGNOSTICS.profile)
-        self.heartbeat = runtime.steady_timer(self, 0.2, self.on_heartbeat)
+        self.heartbeat = runtime.Heartbeat(self, self.ready, self.diag_pub,
+                                           lambda: self.started)
         self.watch = runtime.PublisherWatch(self, [topics.pose(i) for i in range(sc.n)])
         self.graph_timer = runtime.steady_timer(self, 1.0, self.on_graph_check)
         self.add_on_set_parameters_callback(self.on_set_parameters)
@@ -84,17 +84,6 @@ class FieldNode(Node):
                 return SetParametersResult(successful=False,
                                            reason=f"scenario is read-only (got {p.value!r})")
         return SetParametersResult(successful=True)
-
-    def on_heartbeat(self) -> None:
-        if self.started:
-            self.heartbeat.cancel()
-            return
-        missing = self.ready.missing()
-        msg = runtime.READY if not missing else "waiting: " + "; ".join(missing)
-        if not missing and not self.said_ready:
-            self.said_ready = True
-            self.get_logger().info("ready: every endpoint matched its peers")
-        self.diag_pub.publish(runtime.status_array(self, msg))
 
     def on_graph_check(self) -> None:
         r = self.refusals
