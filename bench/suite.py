@@ -363,10 +363,11 @@ def lattice_doc(rings: int) -> dict[str, Any]:
     return doc
 
 
-def simulator_rate(rings: int, iterations: int) -> tuple[int, float]:
+def simulator_rate(rings: int, iterations: int, engine: str = "agent") -> tuple[int, float]:
+    """(n, agent-iterations per second) of the simulator with certificates on a lattice."""
     sc = scenario.parse(dict(lattice_doc(rings), iterations=iterations))
     t = time.perf_counter()
-    sim.simulate(sc)
+    sim.simulate(sc, engine=engine)
     return sc.n, sc.n * iterations / (time.perf_counter() - t)
 
 
@@ -606,10 +607,15 @@ def run(quick: bool) -> str:
 
     # 5: simulator
     log("simulator")
-    lines += ["## 5. Reference simulator", "", "| n | agent-iterations / s |", "|---|---|"]
+    lines += ["## 5. Reference simulator", "",
+              "Agent-iterations per second with certificates, per-agent engine (what the "
+              "nodes run, bit-exact) and batch engine (`zo_agent.core.batch`, equal to "
+              "rounding), measured one after the other:", "",
+              "| n | agent engine | batch engine | batch / agent |", "|---|---|---|---|"]
     for rings in (1, 2, 3, 4, 5, 6):
         n, rate = simulator_rate(rings, 30 if quick else 60)
-        lines.append(f"| {n} | {rate:.0f} |")
+        _, fast = simulator_rate(rings, 100 if quick else 300, "batch")
+        lines.append(f"| {n} | {rate:.0f} | {fast:.0f} | {fast / rate:.1f} |")
     t = time.perf_counter()
     sim.simulate(sc, iterations=k_lock)
     t_sim = time.perf_counter() - t

@@ -147,3 +147,17 @@ def test_coincident_agents_separate_within_a_few_iterations_deterministically() 
     for i, j in ((0, 1), (2, 3)):
         dist = np.linalg.norm(a.x[:, i] - a.x[:, j], axis=1)
         assert dist[0] < 1e-8 and np.all(dist[15:] > sc.agent.potential.r_safe), (i, j, dist[:16])
+
+
+def test_the_batch_engine_follows_the_agent_engine() -> None:
+    """Equal per step to rounding (test/zo_agent/test_batch.py); over a run the rounding
+    differences grow, slowly here, so the first iterations agree to 1e-9."""
+    sc = scenario.load(scenario.builtin("default")).replace(iterations=120)
+    a, b = sim.simulate(sc), sim.simulate(sc, engine="batch")
+    np.testing.assert_allclose(b.x, a.x, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(b.delta_bar, a.delta_bar, rtol=1e-9)
+    assert np.array_equal(a.status, b.status)
+    with pytest.raises(ValueError, match="batch engine runs the methods"):
+        sim.simulate(sc, "exact", engine="batch")
+    with pytest.raises(ValueError, match="unknown engine 'gpu'"):
+        sim.simulate(sc, engine="gpu")

@@ -230,6 +230,46 @@ def _signs(d: int) -> FloatArray:
     return out
 
 
+def vertices(mats: FloatArray, rhs: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Determinants and solutions of small systems, in closed form (d = 2 or 3).
+
+    Cramer's rule (d = 2) and the adjugate by cross products (d = 3), written out element
+    by element: the same operations on the same numbers give the same bits whether one
+    agent's subsets or every agent's are solved at once (:mod:`zo_agent.core.batch`), and
+    they cost a few array operations instead of one LAPACK call per matrix.
+
+    Args:
+        mats: (..., d, d), rows the unit directions of d neighbours.
+        rhs: (..., V, d), V right-hand sides per matrix.
+
+    Returns:
+        (det (...,), solutions (..., V, d)); rows of a singular matrix are not finite.
+    """
+    d = mats.shape[-1]
+    r = [mats[..., i, :] for i in range(d)]
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        if d == 2:
+            (a, b), (c, e) = (r[0][..., 0], r[0][..., 1]), (r[1][..., 0], r[1][..., 1])
+            det = a * e - b * c
+            inv = det[..., None]
+            x0 = (e[..., None] * rhs[..., 0] - b[..., None] * rhs[..., 1]) / inv
+            x1 = (a[..., None] * rhs[..., 1] - c[..., None] * rhs[..., 0]) / inv
+            return det, np.stack([x0, x1], axis=-1)
+        if d != 3:
+            raise ValueError(f"closed-form vertices for d = 2 or 3, got d = {d}")
+
+        def cross(u: FloatArray, w: FloatArray) -> FloatArray:
+            return np.stack([u[..., 1] * w[..., 2] - u[..., 2] * w[..., 1],
+                             u[..., 2] * w[..., 0] - u[..., 0] * w[..., 2],
+                             u[..., 0] * w[..., 1] - u[..., 1] * w[..., 0]], axis=-1)
+
+        c0, c1, c2 = cross(r[1], r[2]), cross(r[2], r[0]), cross(r[0], r[1])
+        det = r[0][..., 0] * c0[..., 0] + r[0][..., 1] * c0[..., 1] + r[0][..., 2] * c0[..., 2]
+        x = (rhs[..., 0, None] * c0[..., None, :] + rhs[..., 1, None] * c1[..., None, :]
+             + rhs[..., 2, None] * c2[..., None, :])
+        return det, x / det[..., None, None]
+
+
 def slab_bound(
     x_i: npt.ArrayLike,
     y_i: float,
@@ -274,15 +314,13 @@ def slab_bound(
     subsets = _subsets(m, d)  # (S, d)
     signs = _signs(d)  # (2^d, d)
     mats = v[subsets]  # (S, d, d)
-    dets = np.abs(np.linalg.det(mats))
+    rhs = q[subsets][:, None, :] + signs[None, :, :] * a[subsets][:, None, :]  # (S, 2^d, d)
+    dets, verts = vertices(mats, rhs)  # (S,), (S, 2^d, d)
     # Normalised volume: |det| of unit rows is in [0, 1]; reject near-parallel subsets.
-    good = dets > 1e-8
+    good = np.abs(dets) > 1e-8
     if not np.any(good):
         return SlabBound(np.inf, np.inf, False)
-    mats = mats[good]
-    sub = subsets[good]
-    rhs = q[sub][:, None, :] + signs[None, :, :] * a[sub][:, None, :]  # (S, 2^d, d)
-    verts = np.linalg.solve(mats[:, None, :, :], rhs[..., None])[..., 0]  # (S, 2^d, d)
+    verts = verts[good]
     far = np.linalg.norm(verts - lam, axis=2)  # (S, 2^d)
     parallelotope = float(np.min(np.max(far, axis=1)))
 

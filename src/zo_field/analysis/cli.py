@@ -49,6 +49,9 @@ def sim_main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="zo-sim", description=__doc__.splitlines()[2])
     _scenario_arg(p)
     p.add_argument("--method", default="paper", choices=sorted(sim.METHODS))
+    p.add_argument("--engine", default="agent", choices=sim.ENGINES,
+                   help="agent: each agent's step as the nodes run it (bit-exact, default); "
+                        "batch: every agent at once (equal to rounding, faster for large n)")
     p.add_argument("--iterations", type=int, default=None)
     p.add_argument("--out", type=Path, default=None, help="output folder (default runs/NAME-sim)")
     args = p.parse_args(argv)
@@ -60,10 +63,15 @@ def sim_main(argv: list[str] | None = None) -> int:
     out = args.out or Path("runs") / f"{sc.name}-sim"
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    res = sim.simulate(sc, args.method)
+    try:
+        res = sim.simulate(sc, args.method, engine=args.engine)
+    except ValueError as exc:
+        print(f"zo-sim: {exc}", file=sys.stderr)
+        return 2
     elapsed = time.perf_counter() - t0
     m = sim.metrics(res, sc)
     m["wall_seconds"] = elapsed
+    m["engine"] = args.engine
     figures.trajectories(out / "trajectories.png", res.x, res.x_star, sc.formation.edges(),
                          f"{sc.name}: {args.method}")
     figures.error_vs_bound(out / "error.png", res.error, res.bound, f"{sc.name}: {args.method}")

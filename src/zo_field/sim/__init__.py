@@ -6,6 +6,8 @@
 
 from zo_field.sim.metrics import first_stays, metrics, pairwise_min_distance, prop1_neighbourhoods
 from zo_field.sim.simulator import (
+    BATCH_METHODS,
+    ENGINES,
     METHODS,
     TWO_POINT_MU,
     SimResult,
@@ -14,6 +16,6 @@ from zo_field.sim.simulator import (
     simulate,
 )
 
-__all__ = ["METHODS", "TWO_POINT_MU", "SimResult", "certified_bound", "first_stays",
-           "method_params", "metrics", "pairwise_min_distance", "prop1_neighbourhoods",
-           "simulate"]
+__all__ = ["BATCH_METHODS", "ENGINES", "METHODS", "TWO_POINT_MU", "SimResult",
+           "certified_bound", "first_stays", "method_params", "metrics",
+           "pairwise_min_distance", "prop1_neighbourhoods", "simulate"]

@@ -25,6 +25,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import numpy.typing as npt
 
+from zo_agent.core.batch import Graph, batch_step
 from zo_agent.core.certificates import recursive_bound
 from zo_agent.core.estimator import EstimateStatus, GradientEstimate
 from zo_agent.core.step import AgentParams, Estimator, agent_step
@@ -131,8 +132,17 @@ def method_params(params: AgentParams, method: str) -> AgentParams:
     return replace(params, formation=formation and params.formation)
 
 
+#: How the agents' steps are computed: ``agent`` calls the per-agent step for each agent
+#: (what the nodes run: the distributed run equals it bit for bit); ``batch`` computes every
+#: agent's step at once (:mod:`zo_agent.core.batch`, equal to rounding, for sweeps).
+ENGINES = ("agent", "batch")
+#: Methods the batch engine runs (those with the default estimator Λ).
+BATCH_METHODS = ("paper", "no_formation")
+
+
 def simulate(scenario: Scenario, method: str = "paper", *, iterations: int | None = None,
-             certify: bool = True, seed: int | None = None) -> SimResult:
+             certify: bool = True, seed: int | None = None,
+             engine: str = "agent") -> SimResult:
     """Run a scenario with one method.
 
     Args:
@@ -141,12 +151,18 @@ def simulate(scenario: Scenario, method: str = "paper", *, iterations: int | Non
         iterations: Overrides the scenario's iteration count.
         certify: Compute the slab bound δ (needed for the recursive bound).
         seed: Seed of the method's own randomness (two-point); default the scenario's.
+        engine: One of :data:`ENGINES`.
 
     Returns:
         A :class:`SimResult`; the same inputs give bit-identical results.
     """
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; known: {sorted(METHODS)}")
+    if engine not in ENGINES:
+        raise ValueError(f"unknown engine {engine!r}; known: {list(ENGINES)}")
+    if engine == "batch" and method not in BATCH_METHODS:
+        raise ValueError(f"the batch engine runs the methods {list(BATCH_METHODS)}, "
+                         f"not {method!r}")
     field = scenario.field
     form = scenario.formation
     params = method_params(scenario.agent, method)
@@ -165,8 +181,19 @@ def simulate(scenario: Scenario, method: str = "paper", *, iterations: int | Non
     lam, alpha, alpha_eff = np.empty(shape_kn), np.empty(shape_kn), np.empty(shape_kn)
     phi, delta, dbar = np.empty(shape_kn), np.empty(shape_kn), np.empty(shape_kn)
     status = np.empty(shape_kn, dtype=np.int_)
+    graph = Graph.of(nbs, cs, d)
     for k in range(k_total):
         xk = x[k]
+        if engine == "batch":
+            y[k] = field.value(xk, k)
+            g_true[k] = field.gradient(xk, k)
+            b = batch_step(xk, y[k], graph, params, certify=certify)
+            u[k] = displacement(velocity_command(b.u, scenario.dt), scenario.dt)
+            g_est[k], g_phi[k], lam[k], alpha[k], alpha_eff[k] = (
+                b.grad_est, b.grad_phi, b.lam, b.alpha, b.alpha_eff)
+            phi[k], delta[k], dbar[k], status[k] = b.phi, b.delta, b.delta_bar, b.status
+            x[k + 1] = xk + u[k]
+            continue
         # One evaluation per agent, as the field node does (bit-identical readings).
         yk = np.array([field.value(xk[i], k)[0] for i in range(n)])
         y[k] = yk
