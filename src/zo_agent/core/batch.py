@@ -15,6 +15,7 @@ keep calling :func:`~zo_agent.core.step.agent_step`; this is the engine of sweep
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 from collections.abc import Sequence
@@ -45,6 +46,16 @@ class Graph:
     neighbours: IntArray
     mask: BoolArray
     c: FloatArray
+
+    @functools.cached_property
+    def subsets(self) -> tuple[IntArray, IntArray]:
+        """Every (agent, d-subset of its neighbour slots): the agents (P,), ascending, and
+        the flat indices agent·M + slot of the subsets' slots (P, d)."""
+        width = self.mask.shape[1]
+        d = self.c.shape[2]
+        sub = _subsets(width, d)
+        agent, which = np.nonzero(np.all(self.mask[:, sub], axis=2))
+        return agent, agent[:, None] * width + sub[which]
 
     @classmethod
     def of(cls, neighbours: Sequence[Sequence[int]], displacements: Sequence[npt.ArrayLike],
@@ -92,7 +103,7 @@ def batch_step(x: FloatArray, y: FloatArray, graph: Graph, params: AgentParams, 
 
 def _batch_step(x: FloatArray, y: FloatArray, graph: Graph, params: AgentParams,
                 certify: bool) -> BatchResult:
-    n, d = x.shape
+    n = x.shape[0]
     self_ok = np.all(np.isfinite(x), axis=1)
     grad_est, status, used, v, q, dist_nb = _estimate(x, y, graph, params)
     ok = status == EstimateStatus.OK
@@ -115,7 +126,7 @@ def _batch_step(x: FloatArray, y: FloatArray, graph: Graph, params: AgentParams,
     delta = np.full(n, math.inf)
     if certify:
         a = 0.5 * params.lipschitz * dist_nb
-        delta = np.where(ok, _slab(v, q, a, used, grad_est, d), math.inf)
+        delta = np.where(ok, _slab(v, q, a, used, grad_est, graph), math.inf)
     delta = np.where(delta >= 0.0, delta, math.inf)  # NaN from absurd readings: not certified
     dbar = delta + (1.0 - lam) * np.linalg.norm(grad_est - grad_phi, axis=1)
     dbar = np.where(dbar >= 0.0, dbar, math.inf)
@@ -165,41 +176,53 @@ def _estimate(x: FloatArray, y: FloatArray, graph: Graph,
     return np.where(good[:, None], grad, 0.0), status, used, v, q, dist
 
 
+def _per_agent(n: int, agent: IntArray, values: FloatArray) -> FloatArray:
+    """Σ over each agent's pairs of ``values`` ((P,) or (P, d)), in pair order."""
+    if values.ndim == 1:
+        return np.bincount(agent, weights=values, minlength=n).astype(np.float64)
+    return np.stack([np.bincount(agent, weights=values[:, j], minlength=n)
+                     for j in range(values.shape[1])], axis=1)
+
+
 def _potential(x: FloatArray, graph: Graph, rel: FloatArray, dist: FloatArray,
                sensed: BoolArray, pp: PotentialParams) -> tuple[FloatArray, FloatArray,
                                                                  FloatArray]:
     """φ, ∇φ and the nearest sensed distance of every agent
-    (:func:`~zo_agent.core.formation.formation_potential`)."""
+    (:func:`~zo_agent.core.formation.formation_potential`). The barrier is computed over
+    the sensed pairs only (about a tenth of the distance matrix in a formed lattice)."""
+    n = x.shape[0]
     xn = x[graph.neighbours]
     heard = graph.mask & np.all(np.isfinite(xn), axis=2) & np.all(np.isfinite(graph.c), axis=2)
     err = np.where(heard[:, :, None], x[:, None, :] - xn - graph.c, 0.0)
     gamma = np.sum(err * err, axis=(1, 2))
     grad_gamma = 2.0 * np.sum(err, axis=1)
     nearest = np.min(np.where(sensed, dist, math.inf), axis=1)
-    inside = sensed & (dist <= pp.r_safe)
-    any_inside = np.any(inside, axis=1)
-    escape = _escape(rel, dist, inside, grad_gamma, pp)
-    t = np.clip((dist - pp.r_safe) / pp.margin, 0.0, 1.0)
+    agent, other = np.nonzero(sensed)  # pairs in agent order, then the other's index
+    rel_p, dist_p = rel[agent, other], dist[agent, other]
+    inside = dist_p <= pp.r_safe
+    any_inside = np.bincount(agent[inside], minlength=n) > 0
+    escape = _escape(n, agent, rel_p, dist_p, inside, grad_gamma, pp)
+    t = np.clip((dist_p - pp.r_safe) / pp.margin, 0.0, 1.0)
     b, db = t * t * (3.0 - 2.0 * t), 6.0 * t * (1.0 - t) / pp.margin
-    active = sensed & (db > 0.0)
-    log_beta = np.sum(np.where(active, np.log(b), 0.0), axis=1)
+    active = db > 0.0
+    agent, b, db = agent[active], b[active], db[active]
+    unit_away = -rel_p[active] / np.maximum(dist_p[active], 1e-300)[:, None]
+    log_beta = _per_agent(n, agent, np.log(b))
     beta = np.exp(log_beta)
-    unit_away = -rel / np.maximum(dist, 1e-300)[:, :, None]
     if pp.kind == "exponential":
-        dlog_beta = np.sum(np.where(active, db / b, 0.0)[:, :, None] * unit_away, axis=1)
+        dlog_beta = _per_agent(n, agent, (db / b)[:, None] * unit_away)
         scale = np.exp(-beta)
         grad = np.where(any_inside[:, None], escape,
                         scale[:, None] * (grad_gamma - (gamma * beta)[:, None] * dlog_beta))
         return gamma * scale, grad, nearest
     rho = pp.offset
     if pp.kind == "additive":
-        value = gamma + rho * np.sum(np.where(active, 1.0 / b - 1.0, 0.0), axis=1)
-        grad = grad_gamma - rho * np.sum(
-            np.where(active, db / (b * b), 0.0)[:, :, None] * unit_away, axis=1)
+        value = gamma + rho * _per_agent(n, agent, 1.0 / b - 1.0)
+        grad = grad_gamma - rho * _per_agent(n, agent, (db / (b * b))[:, None] * unit_away)
         fine = np.isfinite(value) & np.all(np.isfinite(grad), axis=1)
         fallback = grad
     else:  # the ratio barrier (γ + ρ)/β − ρ
-        dlog_beta = np.sum(np.where(active, db / b, 0.0)[:, :, None] * unit_away, axis=1)
+        dlog_beta = _per_agent(n, agent, (db / b)[:, None] * unit_away)
         pull = np.where(dlog_beta == 0.0, 0.0, (gamma + rho)[:, None] * dlog_beta)
         grad_dir = grad_gamma - pull
         inv_beta = np.exp(-log_beta)
@@ -216,16 +239,16 @@ def _potential(x: FloatArray, graph: Graph, rel: FloatArray, dist: FloatArray,
     return phi, grad, nearest
 
 
-def _escape(rel: FloatArray, dist: FloatArray, inside: BoolArray, grad_gamma: FloatArray,
-            pp: PotentialParams) -> FloatArray:
-    """∇φ inside r_safe (``formation._escape``): unit vectors towards the violators, each
-    agent's own ∇γ for coincident ones, e_1 when they cancel (rows without a violator:
-    whatever; the caller uses only the others)."""
+def _escape(n: int, agent: IntArray, rel: FloatArray, dist: FloatArray, inside: BoolArray,
+            grad_gamma: FloatArray, pp: PotentialParams) -> FloatArray:
+    """∇φ inside r_safe (``formation._escape``), from the sensed pairs: unit vectors towards
+    the violators, each agent's own ∇γ for coincident ones, e_1 when they cancel (rows
+    without a violator: whatever; the caller uses only the others)."""
     if not np.any(inside):
         return np.zeros_like(grad_gamma)
-    towards = rel / np.maximum(dist, 1e-300)[:, :, None]
-    grad = np.sum(np.where(inside[:, :, None], towards, 0.0), axis=1)
-    coincident = np.count_nonzero(inside & (dist <= _COINCIDENT * pp.r_safe), axis=1)
+    towards = rel[inside] / np.maximum(dist[inside], 1e-300)[:, None]
+    grad = _per_agent(n, agent[inside], towards)
+    coincident = np.bincount(agent[inside & (dist <= _COINCIDENT * pp.r_safe)], minlength=n)
     tie = _unit(grad_gamma)
     tie[~np.any(tie != 0.0, axis=1), 0] = 1.0
     grad = np.where(coincident[:, None] > 0, grad + coincident[:, None] * tie, grad)
@@ -293,30 +316,46 @@ def _subsets(width: int, d: int) -> IntArray:
     return out.reshape(-1, d)
 
 
+def _segments(n: int, agent: IntArray, values: FloatArray, ufunc: np.ufunc,
+              empty: float) -> FloatArray:
+    """``ufunc`` reduced over each agent's entries of ``values`` (``agent`` ascending);
+    ``empty`` for an agent without any."""
+    out = np.full(n, empty)
+    if agent.size:
+        starts = np.flatnonzero(np.r_[True, agent[1:] != agent[:-1]])
+        out[agent[starts]] = ufunc.reduceat(values, starts)
+    return out
+
+
 def _slab(v: FloatArray, q: FloatArray, a: FloatArray, used: BoolArray, lam: FloatArray,
-          d: int) -> FloatArray:
+          graph: Graph) -> FloatArray:
     """The slab certificate δ of every agent (``estimator.slab_bound``): the farthest vertex
-    of the polytope of gradients consistent with every neighbour's slab."""
+    of the polytope of gradients consistent with every neighbour's slab. Computed over the
+    (agent, d-subset of its used neighbours) pairs only."""
     n, width = used.shape
-    if width < d:
-        return np.full(n, math.inf)
-    sub = _subsets(width, d)  # (S, d) slots; valid where every slot is a used neighbour
-    valid = np.all(used[:, sub], axis=2)
+    d = v.shape[2]
+    if np.array_equal(used, graph.mask):  # every neighbour usable: the graph's own subsets
+        agent, flat = graph.subsets
+    else:
+        sub = _subsets(width, d)
+        agent, which = np.nonzero(np.all(used[:, sub], axis=2))
+        flat = agent[:, None] * width + sub[which]
     signs = _signs(d)  # (V, d)
-    rhs = q[:, sub][:, :, None, :] + signs[None, None] * a[:, sub][:, :, None, :]
-    dets, verts = vertices(v[:, sub], rhs)  # (n, S), (n, S, V, d): as slab_bound solves
-    good = valid & (np.abs(dets) > 1e-8)
-    verts = np.where(good[:, :, None, None], verts, 0.0)
-    far = np.linalg.norm(verts - lam[:, None, None, :], axis=3)  # (n, S, V)
-    parallelotope = np.min(np.where(good, np.max(far, axis=2), math.inf), axis=1)
-    s, nv = sub.shape[0], signs.shape[0]
-    proj = (verts.reshape(n, s * nv, d) @ np.swapaxes(v, 1, 2)).reshape(n, s, nv, width)
-    resid = np.abs(proj - q[:, None, None, :])
-    tol = _FEASIBILITY_RTOL * (1.0 + np.abs(q) + a)
-    within = np.where(used[:, None, None, :], resid <= (a + tol)[:, None, None, :], True)
-    inside = np.all(within, axis=3) & good[:, :, None]
-    feasible = np.any(inside, axis=(1, 2))
-    farthest = np.max(np.where(inside, far, -math.inf), axis=(1, 2))
-    out = np.where(feasible, farthest, parallelotope)
-    enough = (np.count_nonzero(used, axis=1) >= d) & np.any(good, axis=1)
-    return np.where(enough, out, math.inf)
+    qs, as_ = q.reshape(-1)[flat], a.reshape(-1)[flat]  # (P, d)
+    rhs = qs[:, None, :] + signs[None] * as_[:, None, :]
+    dets, verts = vertices(v.reshape(-1, d)[flat], rhs)  # (P,), (P, V, d): as slab_bound
+    good = np.abs(dets) > 1e-8
+    if not np.all(good):
+        agent, verts = agent[good], verts[good]
+    far = np.linalg.norm(verts - lam[agent][:, None, :], axis=2)  # (P, V)
+    parallelotope = _segments(n, agent, np.max(far, axis=1), np.minimum, math.inf)
+    vn = v[agent]  # (P, M, d): the projection of each vertex on every neighbour direction
+    proj = sum(verts[:, :, j, None] * vn[:, None, :, j] for j in range(d))  # (P, V, M)
+    limit = a + _FEASIBILITY_RTOL * (1.0 + np.abs(q) + a)
+    limit = np.where(used, limit, math.inf)  # no constraint from an unused slot
+    outside = np.abs(proj - q[agent][:, None, :]) > limit[agent][:, None, :]
+    inside = ~np.any(outside, axis=2)
+    farthest = _segments(n, agent, np.max(np.where(inside, far, -math.inf), axis=1),
+                         np.maximum, -math.inf)
+    # No vertex inside (L too small for the data): the parallelotope, as slab_bound does.
+    return np.where(farthest > -math.inf, farthest, parallelotope)
