@@ -146,3 +146,31 @@ def test_replace_derives_a_validated_variant_without_reparsing() -> None:
         base.replace(iterations=0)
     with pytest.raises(scenario.ScenarioError, match="'formation' cannot be replaced"):
         base.replace(formation={})
+
+
+def test_nearest_assignment_matches_start_positions_to_slots() -> None:
+    import itertools
+
+    doc = yaml.safe_load(scenario.builtin("default").read_text())
+    base = scenario.parse(doc)
+    doc["initial"]["assign"] = "nearest"
+    near = scenario.parse(doc)
+    # The same start positions, given to the agents in another order ...
+    assert sorted(map(tuple, near.initial.tolist())) == sorted(map(tuple, base.initial.tolist()))
+    slots = np.asarray(near.formation.positions)
+    target = slots - slots.mean(axis=0) + near.initial.mean(axis=0)
+
+    def cost(start: np.ndarray) -> float:
+        return float(np.sum((target - start) ** 2))
+
+    # ... the order of least total squared distance to the slots (brute force over 7!).
+    best = min(cost(base.initial[list(p)]) for p in itertools.permutations(range(base.n)))
+    assert cost(near.initial) == pytest.approx(best)
+    assert cost(near.initial) < cost(base.initial)
+    # A formation given reversed is put back in slot order.
+    doc["initial"] = {"kind": "given", "positions": (slots[::-1] + 50).tolist(),
+                      "assign": "nearest"}
+    np.testing.assert_allclose(scenario.parse(doc).initial, slots + 50)
+    doc["initial"]["assign"] = "closest"
+    with pytest.raises(ScenarioError, match="'initial.assign' must be one of index, nearest"):
+        scenario.parse(doc)

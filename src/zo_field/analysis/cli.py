@@ -20,8 +20,8 @@ from zo_field.world.scenario import (
     Scenario,
     ScenarioError,
     apply_overrides,
-    builtin,
     check_resources,
+    locate,
     parse,
     read_document,
 )
@@ -37,7 +37,7 @@ def _scenario_arg(p: argparse.ArgumentParser) -> None:
 def _load(path: str | None, settings: list[str], iterations: int | None) -> Scenario:
     """The scenario with its overrides, parsed once and checked against this machine
     (ScenarioError names key and value)."""
-    src = Path(path) if path else builtin("default")
+    src = locate(path)
     sc = parse(apply_overrides(read_document(src), settings), source=str(src))
     if iterations is not None:
         sc = sc.replace(iterations=iterations)

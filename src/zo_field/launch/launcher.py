@@ -54,8 +54,8 @@ from zo_field.world.scenario import (
     Scenario,
     ScenarioError,
     apply_overrides,
-    builtin,
     check_resources,
+    locate,
     parse,
     read_document,
 )
@@ -383,7 +383,7 @@ def main(argv: list[str] | None = None) -> int:
         return bad(problem)
     if args.respawn:
         args.on_agent_death = "respawn"
-    src = Path(args.scenario) if args.scenario else builtin("default")
+    src = locate(args.scenario)
     try:
         doc = apply_overrides(read_document(src), args.set)
         sc = parse(doc, source=str(src))

@@ -72,14 +72,55 @@ def first_stays(flags: npt.NDArray[np.bool_]) -> int | None:
     return int(bad[-1] + 1) if bad.size else 0
 
 
+def shape_offsets(scenario: Scenario) -> FloatArray:
+    """Each agent's slot in the desired shape relative to the shape's centroid, (n, d)."""
+    pos = np.asarray(scenario.formation.positions, dtype=np.float64)
+    return np.asarray(pos - pos.mean(axis=0))
+
+
+def shape_error(scenario: Scenario, x_star: FloatArray, f_star: FloatArray,
+                ks: range) -> float:
+    """The mean error f_k(x) − f*_k of the desired shape itself with its centroid on the
+    minimiser, over the iterations ``ks``: what a group that holds its shape exactly and
+    tracks perfectly would score (the yardstick of a formation's steady error)."""
+    off = shape_offsets(scenario)
+    field = scenario.field
+    return float(np.mean([np.mean(field.value(x_star[k] + off, k)) - f_star[k] for k in ks]))
+
+
+def in_shape(x: FloatArray, scenario: Scenario, tolerance: float | None = None
+             ) -> npt.NDArray[np.bool_]:
+    """Per iteration, whether every agent lies within ``tolerance`` of its slot of the
+    desired shape placed on the group's centroid (default: half the shortest desired
+    neighbour distance). Translation only: a formation is rigid up to its own frame, and
+    the scenario fixes the orientation of its slots. (K + 1, n, d) → (K + 1,)."""
+    if tolerance is None:
+        tolerance = 0.5 * min_side(scenario)
+    off = shape_offsets(scenario)
+    dev = (x - x.mean(axis=1, keepdims=True)) - off[None]
+    return np.asarray(np.max(np.linalg.norm(dev, axis=2), axis=1) <= tolerance)
+
+
+def min_side(scenario: Scenario) -> float:
+    """The shortest desired distance between neighbours."""
+    form = scenario.formation
+    return float(min(np.min(np.linalg.norm(form.displacements(i), axis=1))
+                     for i in range(form.n) if len(form.neighbours[i])))
+
+
 def metrics(result: SimResult, scenario: Scenario, *, steady_fraction: float = 1.0 / 3.0,
             tracking_radius: float | None = None) -> dict[str, Any]:
     """Summary numbers of one run (steady state = the last ``steady_fraction``).
 
     ``formed_at``: first iteration at which every agent has φ_i ≤ Φ (Theorem 2 then
     only promises φ_i ≤ Φ + c, so the group may later stretch while it tracks).
+    ``in_shape_at``: first iteration from which, to the end, every agent is within half
+    the shortest desired neighbour distance of its slot of the desired shape placed on the
+    group's centroid (:func:`in_shape`): "formed" as a compressed but tracking group is.
     ``tracking_at``: first iteration from which ‖centroid − x*_k‖ ≤ ``tracking_radius``
     (default: the formation side, i.e. the minimiser inside the group) to the end.
+    ``shape_error``: the steady error of the desired shape centred on the minimiser
+    (:func:`shape_error`), and ``error_to_shape`` the run's steady mean error over it.
     ``bound_violations``: agent-iterations whose error exceeds its recursive bound.
     """
     k_total = result.iterations
@@ -94,6 +135,7 @@ def metrics(result: SimResult, scenario: Scenario, *, steady_fraction: float = 1
     if tracking_radius is None:
         nb_dist = np.linalg.norm(scenario.formation.displacements(0), axis=1)
         tracking_radius = float(np.min(nb_dist))
+    yardstick = shape_error(scenario, result.x_star, result.f_star, range(start, k_total))
     tracking = first_stays(cdist <= tracking_radius)
     finite_bound = np.isfinite(result.bound)
     tol = 1e-9 * (1.0 + np.abs(result.bound))
@@ -111,7 +153,10 @@ def metrics(result: SimResult, scenario: Scenario, *, steady_fraction: float = 1
         "max_potential_after_formed": (
             float(np.max(result.phi[formed:])) if formed is not None else None
         ),
+        "in_shape_at": first_stays(in_shape(result.x, scenario)),
         "tracking_at": tracking,
+        "shape_error": yardstick,
+        "error_to_shape": float(np.mean(err)) / yardstick if yardstick > 0 else math.inf,
         "bound_checked": bool(np.any(finite_bound)),
         "bound_violations": violations,
         "bound_certified_fraction": float(np.mean(finite_bound[1:])),

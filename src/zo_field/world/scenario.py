@@ -226,7 +226,7 @@ class Scenario:
         name, _, seed, iterations, dt = _header(top)
         initial = self.initial
         if seed != self.seed:
-            initial = _initial(top.section("initial"), self.n, self.dimension, seed,
+            initial = _initial(top.section("initial"), self.formation, seed,
                                self.agent.potential.r_safe)
         return dataclasses.replace(self, name=name, seed=seed, iterations=iterations, dt=dt,
                                    initial=initial, raw=raw)
@@ -346,9 +346,12 @@ def _agent(sec: _Section, field: fields.Field, form: shapes.Formation) -> AgentP
         raise ScenarioError(f"scenario key '{sec.path}': {exc}") from exc
 
 
-def _initial(sec: _Section, n: int, d: int, seed: int, r_safe: float) -> FloatArray:
+def _initial(sec: _Section, form: shapes.Formation, seed: int, r_safe: float) -> FloatArray:
+    n, d = form.n, form.dimension
     kind = sec.get("kind", "str", check=lambda v: v in ("random_box", "given"),
                    why="'random_box' or 'given'")
+    assign = sec.get("assign", "str", "index", check=lambda v: v in ASSIGNMENTS,
+                     why=f"one of {', '.join(ASSIGNMENTS)}")
     if kind == "given":
         pos = sec.get("positions", "matrix")
         if pos.shape != (n, d):
@@ -357,7 +360,7 @@ def _initial(sec: _Section, n: int, d: int, seed: int, r_safe: float) -> FloatAr
                 f"got shape {pos.shape}"
             )
         sec.done()
-        return np.asarray(pos)
+        return assign_slots(np.asarray(pos), form.positions, assign)
     low = sec.get("low", "vector")
     high = sec.get("high", "vector")
     sep = sec.get("min_separation", "float", 1.5 * r_safe,
@@ -370,7 +373,30 @@ def _initial(sec: _Section, n: int, d: int, seed: int, r_safe: float) -> FloatAr
     if np.any(high <= low):
         raise ScenarioError(f"scenario key '{sec.key('high')}' must exceed low "
                             f"{low.tolist()} everywhere, got {show(high.tolist())}")
-    return _place(sec.path, n, low, high, sep, seed)
+    return assign_slots(_place(sec.path, n, low, high, sep, seed), form.positions, assign)
+
+
+#: How agents take the formation's slots: agent i the slot i (``index``), or the start
+#: positions matched to the slots by least total squared distance (``nearest``).
+ASSIGNMENTS = ("index", "nearest")
+
+
+def assign_slots(start: FloatArray, slots: FloatArray, how: str) -> FloatArray:
+    """The start positions in the order of the slots they are given.
+
+    ``nearest`` places the shape on the start's centroid and solves the assignment of
+    start positions to slots with the least total squared distance (scipy's
+    ``linear_sum_assignment``, the Hungarian method), so that agents need not cross each
+    other to reach their slots; agent i then starts at the position matched to slot i.
+    """
+    if how == "index":
+        return start
+    from scipy.optimize import linear_sum_assignment
+
+    target = slots - slots.mean(axis=0) + start.mean(axis=0)
+    cost = np.sum((target[:, None, :] - start[None, :, :]) ** 2, axis=2)  # slot × start
+    rows, cols = linear_sum_assignment(cost)
+    return np.asarray(start[cols[np.argsort(rows)]])
 
 
 #: Densest packing of equal discs (d = 2) and balls (d = 3).
@@ -451,7 +477,7 @@ def parse(data: Any, *, source: str = "scenario") -> Scenario:
         )
     field = _field(top.section("field"), d)
     agent = _agent(top.section("algorithm", {}), field, form)
-    initial = _initial(top.section("initial"), form.n, d, seed, agent.potential.r_safe)
+    initial = _initial(top.section("initial"), form, seed, agent.potential.r_safe)
     top.done()
     del source
     return Scenario(name, d, seed, iterations, dt, form, field, agent, initial, dict(data))
@@ -617,3 +643,21 @@ def builtin(name: str = "default") -> FsPath:
     """Path of a scenario shipped with the package (``src/zo_field/world/scenarios``)."""
     ref = resources.files("zo_field.world") / "scenarios" / f"{name}.yaml"
     return FsPath(str(ref))
+
+
+def packaged() -> list[str]:
+    """The names of the scenarios shipped with the package."""
+    folder = resources.files("zo_field.world") / "scenarios"
+    return sorted(FsPath(str(f)).stem for f in folder.iterdir() if str(f).endswith(".yaml"))
+
+
+def locate(arg: str | None) -> FsPath:
+    """A scenario argument: a file, or the name of a packaged scenario (``lattice``);
+    none: the packaged ``default``. A missing file is left to :func:`read_document` to
+    name, unless the argument is a packaged name."""
+    if not arg:
+        return builtin("default")
+    path = FsPath(arg)
+    if not path.exists() and "/" not in arg and arg in packaged():
+        return builtin(arg)
+    return path

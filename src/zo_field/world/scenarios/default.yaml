@@ -1,4 +1,4 @@
-# The paper's simulation (Section V), with the corrections of shared/paper-notes.md.
+# The paper's simulation (Section V), with the corrections listed in the README.
 name: default
 dimension: 2
 seed: 0
