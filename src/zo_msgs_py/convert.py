@@ -186,6 +186,33 @@ def decode_scalar(raw: bytes, dt_ns: int) -> tuple[int, float]:
     return iteration_of(msg.header.stamp, dt_ns), float(msg.temperature)
 
 
+def encode_no_reading(k: int, dt_ns: int) -> bytes:
+    """The measurement of a sensor that has no reading at iteration k (lost, or invalid):
+    ``temperature`` NaN and ``variance`` +inf, "a value of infinite uncertainty". The
+    field sends it instead of nothing, so that the lockstep need not wait out a timeout
+    for every lost reading; the agents take it as a missing value."""
+    msg = _T[topics.MEASUREMENT_TYPE](header=_header(k, dt_ns, topics.WORLD_FRAME),
+                                      temperature=math.nan, variance=math.inf)
+    return _encode(msg, topics.MEASUREMENT_TYPE)
+
+
+def decode_measurement(raw: bytes, dt_ns: int, what: str = "measurement") -> tuple[int, float]:
+    """(iteration, reading) of an agent's measurement: a finite reading within
+    :data:`MAX_READING`, or NaN for the "no reading" message of :func:`encode_no_reading`.
+
+    Raises:
+        ConversionError: For bytes that are not the message, an off-grid stamp, or any
+            other non-finite or implausible value (refused, not heard).
+    """
+    msg = _decode(raw, topics.MEASUREMENT_TYPE)
+    k = iteration_of(msg.header.stamp, dt_ns)
+    y = float(msg.temperature)
+    if math.isnan(y) and math.isinf(msg.variance) and msg.variance > 0:
+        return k, math.nan
+    check_reading(y, f"{what} at iteration {k}")
+    return k, y
+
+
 # -- /agent_i/proximity: geometry_msgs/msg/PoseArray --------------------------------------
 
 def encode_proximity(rel: npt.ArrayLike, k: int, dt_ns: int, agent: int) -> bytes:

@@ -259,3 +259,23 @@ def test_a_node_that_never_gets_ready_ends_the_start_up_naming_it(launched) -> N
     assert "did not all start within 8 s (--startup-timeout)" in run.output
     assert "/agent_4/agent" in run.output.split("Not ready:")[1]
     assert not any(alive(p) for p in pids.values())
+
+
+def test_noisy_lossy_faulty_sensors_give_the_simulator_s_run(launched) -> None:
+    """The field node reads through the same seeded sensor model as the simulator: lost and
+    faulty readings travel as "no reading", agents act without them, and every recorded
+    value equals the simulator's."""
+    sensors = ("sensors={noise: 0.5, dropout: 0.05, faults: [{agent: 3, kind: nan, from: 20, "
+               "to: 40}, {agent: 5, kind: stuck, from: 50, to: 70}]}")
+    run = launched("--iterations", "90", "--no-report", "--set", sensors, name="sensors")
+    assert run.wait(timeout=180) == 0, run.output
+    sc, rec = bagtools.load_run(run.folder / "bag")
+    assert sc.sensors.dropout == 0.05
+    ref = sim.simulate(sc, iterations=90)
+    lost = np.isnan(ref.y)
+    assert lost[20:40, 3].all() and lost.sum() > 25
+    np.testing.assert_array_equal(rec.y[:90], ref.y)  # NaN where the field sent no reading
+    assert rec.y_heard is not None and rec.y_heard[:90].all()  # ... but every one was sent
+    np.testing.assert_allclose(rec.x, ref.x, rtol=0, atol=1e-9)
+    checked, bad = bagtools.verify(run.folder / "bag")
+    assert bad == [] and checked == 90 * sc.n

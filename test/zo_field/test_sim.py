@@ -13,7 +13,7 @@ from zo_agent.core.step import agent_step
 from zo_field import sim
 from zo_field.analysis import paper
 from zo_field.world import scenario
-from zo_field.world.scenario import parse
+from zo_field.world.scenario import ScenarioError, parse
 from zo_field.world.sensing import sensed_relative
 from zo_msgs_py.units import displacement, velocity_command
 
@@ -161,3 +161,32 @@ def test_the_batch_engine_follows_the_agent_engine() -> None:
         sim.simulate(sc, "exact", engine="batch")
     with pytest.raises(ValueError, match="unknown engine 'gpu'"):
         sim.simulate(sc, engine="gpu")
+
+
+def test_sensor_noise_dropout_and_faults_are_seeded_and_handled() -> None:
+    doc = copy.deepcopy(DEFAULT)
+    doc["iterations"] = 400
+    doc["sensors"] = {"noise": 0.5, "dropout": 0.05,
+                      "faults": [{"agent": 3, "kind": "nan", "from": 100, "to": 150},
+                                 {"agent": 5, "kind": "stuck", "from": 200, "to": 300}]}
+    sc = parse(doc)
+    a, b = sim.simulate(sc), sim.simulate(sc)
+    assert np.array_equal(a.y, b.y, equal_nan=True) and np.array_equal(a.x, b.x)  # seeded
+    lost = np.isnan(a.y)
+    assert lost[100:150, 3].all()  # the NaN fault
+    assert 0.03 < lost[:, [0, 1, 2, 4, 6]].mean() < 0.08  # dropout 0.05 elsewhere
+    stuck = a.y[200:300, 5]
+    assert np.all(stuck == stuck[0]) and np.nanmax(a.y[300:, 5]) > np.nanmin(a.y[300:, 5])
+    true = np.stack([sc.field.value(a.x[k], k) for k in range(400)])
+    seen = ~lost[:, [0, 1, 2, 4, 6]]
+    noise = (a.y - true)[:, [0, 1, 2, 4, 6]][seen]
+    assert abs(np.std(noise) - 0.5) < 0.05 and abs(np.mean(noise)) < 0.05
+    # A lost own reading is a formation-only step, a lost neighbour's is left out of Λ.
+    assert np.all(a.status[100:150, 3] == 2) and np.all(np.isfinite(a.u))
+    assert np.all(a.lam[100:150, 3] == 0.0)
+    # The batch engine reads the same sensors.
+    c = sim.simulate(sc, engine="batch")
+    np.testing.assert_allclose(c.y[:20], a.y[:20], rtol=1e-12)  # the field vectorised
+    doc["sensors"]["faults"][0]["kind"] = "flaky"
+    with pytest.raises(ScenarioError, match="'sensors.faults\\[0\\].kind' must be one of nan"):
+        parse(doc)

@@ -224,8 +224,9 @@ class AgentNode(Node):
 
     def on_measurement(self, j: int, raw: bytes) -> None:
         try:
-            k, y = convert.decode_scalar(raw, self.dt_ns)
-            convert.check_reading(y, f"measurement of agent {j} at iteration {k}")
+            # NaN: the field's "no reading" (a lost or invalid sensor value), heard as such
+            # and left to the core, which treats it as a missing value.
+            k, y = convert.decode_measurement(raw, self.dt_ns, f"measurement of agent {j}")
         except convert.ConversionError as exc:
             self._refuse(f"measurement of agent {j}: {exc}")
             return

@@ -67,7 +67,8 @@ class RunRecord:
 
     Attributes:
         x: Poses, (K + 1, n, d), NaN where missing.
-        y: Measurements, (K + 1, n).
+        y: Measurements, (K + 1, n); NaN where missing or where the field sent "no reading"
+            (a lost or invalid sensor value: :func:`zo_msgs_py.convert.encode_no_reading`).
         u: Commands as displacements (linear · dt), (K, n, d).
         telemetry: name → (K, n) array (see :func:`zo_msgs_py.topics.telemetry_names`).
         x_star: Ground-truth minimiser, (K + 1, d).
@@ -81,6 +82,7 @@ class RunRecord:
         reported_refusals: The latest ``refused`` count each node reported on
             /diagnostics (the field's poses, the hub's commands), by node name.
         parameter_changes: Run-time parameter changes found on /parameter_events.
+        y_heard: (K + 1, n), where a measurement was recorded, "no reading" included.
     """
 
     x: FloatArray
@@ -96,6 +98,7 @@ class RunRecord:
     refused: dict[str, int] = field(default_factory=dict)
     reported_refusals: dict[str, int] = field(default_factory=dict)
     parameter_changes: list[ParameterChange] = field(default_factory=list)
+    y_heard: npt.NDArray[np.bool_] | None = None
 
     @property
     def iterations(self) -> int:
@@ -116,8 +119,7 @@ class _Readers:
         return k, x
 
     def meas(self, raw: bytes) -> tuple[int, Any]:
-        k, y = convert.decode_scalar(raw, self.dt_ns)
-        convert.check_reading(y, "measurement")
+        k, y = convert.decode_measurement(raw, self.dt_ns)
         return k, y
 
     def cmd(self, raw: bytes) -> tuple[int, Any]:
@@ -247,8 +249,13 @@ class _Scan:
         x_star = _filled({(k, 0): v for (k, _), v in s["xs"].items()}, (big_k + 1, 1, d), big_k)
         f_star = _filled({(k, 0): v for (k, _), v in s["fs"].items()}, (big_k + 1, 1), big_k)
         vel = {key: v for key, (v, _u) in s["cmd"].items()}
+        heard = np.zeros(y.shape, bool)
+        for k, i in s["meas"]:
+            if k <= big_k:
+                heard[k, i] = True
         return RunRecord(x, y, u, telemetry, x_star[:, 0], f_star[:, 0], s["prox"], vel,
-                         self.counts, self.events, self.refused, self.reported, self.changes)
+                         self.counts, self.events, self.refused, self.reported, self.changes,
+                         heard)
 
 
 def _filled(values: dict[tuple[int, int], Any], shape: tuple[int, ...], k_last: int) -> FloatArray:

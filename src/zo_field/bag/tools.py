@@ -135,7 +135,8 @@ def verify(bag: Path, tolerance: float = 0.0) -> tuple[int, list[Mismatch]]:
         nb = list(form.neighbours[i])
         need = [run.x[k, i], *run.x[k, nb]]
         rel = run.proximity.get((k, i))
-        if rel is None or np.isnan(np.asarray(need)).any() or np.isnan(run.y[k, [i, *nb]]).any():
+        heard = run.y_heard if run.y_heard is not None else ~np.isnan(run.y)
+        if rel is None or np.isnan(np.asarray(need)).any() or not heard[k, [i, *nb]].all():
             if cut_short and k == last:
                 continue  # the close cut the iteration: unverifiable, not wrong
             bad.append(Mismatch(i, k, "command recorded but its inputs are not all in the bag"))

@@ -2,7 +2,9 @@
 
 Topics:
     subscribes ``/agent_i/pose`` (PointStamped) for every agent i;
-    publishes ``/agent_i/measurement`` (Temperature: f_k(x_i), stamped like the pose),
+    publishes ``/agent_i/measurement`` (Temperature: f_k(x_i), stamped like the pose, with
+    the scenario's sensor noise, dropout and faults, :class:`zo_field.world.sensing.Sensors`;
+    a lost or faulty reading is sent as "no reading": temperature NaN, variance +inf),
     ``/field/minimiser`` (PointStamped x*_k) and ``/field/min_value`` (Temperature f*_k)
     once per iteration, and readiness on ``/diagnostics``.
 
@@ -34,6 +36,7 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import Temperature
 
 from zo_field.world.scenario import Scenario, ScenarioError, load
+from zo_field.world.sensing import Sensors
 from zo_msgs_py import convert, qos, runtime, topics
 
 
@@ -55,6 +58,8 @@ class FieldNode(Node):
         self.k_max = int(self.get_parameter("iterations").value) or sc.iterations
         self.refusals = runtime.Refusals()
         self.answered = [-1] * sc.n
+        #: The readings: f_k at each pose, with the scenario's noise, dropout and faults.
+        self.sensors = Sensors(sc.sensors, sc.seed, sc.n)
         self.meas_pubs = []
         self.ready = runtime.Readiness()
         for i in range(sc.n):
@@ -112,8 +117,9 @@ class FieldNode(Node):
             return  # duplicate or stale
         self.answered[i] = k
         f = self.scenario.field
-        y = float(f.value(x, k)[0])
-        self.meas_pubs[i].publish(convert.encode_scalar(y, k, self.dt_ns))
+        y = self.sensors.read(i, k, float(f.value(x, k)[0]))
+        self.meas_pubs[i].publish(convert.encode_scalar(y, k, self.dt_ns) if math.isfinite(y)
+                                  else convert.encode_no_reading(k, self.dt_ns))
         if k > self.announced:
             self.announced = k
             self.min_pub.publish(convert.encode_point(f.minimiser(k), k, self.dt_ns))

@@ -31,7 +31,7 @@ from zo_agent.core.estimator import EstimateStatus, GradientEstimate
 from zo_agent.core.step import AgentParams, Estimator, agent_step
 from zo_field.world.fields import Field
 from zo_field.world.scenario import Scenario
-from zo_field.world.sensing import sensed_relative
+from zo_field.world.sensing import Sensors, sensed_relative
 from zo_msgs_py.units import displacement, velocity_command
 
 FloatArray = npt.NDArray[np.float64]
@@ -182,10 +182,11 @@ def simulate(scenario: Scenario, method: str = "paper", *, iterations: int | Non
     phi, delta, dbar = np.empty(shape_kn), np.empty(shape_kn), np.empty(shape_kn)
     status = np.empty(shape_kn, dtype=np.int_)
     graph = Graph.of(nbs, cs, d)
+    sensors = Sensors(scenario.sensors, scenario.seed, n)  # as the field node reads
     for k in range(k_total):
         xk = x[k]
         if engine == "batch":
-            y[k] = field.value(xk, k)
+            y[k] = sensors.read_all(k, field.value(xk, k))
             g_true[k] = field.gradient(xk, k)
             b = batch_step(xk, y[k], graph, params, certify=certify)
             u[k] = displacement(velocity_command(b.u, scenario.dt), scenario.dt)
@@ -195,7 +196,7 @@ def simulate(scenario: Scenario, method: str = "paper", *, iterations: int | Non
             x[k + 1] = xk + u[k]
             continue
         # One evaluation per agent, as the field node does (bit-identical readings).
-        yk = np.array([field.value(xk[i], k)[0] for i in range(n)])
+        yk = sensors.read_all(k, np.array([field.value(xk[i], k)[0] for i in range(n)]))
         y[k] = yk
         g_true[k] = field.gradient(xk, k)
         est = _estimator(method, field, k, xk, yk, rng)

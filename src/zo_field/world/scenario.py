@@ -24,7 +24,9 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import functools
 import math
+import operator
 import os
 import re
 import reprlib
@@ -32,6 +34,7 @@ import shutil
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from dataclasses import field as dataclass_field
 from importlib import resources
 from pathlib import Path as FsPath
 from typing import Any
@@ -44,6 +47,7 @@ from zo_agent.core.formation import laplacian_lipschitz
 from zo_agent.core.params import CONSTANT_LIMIT, PARAMETERS
 from zo_agent.core.step import AgentParams
 from zo_field.world import fields, shapes
+from zo_field.world.sensing import FAULT_KINDS, SensorFault, SensorModel
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -171,6 +175,10 @@ def _convert(value: Any, kind: str, key: str) -> Any:
         if len({len(r) for r in rows}) != 1:
             raise bad("rows of equal length")
         return np.asarray(arr, dtype=np.float64)
+    if kind == "list":
+        if not isinstance(value, list):
+            raise bad("a list")
+        return value
     raise AssertionError(kind)
 
 
@@ -193,6 +201,7 @@ class Scenario:
         agent: Every agent's constants (the same for all agents).
         initial: Initial positions, shape (n, d).
         raw: The parsed YAML, as loaded.
+        sensors: The readings' noise, dropout and faults (default: exact readings).
     """
 
     name: str
@@ -205,6 +214,7 @@ class Scenario:
     agent: AgentParams
     initial: FloatArray
     raw: dict[str, Any]
+    sensors: SensorModel = dataclass_field(default_factory=SensorModel)
 
     @property
     def n(self) -> int:
@@ -478,9 +488,34 @@ def parse(data: Any, *, source: str = "scenario") -> Scenario:
     field = _field(top.section("field"), d)
     agent = _agent(top.section("algorithm", {}), field, form)
     initial = _initial(top.section("initial"), form, seed, agent.potential.r_safe)
+    sensors = _sensors(top.section("sensors", {}), form.n)
     top.done()
     del source
-    return Scenario(name, d, seed, iterations, dt, form, field, agent, initial, dict(data))
+    return Scenario(name, d, seed, iterations, dt, form, field, agent, initial, dict(data),
+                    sensors)
+
+
+def _sensors(sec: _Section, n: int) -> SensorModel:
+    """The optional ``sensors:`` section: ``noise`` (σ ≥ 0), ``dropout`` (in [0, 1)) and
+    ``faults``, a list of ``{agent, kind: nan|stuck, from, to}`` (iterations from ≤ k < to).
+    """
+    noise = sec.get("noise", "float", 0.0, check=lambda v: v >= 0.0, why="≥ 0")
+    dropout = sec.get("dropout", "float", 0.0, check=lambda v: 0.0 <= v < 1.0,
+                      why="in [0, 1)")
+    raw = sec.get("faults", "list", [])
+    faults = []
+    for j, item in enumerate(raw):
+        f = _Section(item, sec.key(f"faults[{j}]"))
+        agent = f.get("agent", "int", check=lambda v: 0 <= v < n, why=f"an agent in 0..{n - 1}")
+        kind = f.get("kind", "str", check=lambda v: v in FAULT_KINDS,
+                     why=f"one of {', '.join(FAULT_KINDS)}")
+        start = f.get("from", "int", check=lambda v: v >= 0, why="≥ 0")
+        stop = f.get("to", "int", check=functools.partial(operator.lt, start),
+                     why=f"> from = {start}")
+        f.done()
+        faults.append(SensorFault(agent, kind, start, stop))
+    sec.done()
+    return SensorModel(noise, dropout, tuple(faults))
 
 
 class _Loader(yaml.SafeLoader):

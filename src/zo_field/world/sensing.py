@@ -1,10 +1,15 @@
-"""The range-sensor model: what each agent senses of the others.
+"""The sensors: what each agent senses of the others, and the readings of the field.
 
-One function, used by the hub (which publishes it on ``/agent_i/proximity``) and by the
-reference simulator, so both give an agent the same relative positions.
+:func:`sensed_relative` is the range sensor, used by the hub (which publishes it on
+``/agent_i/proximity``) and by the reference simulator, so both give an agent the same
+relative positions. :class:`Sensors` turns f_k(x_i) into the reading the agent gets, with
+the scenario's noise, dropout and faults; the field node and the simulator share it.
 """
 
 from __future__ import annotations
+
+import math
+from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
@@ -20,3 +25,87 @@ def sensed_relative(x: FloatArray, i: int, radius: float) -> FloatArray:
     mask = dist <= radius
     mask[i] = False
     return np.asarray(rel[mask])
+
+
+#: Fault kinds: the sensor reports nothing valid (``nan``), or repeats the reading it
+#: gave at the fault's first iteration (``stuck``).
+FAULT_KINDS = ("nan", "stuck")
+#: The seed stream of the readings' randomness (apart from the placement's).
+_STREAM = 0x5E9507
+
+
+@dataclass(frozen=True)
+class SensorFault:
+    """Agent ``agent``'s sensor is faulty over the iterations ``start`` ≤ k < ``stop``."""
+
+    agent: int
+    kind: str
+    start: int
+    stop: int
+
+
+@dataclass(frozen=True)
+class SensorModel:
+    """What stands between f_k(x_i) and the reading an agent gets.
+
+    Attributes:
+        noise: σ of additive Gaussian noise on every reading.
+        dropout: Probability that a reading is lost.
+        faults: Faulty sensors over iteration ranges (the first that covers (i, k) counts).
+    """
+
+    noise: float = 0.0
+    dropout: float = 0.0
+    faults: tuple[SensorFault, ...] = ()
+
+    @property
+    def ideal(self) -> bool:
+        return self.noise == 0.0 and self.dropout == 0.0 and not self.faults
+
+
+class Sensors:
+    """The readings of every agent's sensor, deterministic in (seed, agent, iteration).
+
+    The randomness of iteration k is drawn once for all n agents from a generator seeded
+    with (seed, stream, k): a uniform per agent (lost if below ``dropout``), then a
+    standard normal per agent (the noise). The field node, which answers one agent at a
+    time, and the simulator, which reads all at once, therefore give every agent the same
+    reading, so the distributed run still equals the simulator bit for bit. A lost or
+    faulty reading is NaN ("no reading"). The only state is a stuck sensor's value.
+    """
+
+    def __init__(self, model: SensorModel, seed: int, n: int) -> None:
+        self.model, self.seed, self.n = model, seed, n
+        self._draws: dict[int, tuple[FloatArray, FloatArray]] = {}
+        self._stuck: dict[tuple[int, int], float] = {}
+
+    def _draw(self, k: int) -> tuple[FloatArray, FloatArray]:
+        got = self._draws.get(k)
+        if got is None:
+            rng = np.random.default_rng([self.seed, _STREAM, k])
+            got = (rng.random(self.n), rng.standard_normal(self.n))
+            self._draws = {kk: v for kk, v in self._draws.items() if kk >= k - 2}
+            self._draws[k] = got
+        return got
+
+    def read(self, i: int, k: int, value: float) -> float:
+        """Agent i's reading at iteration k of the true value f_k(x_i)."""
+        m = self.model
+        if m.ideal:
+            return value
+        y = value
+        if m.noise > 0.0 or m.dropout > 0.0:
+            lost, z = self._draw(k)
+            y = math.nan if lost[i] < m.dropout else value + m.noise * float(z[i])
+        for f in m.faults:
+            if f.agent == i and f.start <= k < f.stop:
+                if f.kind == "nan":
+                    return math.nan
+                return self._stuck.setdefault((i, f.start), y)  # its value at f.start
+        return y
+
+    def read_all(self, k: int, values: FloatArray) -> FloatArray:
+        """Every agent's reading at iteration k (what :meth:`read` gives each)."""
+        if self.model.ideal:
+            return values
+        return np.array([self.read(i, k, float(values[i])) for i in range(self.n)])
