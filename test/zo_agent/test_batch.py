@@ -47,9 +47,9 @@ def _compare(form: shapes.Formation, x: np.ndarray, y: np.ndarray,
 @given(shape=st.sampled_from(["hexagon", "centre", "lattice:2", "lattice:3", "octahedron"]),
        kind=st.sampled_from(["barrier", "additive", "exponential"]),
        spread=st.sampled_from([0.6, 1.0, 2.5, 8.0]), seed=st.integers(0, 2**31 - 1),
-       formation=st.booleans())
+       formation=st.booleans(), weight=st.sampled_from(["paper", "potential"]))
 def test_batch_equals_agent_step(shape: str, kind: str, spread: float, seed: int,
-                                 formation: bool) -> None:
+                                 formation: bool, weight: str) -> None:
     form = _formation(shape)
     rng = np.random.default_rng(seed)
     # From crowded (agents within r_safe of each other) to spread out; readings of a
@@ -57,7 +57,7 @@ def test_batch_equals_agent_step(shape: str, kind: str, spread: float, seed: int
     x = rng.uniform(-spread, spread, (form.n, form.dimension)) * form.n ** (1 / form.dimension)
     y = np.sum((x - 3.0) ** 2, axis=1) + rng.normal(0.0, 0.1, form.n)
     params = AgentParams(lipschitz=4.0, lipschitz_phi=12.0, formation=formation,
-                         potential=PotentialParams(kind=kind))
+                         potential=PotentialParams(kind=kind), weight=weight)
     _compare(form, x, y, params)
 
 

@@ -184,3 +184,17 @@ def test_the_ratio_barrier_does_move_the_group() -> None:
     worst = max(np.linalg.norm(g.sum(axis=0)) / np.linalg.norm(g, axis=1).sum()
                 for g in (_all_gradients("barrier", s, "lattice", 9.0) for s in range(10)))
     assert worst > 0.05
+
+
+def test_the_potential_weight_rule_follows_the_gradient_once_formed() -> None:
+    from zo_agent.core.formation import formation_weight
+
+    far = np.array([400.0, 0.0])  # Λ far from the source
+    small = np.array([0.1, 0.0])  # ∇φ of a formed group
+    paper = formation_weight(far, small, 0.8)
+    assert paper < 0.01  # the paper's rule: the crawl
+    assert formation_weight(far, small, 0.8, rule="potential") == 1.0
+    assert formation_weight(far, small, 4.0, rule="potential") == pytest.approx(1.0 / 16.0)
+    assert formation_weight(far, small, 0.0, rule="potential", lambda0=0.7) == 0.7
+    assert formation_weight(far, small, math.inf, rule="potential") == 0.0
+    assert formation_weight(far, small, 0.8, rule="potential", estimate_ok=False) == 0.0

@@ -281,6 +281,10 @@ def _weight(grad_est: FloatArray, grad_phi: FloatArray, phi: FloatArray, ok: Boo
     """λ of every agent (``formation.formation_weight``)."""
     sigma = SIGMAS[params.sigma]
     sig_phi = sigma(phi)  # type: ignore[arg-type]
+    if params.weight == "potential":
+        lam = np.where(sig_phi <= 0.0, params.lambda0, np.minimum(
+            params.lambda0, sigma(params.phi_bound) / np.where(sig_phi > 0.0, sig_phi, 1.0)))
+        return np.where(ok & np.isfinite(phi), lam, 0.0)
     gap = _scaled_norm(grad_est - grad_phi)
     ratio = _scaled_norm(grad_phi) / np.where(gap > 0.0, gap, 1.0) * (
         sigma(params.phi_bound) / np.where(sig_phi > 0.0, sig_phi, 1.0))

@@ -42,6 +42,8 @@ import numpy.typing as npt
 FloatArray = npt.NDArray[np.float64]
 PotentialKind = Literal["barrier", "additive", "exponential"]
 POTENTIAL_KINDS = ("barrier", "additive", "exponential")
+#: Rules for λ: the paper's eq. (lambdaDetermination), or σ(Φ)/σ(φ) alone.
+WEIGHT_RULES = ("paper", "potential")
 
 #: Defaults: the settings that reproduced the paper's claims.
 DEFAULT_R_SAFE = 1.0
@@ -285,8 +287,14 @@ def formation_weight(
     phi_bound: float = DEFAULT_PHI_BOUND,
     sigma: Sigma = sigma_square,
     estimate_ok: bool = True,
+    rule: str = "paper",
 ) -> float:
     """λ^i_k of eq. (lambdaDetermination), capped at λ0 instead of 1 (README, item 5).
+
+    ``rule="potential"`` drops the gradient ratio: λ = min(λ0, σ(Φ)/σ(φ)), so a formed
+    group (φ ≤ Φ) follows Λ fully and the formation term takes over only as φ grows past
+    Φ. The paper's ratio ‖∇φ‖/‖Λ − ∇φ‖ is tiny for a formed group far from the source
+    (‖∇φ‖ small, ‖Λ‖ large), and such a group crawls (docs/robustness.md).
 
     λ = min(λ0, ‖∇φ‖ / ‖Λ − ∇φ‖ · σ(Φ) / σ(φ)), with the undefined cases set so:
 
@@ -308,6 +316,8 @@ def formation_weight(
     if not estimate_ok or not math.isfinite(phi):
         return 0.0
     sig_phi = sigma(phi)
+    if rule == "potential":
+        return lambda0 if sig_phi <= 0.0 else min(lambda0, sigma(phi_bound) / sig_phi)
     gap = scaled_norm(grad_est - grad_phi)
     if sig_phi <= 0.0 or gap <= 0.0:
         return lambda0

@@ -29,6 +29,7 @@ from zo_agent.core.formation import (
     DEFAULT_R_SAFE,
     POTENTIAL_KINDS,
     SIGMAS,
+    WEIGHT_RULES,
 )
 
 #: Constants lie in [1/CONSTANT_LIMIT, CONSTANT_LIMIT]: outside it 1/L, 1/L_φ or
@@ -156,6 +157,10 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
     ParameterSpec("step_fraction", "step_fraction", float, DEFAULT_STEP_FRACTION,
               "fraction of the free gap one step may close (0: no step cap)",
               low=0.0, high=0.5, open_high=True, runtime=False),
+    ParameterSpec("weight", "weight", str, "paper",
+                  "rule for lambda: the paper's gradient ratio, or potential: "
+                  "min(lambda0, sigma(Phi)/sigma(phi)), which does not crawl far from the source",
+                  choices=WEIGHT_RULES),
     ParameterSpec("formation_control", "formation", bool, True,
               "false runs lambda = 1 (no formation control, the paper's comparison)"),
     _positive("min_distance", "min_distance", DEFAULT_MIN_DISTANCE,

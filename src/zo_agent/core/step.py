@@ -71,6 +71,7 @@ class AgentParams:
         sensing_radius: R_s: the range sensor reports agents within it.
         step_fraction: Step cap fraction; 0 disables the cap.
         formation: False runs λ ≡ 1 (no formation control, the paper's comparison).
+        weight: The rule for λ (:data:`zo_agent.core.formation.WEIGHT_RULES`).
         min_distance: Coincidence threshold for Λ.
         cond_limit: Condition limit for Λ.
     """
@@ -85,6 +86,7 @@ class AgentParams:
     sensing_radius: float = DEFAULT_SENSING_RADIUS
     step_fraction: float = DEFAULT_STEP_FRACTION
     formation: bool = True
+    weight: str = "paper"
     min_distance: float = DEFAULT_MIN_DISTANCE
     cond_limit: float = DEFAULT_COND_LIMIT
 
@@ -257,7 +259,7 @@ def _agent_step(x_i: npt.ArrayLike, y_i: float, x_nb: npt.ArrayLike, y_nb: npt.A
     if params.formation:
         lam = formation_weight(grad_est, grad_phi, pot.value, lambda0=params.lambda0,
                                phi_bound=params.phi_bound, sigma=SIGMAS[params.sigma],
-                               estimate_ok=ok)
+                               estimate_ok=ok, rule=params.weight)
     else:
         lam = 1.0 if ok else 0.0
     alpha = step_size(grad_est, grad_phi, pot.value, lipschitz=params.lipschitz,
