@@ -172,5 +172,5 @@ def test_nearest_assignment_matches_start_positions_to_slots() -> None:
                       "assign": "nearest"}
     np.testing.assert_allclose(scenario.parse(doc).initial, slots + 50)
     doc["initial"]["assign"] = "closest"
-    with pytest.raises(ScenarioError, match="'initial.assign' must be one of index, nearest"):
+    with pytest.raises(ScenarioError, match=r"'initial\.assign' must be one of index, nearest"):
         scenario.parse(doc)

@@ -188,5 +188,5 @@ def test_sensor_noise_dropout_and_faults_are_seeded_and_handled() -> None:
     c = sim.simulate(sc, engine="batch")
     np.testing.assert_allclose(c.y[:20], a.y[:20], rtol=1e-12)  # the field vectorised
     doc["sensors"]["faults"][0]["kind"] = "flaky"
-    with pytest.raises(ScenarioError, match="'sensors.faults\\[0\\].kind' must be one of nan"):
+    with pytest.raises(ScenarioError, match=r"'sensors\.faults\[0\]\.kind' must be one of nan"):
         parse(doc)

@@ -40,7 +40,7 @@ def test_a_combination_succeeds_only_when_every_seed_does() -> None:
     assert paper["success"] and paper["worst_error_to_no_formation"] == pytest.approx(60 / 900)
     for bad in ({"tracking_at": None}, {"in_shape_at": None}, {"min_pairwise_distance": 0.9},
                 {"error_to_shape": 1.6}, {"mean_error": 1000.0}):
-        rows2 = rows[:2] + [_row(1, "paper", 60.0, **bad), rows[3]]
+        rows2 = [*rows[:2], _row(1, "paper", 60.0, **bad), rows[3]]
         (e,) = [e for e in sweep.summarise(rows2) if e["method"] == "paper"]
         assert not e["success"], bad
 

@@ -24,8 +24,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from zo_agent.core.estimator import _FEASIBILITY_RTOL, EstimateStatus, _signs, vertices
-from zo_agent.core.formation import _COINCIDENT, _MAX_LOG, _TINY, SIGMAS, PotentialParams
+from zo_agent.core.estimator import FEASIBILITY_RTOL, EstimateStatus, sign_patterns, vertices
+from zo_agent.core.formation import COINCIDENT, MAX_LOG, SIGMAS, TINY, PotentialParams
 from zo_agent.core.step import AgentParams
 
 FloatArray = npt.NDArray[np.float64]
@@ -228,7 +228,7 @@ def _potential(x: FloatArray, graph: Graph, rel: FloatArray, dist: FloatArray,
         inv_beta = np.exp(-log_beta)
         value = (gamma + rho) * inv_beta - rho
         grad = inv_beta[:, None] * grad_dir
-        fine = ((-log_beta < _MAX_LOG) & np.isfinite(gamma) & np.isfinite(value)
+        fine = ((-log_beta < MAX_LOG) & np.isfinite(gamma) & np.isfinite(value)
                 & np.all(np.isfinite(grad), axis=1))
         fallback = grad_dir
     # Beyond floating point: φ = ∞ and ∇φ of unit length in its own direction.
@@ -248,7 +248,7 @@ def _escape(n: int, agent: IntArray, rel: FloatArray, dist: FloatArray, inside: 
         return np.zeros_like(grad_gamma)
     towards = rel[inside] / np.maximum(dist[inside], 1e-300)[:, None]
     grad = _per_agent(n, agent[inside], towards)
-    coincident = np.bincount(agent[inside & (dist <= _COINCIDENT * pp.r_safe)], minlength=n)
+    coincident = np.bincount(agent[inside & (dist <= COINCIDENT * pp.r_safe)], minlength=n)
     tie = _unit(grad_gamma)
     tie[~np.any(tie != 0.0, axis=1), 0] = 1.0
     grad = np.where(coincident[:, None] > 0, grad + coincident[:, None] * tie, grad)
@@ -300,7 +300,7 @@ def _step_size(grad_est: FloatArray, grad_phi: FloatArray, phi: FloatArray, ok: 
     gap = _scaled_norm(grad_est - grad_phi)
     bounded = np.minimum(alpha0, (math.sqrt(2.0 * params.c) / np.where(gap > 0, gap, 1.0)) ** 2)
     alpha = np.where(ok & (phi <= params.phi_bound) & (gap > 0.0), bounded, alpha0)
-    return np.maximum(alpha, _TINY)
+    return np.maximum(alpha, TINY)
 
 
 def _cap(dist: FloatArray, sensed: BoolArray, params: AgentParams) -> FloatArray:
@@ -344,7 +344,7 @@ def _slab(v: FloatArray, q: FloatArray, a: FloatArray, used: BoolArray, lam: Flo
         sub = _subsets(width, d)
         agent, which = np.nonzero(np.all(used[:, sub], axis=2))
         flat = agent[:, None] * width + sub[which]
-    signs = _signs(d)  # (V, d)
+    signs = sign_patterns(d)  # (V, d)
     qs, as_ = q.reshape(-1)[flat], a.reshape(-1)[flat]  # (P, d)
     rhs = qs[:, None, :] + signs[None] * as_[:, None, :]
     dets, verts = vertices(v.reshape(-1, d)[flat], rhs)  # (P,), (P, V, d): as slab_bound
@@ -355,7 +355,7 @@ def _slab(v: FloatArray, q: FloatArray, a: FloatArray, used: BoolArray, lam: Flo
     parallelotope = _segments(n, agent, np.max(far, axis=1), np.minimum, math.inf)
     vn = v[agent]  # (P, M, d): the projection of each vertex on every neighbour direction
     proj = sum(verts[:, :, j, None] * vn[:, None, :, j] for j in range(d))  # (P, V, M)
-    limit = a + _FEASIBILITY_RTOL * (1.0 + np.abs(q) + a)
+    limit = a + FEASIBILITY_RTOL * (1.0 + np.abs(q) + a)
     limit = np.where(used, limit, math.inf)  # no constraint from an unused slot
     outside = np.abs(proj - q[agent][:, None, :]) > limit[agent][:, None, :]
     inside = ~np.any(outside, axis=2)

@@ -41,7 +41,7 @@ DEFAULT_MIN_DISTANCE = 1e-6
 #: Eigenvalues of the normal matrix below λ_max / DEFAULT_COND_LIMIT are not trusted.
 DEFAULT_COND_LIMIT = 1e4
 #: Relative tolerance for a point to count as inside the slab polytope.
-_FEASIBILITY_RTOL = 1e-9
+FEASIBILITY_RTOL = 1e-9
 
 
 class EstimateStatus(enum.IntEnum):
@@ -223,7 +223,7 @@ def _subsets(m: int, d: int) -> npt.NDArray[np.intp]:
 
 
 @functools.cache
-def _signs(d: int) -> FloatArray:
+def sign_patterns(d: int) -> FloatArray:
     """The 2^d sign vectors (±1, …, ±1), one per row."""
     out = np.array(list(itertools.product((-1.0, 1.0), repeat=d)))
     out.flags.writeable = False
@@ -312,7 +312,7 @@ def slab_bound(
     a = 0.5 * lipschitz * dist
 
     subsets = _subsets(m, d)  # (S, d)
-    signs = _signs(d)  # (2^d, d)
+    signs = sign_patterns(d)  # (2^d, d)
     mats = v[subsets]  # (S, d, d)
     rhs = q[subsets][:, None, :] + signs[None, :, :] * a[subsets][:, None, :]  # (S, 2^d, d)
     dets, verts = vertices(mats, rhs)  # (S,), (S, 2^d, d)
@@ -326,7 +326,7 @@ def slab_bound(
 
     flat = verts.reshape(-1, d)
     resid = np.abs(flat @ v.T - q)  # (V, m)
-    tol = _FEASIBILITY_RTOL * (1.0 + np.abs(q) + a)
+    tol = FEASIBILITY_RTOL * (1.0 + np.abs(q) + a)
     inside = np.all(resid <= a + tol, axis=1)
     if not np.any(inside):
         return SlabBound(parallelotope, parallelotope, False)

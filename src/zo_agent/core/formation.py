@@ -187,7 +187,7 @@ def _escape(rel: FloatArray, r: FloatArray, grad_gamma: FloatArray,
     # data but for their own neighbours: each takes its own formation direction ∇γ_i
     # (different slots, different directions), so that coincident agents separate,
     # deterministically and identically in the nodes and the simulator.
-    coincident = int(np.count_nonzero(r <= _COINCIDENT * params.r_safe))
+    coincident = int(np.count_nonzero(r <= COINCIDENT * params.r_safe))
     if coincident:
         grad = grad + coincident * _tie_break(grad_gamma)
     if not np.any(grad):  # symmetric violators and no pull: any fixed direction
@@ -202,7 +202,7 @@ def _ratio(gamma: float, grad_gamma: FloatArray, log_beta: float, dlog_beta: Flo
     ∇φ = (∇γ − (γ + ρ) ∇log β)/β, with 1/β = exp(−log β)."""
     pull = np.where(dlog_beta == 0.0, 0.0, (gamma + rho) * dlog_beta)  # no inf · 0
     direction = grad_gamma - pull
-    if -log_beta < _MAX_LOG and math.isfinite(gamma):
+    if -log_beta < MAX_LOG and math.isfinite(gamma):
         inv_beta = math.exp(-log_beta)
         value = (gamma + rho) * inv_beta - rho
         grad = inv_beta * direction
@@ -233,7 +233,7 @@ def _additive(gamma: float, grad_gamma: FloatArray, b: FloatArray, db: FloatArra
 
 
 #: Violators closer than this fraction of r_safe count as at agent i's own position.
-_COINCIDENT = 1e-9
+COINCIDENT = 1e-9
 
 
 def _tie_break(grad_gamma: FloatArray) -> FloatArray:
@@ -246,7 +246,7 @@ def _tie_break(grad_gamma: FloatArray) -> FloatArray:
 
 
 #: exp(x) overflows a double from about x = 709.8.
-_MAX_LOG = 700.0
+MAX_LOG = 700.0
 
 
 def unit_vector(v: FloatArray) -> FloatArray:
@@ -366,10 +366,10 @@ def step_size(
             alpha = min(alpha, (math.sqrt(2.0 * c) / gap) ** 2)
     # Never 0 while the agent can move: below the smallest normal double Theorem 2's bound
     # is not representable, and the step is that small anyway.
-    return max(alpha, _TINY)
+    return max(alpha, TINY)
 
 
-_TINY = float(np.finfo(np.float64).tiny)
+TINY = float(np.finfo(np.float64).tiny)
 
 
 def scaled_norm(v: FloatArray) -> float:
