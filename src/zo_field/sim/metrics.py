@@ -88,17 +88,36 @@ def shape_error(scenario: Scenario, x_star: FloatArray, f_star: FloatArray,
     return float(np.mean([np.mean(field.value(x_star[k] + off, k)) - f_star[k] for k in ks]))
 
 
+#: The smallest scale of the desired shape that still counts as formed (a group pressed
+#: together by the pull of the gradient is formed; one collapsed to a point is not).
+MIN_SCALE = 0.5
+
+
 def in_shape(x: FloatArray, scenario: Scenario, tolerance: float | None = None
              ) -> npt.NDArray[np.bool_]:
-    """Per iteration, whether every agent lies within ``tolerance`` of its slot of the
-    desired shape placed on the group's centroid (default: half the shortest desired
-    neighbour distance). Translation only: a formation is rigid up to its own frame, and
-    the scenario fixes the orientation of its slots. (K + 1, n, d) → (K + 1,)."""
+    """Per iteration, whether the group holds the desired shape up to position and scale:
+    every agent within ``tolerance`` (default: half the shortest desired neighbour
+    distance) of its slot of the shape placed on the group's centroid and scaled to fit
+    best (least squares), the scale at least :data:`MIN_SCALE`. Scale is allowed because
+    the gradient's pull compresses a tracking group, uniformly to first order (the steady
+    error of a compressed group is below its shape's); rotation is not, as the scenario
+    fixes the orientation of the slots. (K + 1, n, d) → (K + 1,)."""
     if tolerance is None:
         tolerance = 0.5 * min_side(scenario)
     off = shape_offsets(scenario)
-    dev = (x - x.mean(axis=1, keepdims=True)) - off[None]
-    return np.asarray(np.max(np.linalg.norm(dev, axis=2), axis=1) <= tolerance)
+    rel = x - x.mean(axis=1, keepdims=True)
+    scale = np.einsum("knd,nd->k", rel, off) / max(float(np.sum(off * off)), 1e-300)
+    dev = rel - scale[:, None, None] * off[None]
+    return np.asarray((np.max(np.linalg.norm(dev, axis=2), axis=1) <= tolerance)
+                      & (scale >= MIN_SCALE))
+
+
+def tracking_radius(scenario: Scenario) -> float:
+    """How close the centroid must stay to the minimiser to count as tracking: the
+    shortest desired neighbour distance, or half the shape's radius if that is larger
+    (the minimiser in the inner half of a large formation)."""
+    radius = float(np.max(np.linalg.norm(shape_offsets(scenario), axis=1)))
+    return max(min_side(scenario), 0.5 * radius)
 
 
 def min_side(scenario: Scenario) -> float:
@@ -109,16 +128,17 @@ def min_side(scenario: Scenario) -> float:
 
 
 def metrics(result: SimResult, scenario: Scenario, *, steady_fraction: float = 1.0 / 3.0,
-            tracking_radius: float | None = None) -> dict[str, Any]:
+            tracking_within: float | None = None) -> dict[str, Any]:
     """Summary numbers of one run (steady state = the last ``steady_fraction``).
 
     ``formed_at``: first iteration at which every agent has φ_i ≤ Φ (Theorem 2 then
     only promises φ_i ≤ Φ + c, so the group may later stretch while it tracks).
-    ``in_shape_at``: first iteration from which, to the end, every agent is within half
-    the shortest desired neighbour distance of its slot of the desired shape placed on the
-    group's centroid (:func:`in_shape`): "formed" as a compressed but tracking group is.
-    ``tracking_at``: first iteration from which ‖centroid − x*_k‖ ≤ ``tracking_radius``
-    (default: the formation side, i.e. the minimiser inside the group) to the end.
+    ``in_shape_at``: first iteration from which, to the end, the group holds the desired
+    shape up to position and scale (:func:`in_shape`): "formed" as a compressed but
+    tracking group is.
+    ``tracking_at``: first iteration from which ‖centroid − x*_k‖ ≤ ``tracking_within``
+    (default :func:`tracking_radius`: the formation side, or half the shape's radius if
+    larger) to the end.
     ``shape_error``: the steady error of the desired shape centred on the minimiser
     (:func:`shape_error`), and ``error_to_shape`` the run's steady mean error over it.
     ``bound_violations``: agent-iterations whose error exceeds its recursive bound.
@@ -132,11 +152,9 @@ def metrics(result: SimResult, scenario: Scenario, *, steady_fraction: float = 1
     phi_bound = scenario.agent.phi_bound
     formed_flags = np.all(result.phi <= phi_bound, axis=1)
     formed = int(np.argmax(formed_flags)) if np.any(formed_flags) else None
-    if tracking_radius is None:
-        nb_dist = np.linalg.norm(scenario.formation.displacements(0), axis=1)
-        tracking_radius = float(np.min(nb_dist))
+    radius = tracking_radius(scenario) if tracking_within is None else tracking_within
     yardstick = shape_error(scenario, result.x_star, result.f_star, range(start, k_total))
-    tracking = first_stays(cdist <= tracking_radius)
+    tracking = first_stays(cdist <= radius)
     finite_bound = np.isfinite(result.bound)
     tol = 1e-9 * (1.0 + np.abs(result.bound))
     violations = int(np.count_nonzero(finite_bound & (result.error > result.bound + tol)))
