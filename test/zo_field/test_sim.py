@@ -190,3 +190,16 @@ def test_sensor_noise_dropout_and_faults_are_seeded_and_handled() -> None:
     doc["sensors"]["faults"][0]["kind"] = "flaky"
     with pytest.raises(ScenarioError, match=r"'sensors\.faults\[0\]\.kind' must be one of nan"):
         parse(doc)
+
+
+def test_in_shape_allows_position_and_scale_but_not_distortion() -> None:
+    from zo_field.sim.metrics import in_shape, tracking_radius
+
+    sc = scenario.load(scenario.builtin("lattice"))  # 19 agents, side 4
+    slots = np.asarray(sc.formation.positions, dtype=np.float64)
+    frames = np.stack([slots + 30.0, 0.7 * slots - 5.0, 0.4 * slots, slots.copy()])
+    frames[3, 0] += 2.5  # one agent off its slot by more than half the side
+    assert in_shape(frames, sc).tolist() == [True, True, False, False]
+    assert tracking_radius(sc) == 4.0  # radius 8: the side is the larger
+    big = parse(dict(sc.raw, formation={"shape": "lattice", "rings": 4, "side": 4.0}))
+    assert tracking_radius(big) == pytest.approx(8.0)  # radius 16: its inner half
