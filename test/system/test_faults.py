@@ -75,7 +75,12 @@ def test_an_agent_killed_at_a_random_iteration(launched, run_index: int) -> None
     whole = slice(None, -1) if respawn else slice(None)
     assert not np.isnan(rec.x[whole]).any()  # every iteration recorded, for every agent
     others = [i for i in range(DEFAULT.n) if i != victim]
-    assert not np.isnan(rec.u[whole][:, others]).any()  # no other agent missed a command
+    # No other agent missed a command, except while the hub held it: under load an agent
+    # can miss the 0.5 s too, then act on the next iteration first and never send the one
+    # it missed (the respawned process's start-up is such a load).
+    missed = np.isnan(rec.u[whole][:, others, 0])
+    held = _held(facts["faults"], DEFAULT.n, missed.shape[0])[:, others]
+    assert not (missed & ~held).any(), np.argwhere(missed & ~held)[:5]
     silent = np.isnan(rec.u[whole][:, victim, 0])
     if respawn:
         assert any(f"agent {victim} is back" in e for e in facts["faults"]), facts
@@ -98,6 +103,29 @@ def _reported_absent(faults: list[str]) -> set[int]:
         if m:
             out.update(int(a) for a in m.group(1).split(","))
     return out
+
+
+def _held(faults: list[str], n: int, k_total: int) -> np.ndarray:
+    """(iteration, agent) pairs the hub held: from its "iteration k: no command from agents
+    [...]" event up to the agent's "agent i is back at iteration k" (or the end)."""
+    held = np.zeros((k_total, n), bool)
+    events = []
+    for text in faults:
+        m = re.search(r"iteration (\d+): no command from agents \[([\d, ]+)\]", text)
+        if m:
+            events += [(int(m.group(1)), int(a), True) for a in m.group(2).split(",")]
+        m = re.search(r"agent (\d+) is back at iteration (\d+)", text)
+        if m:
+            events.append((int(m.group(2)), int(m.group(1)), False))
+    since: dict[int, int] = {}
+    for k, i, absent in sorted(events):
+        if absent:
+            since.setdefault(i, k)
+        elif i in since:
+            held[since.pop(i):k + 1, i] = True
+    for i, k in since.items():
+        held[k:, i] = True
+    return held
 
 
 def _hub_log(folder: Path) -> str:
