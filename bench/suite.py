@@ -171,6 +171,7 @@ def launch(doc: dict[str, Any], iterations: int, *, executor: str = "events",
         started = None
         rss: dict[str, float] = {}
         hub_cpu: list[float] = []
+        pids: dict[str, int] = {}
         while proc.poll() is None:
             status.poll()
             if started is None and status.last("started") is not None:
@@ -191,6 +192,7 @@ def launch(doc: dict[str, Any], iterations: int, *, executor: str = "events",
         if proc.returncode != 0:
             raise RuntimeError(f"run failed ({proc.returncode}): {out[-2000:]}")
         status.poll()
+        pids = pids or json.loads((folder / "pids.json").read_text())  # a run too short to see
         done = status.last("done")
         assert done is not None, "the hub reported no end of the run on its status channel"
         k, seconds = int(done["k"]), float(done["seconds"])

@@ -119,8 +119,7 @@ class _Readers:
         return k, x
 
     def meas(self, raw: bytes) -> tuple[int, Any]:
-        k, y = convert.decode_measurement(raw, self.dt_ns)
-        return k, y
+        return convert.decode_measurement(raw, self.dt_ns)
 
     def cmd(self, raw: bytes) -> tuple[int, Any]:
         msg = convert.decode_message(raw, topics.COMMAND_TYPE)
