@@ -49,8 +49,13 @@ def test_an_agent_killed_at_a_random_iteration(launched, run_index: int) -> None
     os.kill(before[f"agent_{victim}"], signal.SIGKILL)
     if respawn:
         back = re.compile(rf"agent {victim} is back at iteration (\d+)")
-        wait_for(lambda: back.search(_hub_log(run.folder)) is not None, 90,
-                 f"agent {victim} to rejoin")
+        try:
+            wait_for(lambda: back.search(_hub_log(run.folder)) is not None, 90,
+                     f"agent {victim} to rejoin")
+        except AssertionError as exc:  # keep what the logs say: the tmp folder goes
+            log = run.folder / "logs" / f"agent_{victim}.log"
+            raise AssertionError(f"{exc}\n--- agent log ---\n{log.read_text()[-3000:]}"
+                                 f"\n--- hub log ---\n{_hub_log(run.folder)[-3000:]}") from exc
         k_back = int(back.findall(_hub_log(run.folder))[-1])
         wait_for(lambda: _hub_k(run.folder) >= k_back + 20, 60, f"iteration {k_back + 20}")
         run.proc.send_signal(signal.SIGINT)
