@@ -91,9 +91,10 @@ def test_an_agent_killed_at_a_random_iteration(launched, run_index: int) -> None
         assert any(f"agent {victim} is back" in e for e in facts["faults"]), facts
         assert not silent[k_back + 1:].any(), "the restarted agent missed commands after rejoining"
     else:
-        for i in range(DEFAULT.n):
+        assert facts["agents"][str(victim)]["cmd_vel"] < k_total
+        for j, i in enumerate(others):  # every command, but those missed while held
             n_cmd = facts["agents"][str(i)]["cmd_vel"]
-            assert n_cmd == k_total if i != victim else n_cmd < k_total
+            assert k_total - int(held[:, j].sum()) <= n_cmd <= k_total, (i, n_cmd)
     # The dead agent is held in place: its pose does not change while it is silent.
     k_silent = np.flatnonzero(silent)
     assert k_silent.size > 0
