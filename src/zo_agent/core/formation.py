@@ -12,15 +12,20 @@ Attraction (numerator of eq. formationPotential)::
 Collision term. The paper's literal form φ_i = γ_i / e^{β} with β ∈ [0, 1] raises φ by
 at most a factor e near a collision and does not keep agents apart
 (README, "Where the paper cannot be implemented as written", item 1); it is available
-as ``kind="exponential"`` for comparison. The default
-``kind="barrier"`` is
+as ``kind="exponential"`` for comparison. ``kind="barrier"`` is the ratio
 
     φ_i = (γ_i + ρ) / β_i − ρ,     β_i = Π_{k sensed} b(‖x_i − x_k‖),
 
 with b the cubic smooth step, 0 at ``r_safe`` and 1 from ``r_safe + margin`` on, and
 ρ > 0 (``offset``). Away from others φ_i = γ_i; φ_i → ∞ as any sensed agent nears
 ``r_safe``. The product runs over every agent within the sensing radius, because a
-barrier over neighbours only lets non-neighbours collide or stall.
+barrier over neighbours only lets non-neighbours collide or stall. The default,
+``kind="additive"``, is the same barrier as a sum of pairwise terms,
+
+    φ_i = γ_i + ρ Σ_{k sensed} (1/b(‖x_i − x_k‖) − 1),
+
+whose gradients sum to zero over the group (the pair terms are symmetric), so forming
+does not move the group; the ratio's do not, and a crowded start drifts while it forms.
 
 Gradient. The step uses ∇_{x_i} φ^i, the gradient of agent i's own potential with
 respect to its own position: the only one agent i can compute from one-hop data. For
@@ -59,15 +64,15 @@ class PotentialParams:
     """Parameters of φ^i.
 
     Attributes:
-        kind: ``"barrier"`` (default, keeps agents apart), ``"additive"`` (the same barrier
-            as a sum of pairwise terms, whose gradients sum to zero) or ``"exponential"`` (the
-            paper's literal γ/e^β, for comparison).
+        kind: ``"additive"`` (default: a barrier as a sum of pairwise terms, whose
+            gradients sum to zero), ``"barrier"`` (the same barrier as a ratio) or
+            ``"exponential"`` (the paper's literal γ/e^β, for comparison).
         r_safe: Safety distance: the barrier is infinite there.
         margin: The barrier is inactive beyond ``r_safe + margin``.
         offset: ρ in (γ + ρ)/β − ρ; makes the barrier act even when γ = 0.
     """
 
-    kind: PotentialKind = "barrier"
+    kind: PotentialKind = "additive"
     r_safe: float = DEFAULT_R_SAFE
     margin: float = DEFAULT_MARGIN
     offset: float = DEFAULT_OFFSET

@@ -143,8 +143,8 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
     ParameterSpec("sigma", "sigma", str, "square", "sigma of the formation potential",
               choices=tuple(sorted(SIGMAS))),
     _positive("c", "c", DEFAULT_C, "Theorem 2's constant c (alpha <= 2c/|Lambda - grad phi|^2)"),
-    ParameterSpec("potential", "potential.kind", str, "barrier",
-              "form of the collision term: barrier (ratio), additive (pairwise sum) or the "
+    ParameterSpec("potential", "potential.kind", str, "additive",
+              "form of the collision term: additive (pairwise sum), barrier (ratio) or the "
               "paper's exponential", choices=POTENTIAL_KINDS),
     _positive("r_safe", "potential.r_safe", DEFAULT_R_SAFE,
               "safety distance r_safe: the barrier is infinite there", runtime=False),

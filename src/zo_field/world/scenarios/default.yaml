@@ -16,7 +16,7 @@ algorithm:
   phi_bound: 1.0
   sigma: square
   c: 100.0
-  potential: barrier
+  potential: additive      # barrier terms summed pairwise: forming does not move the group
   r_safe: 1.0
   barrier_margin: 1.5
   barrier_offset: 1.0

@@ -13,6 +13,9 @@ field:
   kind: quadratic
   Q: [[3.0, 0.2, 0.0], [0.2, 4.0, 0.0], [0.0, 0.0, 5.0]]
   path: {kind: circle, centre: [0.0, 0.0, 0.0], radius: 10.0, speed: 0.05}
+algorithm:
+  potential: additive
+  weight: potential
 initial:
   kind: random_box
   low: [-30.0, -30.0, -10.0]
