@@ -271,15 +271,18 @@ def encode_clock(k: int, dt_ns: int) -> bytes:
 # -- /agent_i/telemetry: sensor_msgs/msg/JointState ----------------------------------------
 
 def encode_telemetry(values: dict[str, float], grad_est: npt.ArrayLike,
-                     grad_phi: npt.ArrayLike, k: int, dt_ns: int, agent: int) -> bytes:
-    """Telemetry of one step as a JointState (names: :func:`topics.telemetry_names`, in
-    ``position``; ``velocity`` and ``effort`` empty)."""
+                     grad_phi: npt.ArrayLike, k: int, dt_ns: int, agent: int,
+                     extra: dict[str, float] | None = None) -> bytes:
+    """Telemetry of one step as a JointState (names: :func:`topics.telemetry_names`, then
+    those of ``extra``, in ``position``; ``velocity`` and ``effort`` empty)."""
     ge = np.asarray(grad_est, dtype=np.float64).reshape(-1)
     gp = np.asarray(grad_phi, dtype=np.float64).reshape(-1)
-    position = np.array([float(values[n]) for n in topics.TELEMETRY_SCALARS] + [*ge, *gp])
+    extra = extra or {}
+    position = np.array([float(values[n]) for n in topics.TELEMETRY_SCALARS] + [*ge, *gp]
+                        + [float(v) for v in extra.values()])
     empty = np.zeros(0)
     msg = _T[topics.TELEMETRY_TYPE](header=_header(k, dt_ns, topics.agent_frame(agent)),
-                                    name=topics.telemetry_names(ge.shape[0]),
+                                    name=topics.telemetry_names(ge.shape[0]) + list(extra),
                                     position=position, velocity=empty, effort=empty)
     return _encode(msg, topics.TELEMETRY_TYPE)
 

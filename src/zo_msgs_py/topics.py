@@ -113,6 +113,17 @@ def telemetry_names(dimension: int) -> list[str]:
             *(f"grad_phi_{a}" for a in axes)]
 
 
+#: Real-time telemetry names after :func:`telemetry_names`: the seconds the step's velocity
+#: is held for, and the tick of each input the step used (``INPUT_LEFT_OUT`` if none).
+REALTIME_TELEMETRY = ("step_period", "input_self", "input_proximity")
+INPUT_LEFT_OUT = -1
+
+
+def input_name(agent: int) -> str:
+    """The real-time telemetry name of the tick of agent ``agent``'s pose and reading."""
+    return f"input_agent_{agent}"
+
+
 def all_topics(n: int) -> dict[str, str]:
     """Every topic of a run with n agents → its type (what the hub records)."""
     out = {CLOCK: CLOCK_TYPE, MARKERS: MARKERS_TYPE, DIAGNOSTICS: DIAGNOSTICS_TYPE,

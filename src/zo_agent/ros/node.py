@@ -56,7 +56,7 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState, Temperature
 
 from zo_agent.core.params import CONSTANT_LIMIT, PARAMETERS, ParameterSpec
-from zo_agent.core.step import AgentParams, agent_step
+from zo_agent.core.step import AgentParams, StepResult, agent_step
 from zo_agent.ros.inputs import InputBuffer, Refused
 from zo_msgs_py import convert, qos, runtime, topics
 
@@ -101,8 +101,7 @@ class AgentNode(Node):
         self.timeouts = 0
         self.ready = runtime.Readiness()
         self._create_endpoints()
-        self.heartbeat = runtime.Heartbeat(self, self.ready, self.diag_pub,
-                                           lambda: self.buffer.last_done >= 0)
+        self.heartbeat = runtime.Heartbeat(self, self.ready, self.diag_pub, self.has_stepped)
         self.watchdog = runtime.steady_timer(self, 0.05, self.on_watchdog)
         #: The input topics, each of which must have its one publisher (hub's or field's).
         self.inputs = [topics.pose(agent_id), topics.measurement(agent_id),
@@ -213,6 +212,19 @@ class AgentNode(Node):
         if k is not None:
             self._act(k)
 
+    def offer_pose(self, j: int, k: int, x: np.ndarray) -> None:
+        self._offer(self.buffer.pose, j, k, x)
+
+    def offer_measurement(self, j: int, k: int, y: float) -> None:
+        self._offer(self.buffer.measurement, j, k, y)
+
+    def offer_proximity(self, k: int, rel: np.ndarray) -> None:
+        self._offer(self.buffer.proximity, k, rel)
+
+    def has_stepped(self) -> bool:
+        """Whether this agent has acted at least once (the heartbeat's "started")."""
+        return self.buffer.last_done >= 0
+
     def on_pose(self, j: int, raw: bytes) -> None:
         try:
             k, x = convert.decode_point(raw, self.d, self.dt_ns)
@@ -220,7 +232,7 @@ class AgentNode(Node):
         except convert.ConversionError as exc:
             self._refuse(f"pose of agent {j}: {exc}")
             return  # not heard: a valid pose may still come, or the watchdog acts
-        self._offer(self.buffer.pose, j, k, x)
+        self.offer_pose(j, k, x)
 
     def on_measurement(self, j: int, raw: bytes) -> None:
         try:
@@ -230,7 +242,7 @@ class AgentNode(Node):
         except convert.ConversionError as exc:
             self._refuse(f"measurement of agent {j}: {exc}")
             return
-        self._offer(self.buffer.measurement, j, k, y)
+        self.offer_measurement(j, k, y)
 
     def on_proximity(self, raw: bytes) -> None:
         if self.max_proximity is not None and len(raw) > self.max_proximity:
@@ -243,7 +255,7 @@ class AgentNode(Node):
         except convert.ConversionError as exc:
             self._refuse(f"range reading: {exc}")
             return
-        self._offer(self.buffer.proximity, k, rel)
+        self.offer_proximity(k, rel)
 
     def on_watchdog(self) -> None:
         """Act without neighbours that stay silent for ``neighbour_timeout`` seconds."""
@@ -278,34 +290,41 @@ class AgentNode(Node):
             assert got.proximity is not None
             r = agent_step(got.x_self, got.y_self, got.x_nb, got.y_nb, self.c_nb,
                            got.proximity, self.params)
-            values = {"lambda": r.lam, "alpha": r.alpha, "alpha_eff": r.alpha_eff,
-                      "phi": r.phi, "delta": r.delta, "delta_bar": r.delta_bar,
-                      "status": float(int(r.status)), "n_used": float(r.n_used),
-                      "refused": float(self.refused), "timeouts": float(self.timeouts),
-                      "rogue_topics": float(len(self.watch.flagged))}
-            # Telemetry first: it is on its way before the command that may end the run.
-            self.tel_pub.publish(convert.encode_telemetry(values, r.grad_est, r.grad_phi, k,
-                                                          self.dt_ns, self.agent_id))
-            self.cmd_pub.publish(convert.encode_command(r.u, k, self.dt, self.dt_ns))
+            self.publish_step(r, k, self.dt)
             k = self.buffer.next_complete()
 
+    def publish_step(self, r: StepResult, k: int, step_period: float,
+                     inputs: dict[str, float] | None = None) -> None:
+        """Telemetry and command (velocity u / step_period) of one step, stamped k;
+        ``inputs``: extra telemetry values (real time: the stamps the step used)."""
+        values = {"lambda": r.lam, "alpha": r.alpha, "alpha_eff": r.alpha_eff,
+                  "phi": r.phi, "delta": r.delta, "delta_bar": r.delta_bar,
+                  "status": float(int(r.status)), "n_used": float(r.n_used),
+                  "refused": float(self.refused), "timeouts": float(self.timeouts),
+                  "rogue_topics": float(len(self.watch.flagged))}
+        # Telemetry first: it is on its way before the command that may end the run.
+        self.tel_pub.publish(convert.encode_telemetry(values, r.grad_est, r.grad_phi, k,
+                                                      self.dt_ns, self.agent_id, inputs))
+        self.cmd_pub.publish(convert.encode_command(r.u, k, step_period, self.dt_ns))
 
 
-def main(args: list[str] | None = None) -> int:
+
+def main(args: list[str] | None = None, node_class: type[AgentNode] = AgentNode,
+         prog: str = "zo-agent") -> int:
     """``zo-agent --ids 0[,1,…] --ros-args --params-file FILE``: one process, one
-    executor, one node per id (several ids for large n)."""
+    executor, one node (``node_class``) per id (several ids for large n)."""
     argv = sys.argv if args is None else args
     non_ros = rclpy.utilities.remove_ros_args(args=argv)
-    parser = argparse.ArgumentParser(prog="zo-agent")
+    parser = argparse.ArgumentParser(prog=prog)
     parser.add_argument("--ids", required=True,
                         help="comma-separated agent ids to host in this process")
     opts = parser.parse_args(non_ros[1:])
     try:
         ids = [int(s) for s in opts.ids.split(",") if s != ""]
     except ValueError:
-        print(f"zo-agent: --ids must be integers, got {opts.ids!r}", file=sys.stderr)
+        print(f"{prog}: --ids must be integers, got {opts.ids!r}", file=sys.stderr)
         return 2
-    return runtime.run("zo-agent", argv, lambda: (AgentNode(i) for i in ids))
+    return runtime.run(prog, argv, lambda: (node_class(i) for i in ids))
 
 
 if __name__ == "__main__":

@@ -32,6 +32,7 @@ import yaml
 from zo_field import sim
 from zo_field.analysis import figures
 from zo_field.analysis.paper import clean_json
+from zo_field.analysis.timing import realtime_timing, timing_lines
 from zo_field.bag.provenance import tool_provenance
 from zo_field.bag.reader import RunRecord, load_run, to_result
 from zo_field.bag.recorder import METADATA_FILE
@@ -93,6 +94,8 @@ def write_report(sc: Scenario, run: RunRecord, out: Path, title: str | None = No
     rows = _rows(m, len(run.events))
     lines = [f"# Report: {title}", "", "| metric | value | what it is |", "|---|---|---|"]
     lines += [f"| {k} | {_fmt(v)} | {DEFINITIONS[k]} |" for k, v in rows]
+    if "realtime" in m:
+        lines += ["", *timing_lines(m["realtime"])]
     lines += ["", "## Figures", ""]
     lines += [f"- `{f}`: {FIGURE_CAPTIONS[f]}" for f in FIGURES]
     lines += ["", "## Provenance", "", "| | |", "|---|---|"]
@@ -112,6 +115,8 @@ def _summary(sc: Scenario, run: RunRecord, res: sim.SimResult, gerr: np.ndarray,
     m["messages"] = run.counts
     m["events"] = [f"{n}: {msg}" for n, msg in run.events]
     m["refused"] = refusals(run, sc.n)
+    if sc.is_realtime_run:
+        m["realtime"] = realtime_timing(sc, run)
     m["provenance"] = {"run": run_provenance_of(bag), "report": tool_provenance(),
                        "seed": sc.seed, "scenario": sc.name}
     return m

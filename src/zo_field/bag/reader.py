@@ -83,6 +83,8 @@ class RunRecord:
             /diagnostics (the field's poses, the hub's commands), by node name.
         parameter_changes: Run-time parameter changes found on /parameter_events.
         y_heard: (K + 1, n), where a measurement was recorded, "no reading" included.
+        inputs: Real time: (tick, i) → the telemetry after the lockstep's names (the step
+            period and the tick of each input the step used, :data:`topics.REALTIME_TELEMETRY`).
     """
 
     x: FloatArray
@@ -99,6 +101,7 @@ class RunRecord:
     reported_refusals: dict[str, int] = field(default_factory=dict)
     parameter_changes: list[ParameterChange] = field(default_factory=list)
     y_heard: npt.NDArray[np.bool_] | None = None
+    inputs: dict[tuple[int, int], dict[str, float]] = field(default_factory=dict)
 
     @property
     def iterations(self) -> int:
@@ -140,7 +143,11 @@ class _Readers:
     def tel(self, raw: bytes) -> tuple[int, Any]:
         msg = convert.decode_message(raw, topics.TELEMETRY_TYPE)
         k = convert.iteration_of(msg.header.stamp, self.dt_ns)
-        if list(msg.name) != self.names or len(msg.position) != len(self.names):
+        names = list(msg.name)
+        extra = names[len(self.names):]
+        if (names[:len(self.names)] != self.names or len(msg.position) != len(names)
+                or not all(n in topics.REALTIME_TELEMETRY or n.startswith("input_agent_")
+                           for n in extra)):
             raise convert.ConversionError("telemetry with other names")
         return k, convert.telemetry_values(msg)
 
@@ -252,9 +259,12 @@ class _Scan:
         for k, i in s["meas"]:
             if k <= big_k:
                 heard[k, i] = True
+        base = set(names)
+        inputs = {key: {n: v for n, v in vals.items() if n not in base}
+                  for key, vals in s["tel"].items() if len(vals) > len(base)}
         return RunRecord(x, y, u, telemetry, x_star[:, 0], f_star[:, 0], s["prox"], vel,
                          self.counts, self.events, self.refused, self.reported, self.changes,
-                         heard)
+                         heard, inputs)
 
 
 def _filled(values: dict[tuple[int, int], Any], shape: tuple[int, ...], k_last: int) -> FloatArray:
@@ -282,7 +292,10 @@ def scenario_of(bag: Path) -> Scenario:
 def load_run(bag: Path) -> tuple[Scenario, RunRecord]:
     """The scenario and the run of a bag made by this project."""
     sc = scenario_of(bag)
-    return sc, read_run(bag, sc.n, sc.dimension, sc.dt, accepted_step(sc.agent))
+    max_step = accepted_step(sc.agent)
+    if sc.realtime.step_time is not None:  # the hub checks |v| step_time; u = v · tick here
+        max_step *= sc.dt / sc.realtime.step_time
+    return sc, read_run(bag, sc.n, sc.dimension, sc.dt, max_step)
 
 
 def to_result(run: RunRecord, scenario: Scenario, method: str = "paper") -> SimResult:
@@ -297,13 +310,30 @@ def to_result(run: RunRecord, scenario: Scenario, method: str = "paper") -> SimR
                        for k in ks])
     error = np.stack([f.value(run.x[k], k) for k in ks]) - f_star[:, None]
     t = run.telemetry
+    u = run.u
+    if scenario.is_realtime_run:  # an agent's last step holds until its next one
+        t = {name: _forward_filled(v) for name, v in t.items()}
+        u = _forward_filled(u)
     d = scenario.dimension
     axes = "xyz"[:d]
     g_est = np.stack([t[f"grad_est_{a}"] for a in axes], axis=2)
     g_phi = np.stack([t[f"grad_phi_{a}"] for a in axes], axis=2)
     g_true = np.stack([f.gradient(run.x[k], k) for k in range(big_k)]) if big_k else g_est
     status = np.nan_to_num(t["status"], nan=float(EstimateStatus.INVALID_SELF)).astype(np.int_)
-    bound = certified_bound(f, run.x, f_star, error, t["alpha_eff"], t["delta_bar"])
-    return SimResult(method, run.x, run.y[:big_k], run.u, g_est, g_phi, g_true, t["lambda"],
+    # Eq. (recursive) relates x_{k+1} to a step taken at x_k; in real time an agent steps
+    # on inputs of other ticks and moves between them, so a real-time run is uncertified.
+    bound = (np.full_like(error, np.nan) if scenario.is_realtime_run else
+             certified_bound(f, run.x, f_star, error, t["alpha_eff"], t["delta_bar"]))
+    return SimResult(method, run.x, run.y[:big_k], u, g_est, g_phi, g_true, t["lambda"],
                      t["alpha"], t["alpha_eff"], t["phi"], t["delta"], t["delta_bar"], status,
                      x_star, f_star, error, bound)
+
+
+def _forward_filled(a: FloatArray) -> FloatArray:
+    """``a`` (ticks first) with each NaN entry replaced by the last finite one before it
+    along the ticks (NaN before the first)."""
+    out = np.array(a, dtype=np.float64)
+    for k in range(1, out.shape[0]):
+        gap = np.isnan(out[k])
+        out[k][gap] = out[k - 1][gap]
+    return out

@@ -26,7 +26,7 @@ import yaml
 from rosbags.highlevel import AnyReader
 
 from zo_agent.core.step import AgentParams, agent_step
-from zo_field.bag.reader import ParameterChange, load_run
+from zo_field.bag.reader import ParameterChange, RunRecord, load_run
 from zo_field.bag.recorder import (
     BAG_FILE,
     METADATA_FILE,
@@ -35,7 +35,7 @@ from zo_field.bag.recorder import (
     read_attachments,
     recover,
 )
-from zo_field.world.scenario import ScenarioError
+from zo_field.world.scenario import Scenario, ScenarioError
 from zo_msgs_py import topics
 from zo_msgs_py.convert import TYPESTORE
 from zo_msgs_py.units import velocity_command
@@ -70,6 +70,7 @@ def info(bag: Path) -> dict[str, Any]:
         "messages": sum(c for _, c in conns.values()),
         "topics": {name: {"type": t, "count": c} for name, (t, c) in sorted(conns.items())},
         "project_bag": SCENARIO_ATTACHMENT in read_attachments(bag),
+        "mode": _custom_data(bag).get("mode", "lockstep"),
     }
     if per_agent:
         out["agents"] = {str(i): per_agent[i] for i in sorted(per_agent)}
@@ -82,7 +83,8 @@ def info(bag: Path) -> dict[str, Any]:
 def format_info(facts: dict[str, Any]) -> str:
     lines = [f"bag:        {facts['bag']}",
              f"duration:   {facts['duration_s']:.3f} s",
-             f"messages:   {facts['messages']}"]
+             f"messages:   {facts['messages']}",
+             f"mode:       {facts.get('mode', 'lockstep')}"]
     if "iterations" in facts:
         lines.append(f"iterations: {facts['iterations']}")
     lines.append("topics:")
@@ -124,6 +126,8 @@ def verify(bag: Path, tolerance: float = 0.0) -> tuple[int, list[Mismatch]]:
         tolerance: Largest accepted absolute difference of the velocity (0: exact).
     """
     sc, run = load_run(bag)
+    if sc.is_realtime_run:
+        return verify_realtime(sc, run, tolerance)
     form = sc.formation
     checked = 0
     bad: list[Mismatch] = []
@@ -170,6 +174,61 @@ def verify(bag: Path, tolerance: float = 0.0) -> tuple[int, list[Mismatch]]:
             continue
         bad.append(Mismatch(i, k, f"recorded velocity {vel.tolist()} but the core gives "
                                   f"{want.tolist()} (difference {diff:.3g})"))
+    return checked, bad
+
+
+def verify_realtime(sc: Scenario, run: RunRecord,
+                    tolerance: float = 0.0) -> tuple[int, list[Mismatch]]:
+    """Recompute every command of a real-time bag from the inputs its telemetry names.
+
+    Each step records the tick of the own pose and reading, of the range reading and of
+    each neighbour's pose and reading it used (−1: left out). The command is recomputed from
+    the recorded messages of those ticks with the scenario's constants (run-time parameter
+    changes are not replayed here: each is named if a command does not match). What this
+    proves: every command is the core's function of messages that were on the wire. What it
+    cannot: when each message arrived (the bag's receive times are the hub's, not the
+    agent's), that a neighbour left out was really stale, or that the hub integrated the
+    velocities between ticks as it should (the poses show where it put the agents).
+    """
+    form = sc.formation
+    bad: list[Mismatch] = []
+    checked = 0
+    heard = run.y_heard if run.y_heard is not None else ~np.isnan(run.y)
+    for (k, i), vel in sorted(run.velocity.items()):
+        stamps = run.inputs.get((k, i))
+        if stamps is None:
+            bad.append(Mismatch(i, k, "command recorded without the telemetry that names "
+                                      "its inputs"))
+            continue
+        nb = list(form.neighbours[i])
+        s_self, s_prox = int(stamps["input_self"]), int(stamps["input_proximity"])
+        s_nb = [int(stamps.get(topics.input_name(j), topics.INPUT_LEFT_OUT)) for j in nb]
+        rel = run.proximity.get((s_prox, i))
+        x_nb = np.full((len(nb), sc.dimension), np.nan)
+        y_nb = np.full(len(nb), np.nan)
+        missing = rel is None or not heard[s_self, i] or np.isnan(run.x[s_self, i]).any()
+        for slot, (j, s) in enumerate(zip(nb, s_nb, strict=True)):
+            if s != topics.INPUT_LEFT_OUT:
+                missing |= bool(not heard[s, j] or np.isnan(run.x[s, j]).any())
+                x_nb[slot], y_nb[slot] = run.x[s, j], run.y[s, j]
+        if missing or rel is None:
+            bad.append(Mismatch(i, k, "command recorded but an input it names is not in "
+                                      "the bag"))
+            continue
+        r = agent_step(run.x[s_self, i], float(run.y[s_self, i]), x_nb, y_nb,
+                       form.displacements(i), rel, sc.agent)
+        want = velocity_command(r.u, stamps["step_period"])
+        checked += 1
+        diff = float(np.max(np.abs(want - vel)))
+        if diff > tolerance:
+            changes = [c for c in run.parameter_changes if c.node == topics.agent_node_fqn(i)]
+            named = (" (run-time parameter changes of this agent, not replayed: "
+                     + ", ".join(f"{c.name} = {c.value!r}" for c in changes) + ")"
+                     if changes else "")
+            bad.append(Mismatch(i, k, f"recorded velocity {vel.tolist()} but the core gives "
+                                      f"{want.tolist()} from the inputs of ticks self "
+                                      f"{s_self}, range {s_prox}, neighbours {s_nb} "
+                                      f"(difference {diff:.3g}){named}"))
     return checked, bad
 
 

@@ -18,6 +18,12 @@
   node's name and the tail of its log). Children get SIGKILL if the launcher itself dies
   (``PR_SET_PDEATHSIG``), so no orphan is left.
 * ``--agents-per-process K`` hosts K agent nodes per process (one executor), same topics.
+* ``--mode realtime`` (lockstep is the default): no node waits for another. The hub
+  integrates ẋ = v on the wall clock, each agent steps on its own timer (``--rate HZ``,
+  per-agent rates and jitter in the scenario's ``realtime:`` section,
+  :mod:`zo_field.world.timing`) with the newest inputs it holds, and ``--duration S`` ends
+  the run. The run folder's ``scenario.yaml`` is the derived scenario (ticks of the sensor
+  rate, drift per tick), which the bag carries too.
 * ``--on-agent-death stop|continue|respawn``: when an agent process dies the run stops
   (default), goes on without it (the hub holds it in place, its neighbours use what they
   still hear), or restarts it (``--respawn`` for short; at most ``--max-respawns`` times
@@ -59,6 +65,7 @@ from zo_field.world.scenario import (
     parse,
     read_document,
 )
+from zo_field.world.timing import realtime_document
 from zo_msgs_py import environment, topics
 from zo_msgs_py.status import STATUS_FILE, StatusReader
 
@@ -146,7 +153,11 @@ def run_folder(runs: Path, name: str) -> Path:
 def node_parameters(sc: Scenario, scenario_path: Path, bag: Path, iterations: int,
                     command_timeout: float, neighbour_timeout: float = 2.0,
                     foxglove_port: int = -1, status_file: Path | None = None) -> dict[str, Any]:
-    """The standard ROS 2 parameters file content for every node of the run."""
+    """The standard ROS 2 parameters file content for every node of the run (a real-time
+    run's scenario adds each agent's timing, and its command timeout is the scenario's)."""
+    rt = sc.realtime
+    if rt.step_time is not None:
+        command_timeout = rt.command_timeout
     out: dict[str, Any] = {
         "/" + topics.HUB_NODE: {"ros__parameters": {
             "scenario": str(scenario_path), "bag": str(bag), "iterations": iterations,
@@ -163,6 +174,10 @@ def node_parameters(sc: Scenario, scenario_path: Path, bag: Path, iterations: in
                   "iterations": iterations, "agents": sc.n,
                   "neighbour_timeout": neighbour_timeout}
         params.update(sc.agent.values())
+        if rt.step_time is not None:
+            params.update({"rate": rt.rate_of(i), "jitter": rt.jitter,
+                           "staleness": rt.staleness, "step_time": rt.step_time,
+                           "seed": sc.seed})
         out[topics.agent_node_fqn(i)] = {"ros__parameters": params}
     return out
 
@@ -283,13 +298,16 @@ def build_children(sc: Scenario, folder: Path, params: Path,
     ros = ["--ros-args", "--params-file", str(params)]
     logs = folder / "logs"
     logs.mkdir()
+    realtime = sc.is_realtime_run
+    hub = "zo_field.ros.realtime_hub" if realtime else "zo_field.ros.hub"
+    agent = "zo_agent.ros.realtime" if realtime else "zo_agent.ros.node"
     out = [Child("field", [*py, "zo_field.ros.field_node", *ros], logs / "field.log"),
-           Child("hub", [*py, "zo_field.ros.hub", *ros], logs / "hub.log")]
+           Child("hub", [*py, hub, *ros], logs / "hub.log")]
     ids = list(range(sc.n))
     for s in range(0, sc.n, agents_per_process):
         group = ids[s:s + agents_per_process]
         name = f"agent_{group[0]}" if len(group) == 1 else f"agents_{group[0]}-{group[-1]}"
-        out.append(Child(name, [*py, "zo_agent.ros.node", "--ids", ",".join(map(str, group)), *ros],
+        out.append(Child(name, [*py, agent, "--ids", ",".join(map(str, group)), *ros],
                          logs / f"{name}.log"))
     return out
 
@@ -322,6 +340,14 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--name", default=None, help="run name (default: the scenario's)")
     p.add_argument("--runs-dir", type=Path, default=Path("runs"))
     p.add_argument("--iterations", type=int, default=0, help="override the iteration count")
+    p.add_argument("--mode", choices=["lockstep", "realtime"], default="lockstep",
+                   help="lockstep (default: exact, reproducible) or realtime (agents on their "
+                        "own timers, the hub on the wall clock)")
+    p.add_argument("--rate", type=float, default=None,
+                   help="realtime: every agent's step rate in Hz (default: the scenario's "
+                        "realtime.rate, 10)")
+    p.add_argument("--duration", type=float, default=None,
+                   help="realtime: seconds to run (default: the scenario's iterations × dt)")
     p.add_argument("--domain-id", type=int, default=None,
                    help="ROS_DOMAIN_ID (default: one of this launcher's own)")
     p.add_argument("--discovery", choices=["localhost", "subnet", "system_default"],
@@ -367,6 +393,10 @@ def _bad_argument(args: argparse.Namespace) -> str | None:
         (args.max_respawns >= 0, f"--max-respawns must be ≥ 0, got {args.max_respawns}"),
         (args.domain_id is None or 0 <= args.domain_id <= 232,
          f"--domain-id must be in 0..232, got {args.domain_id}"),
+        (args.mode == "realtime" or (args.rate is None and args.duration is None),
+         "--rate and --duration apply to --mode realtime only"),
+        (args.mode == "lockstep" or not args.iterations,
+         "--iterations applies to lockstep; a real-time run takes --duration"),
     ]
     return next((msg for ok, msg in checks if not ok), None)
 
@@ -387,6 +417,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         doc = apply_overrides(read_document(src), args.set)
         sc = parse(doc, source=str(src))
+        if args.mode == "realtime":
+            doc, sc = _realtime(args, doc, sc, str(src))
         iterations = args.iterations or sc.iterations
         check_resources(sc, iterations, bag_dir=args.runs_dir)
     except ScenarioError as exc:
@@ -401,9 +433,25 @@ def main(argv: list[str] | None = None) -> int:
     except RuntimeError as exc:
         return bad(str(exc))
     try:
-        return _run(args, sc, doc if args.set else src, iterations, domain)
+        return _run(args, sc, doc if args.set or args.mode == "realtime" else src, iterations,
+                    domain)
     finally:
         lock.release()
+
+
+def _realtime(args: argparse.Namespace, doc: Any, sc: Scenario,
+              source: str) -> tuple[dict[str, Any], Scenario]:
+    """The derived document and scenario of a real-time run (:mod:`zo_field.world.timing`).
+
+    Raises:
+        ScenarioError: Naming ``--duration``, ``--rate`` or the scenario's problem.
+    """
+    duration = args.duration if args.duration is not None else sc.iterations * sc.dt
+    try:
+        derived = realtime_document(doc, sc.dt, sc.realtime, duration, args.rate)
+    except ValueError as exc:
+        raise ScenarioError(str(exc)) from exc
+    return derived, parse(derived, source=f"{source} (real time)")
 
 
 def _prepare(args: argparse.Namespace, sc: Scenario, src: Path | dict[str, Any],
@@ -414,8 +462,10 @@ def _prepare(args: argparse.Namespace, sc: Scenario, src: Path | dict[str, Any],
     if isinstance(src, Path):
         shutil.copyfile(src, scenario_copy)
     else:  # what the nodes load and the bag carries: the scenario as run
-        scenario_copy.write_text(f"# the scenario with the overrides --set {args.set!r}\n"
-                                 + yaml.safe_dump(src, sort_keys=False))
+        how = (f"real time ({args.duration or 'its'} s, derived: dt is the sensor tick)"
+               if args.mode == "realtime" else "")
+        scenario_copy.write_text(f"# the scenario with the overrides --set {args.set!r} "
+                                 f"{how}\n" + yaml.safe_dump(src, sort_keys=False))
     params = folder / "params.yaml"
     params.write_text(yaml.safe_dump(node_parameters(
         sc, scenario_copy.resolve(), (folder / "bag").resolve(), iterations,

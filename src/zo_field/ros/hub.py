@@ -354,7 +354,11 @@ class HubNode(Node):
             self.publish_iteration(nxt)
 
     def publish_iteration(self, k: int, final: bool = False) -> None:
-        x = self.lockstep.x
+        self.publish_state(k, self.lockstep.x, final)
+        self.lockstep.begin(k)
+
+    def publish_state(self, k: int, x: np.ndarray, final: bool = False) -> None:
+        """Every agent's pose and range reading, /clock and the markers, stamped k."""
         # Poses first: the field answers them, which is the next hop of the critical path;
         # the range readings, /clock and the markers follow while it does.
         for i in range(self.n):
@@ -366,13 +370,12 @@ class HubNode(Node):
                     sensed_relative(x, i, radius), k, self.dt_ns, i))
         self._send(self.clock_pub, convert.encode_clock(k, self.dt_ns))
         if final or k % int(self.get_parameter("marker_every").value) == 0:
-            self._send(self.marker_pub, serialize_message(self.markers(k)))
-        self.lockstep.begin(k)
+            self._send(self.marker_pub, serialize_message(self.markers(k, x)))
 
-    def markers(self, k: int) -> MarkerArray:
+    def markers(self, k: int, x: np.ndarray) -> MarkerArray:
         stamp = convert.stamp_of(k, self.dt_ns)
         pts = [Point(x=float(p[0]), y=float(p[1]), z=float(p[2]) if self.d == 3 else 0.0)
-               for p in self.lockstep.x]
+               for p in x]
 
         def marker(mid: int, ns: str, kind: int, scale: float, rgba: tuple[float, ...]) -> Marker:
             m = Marker()
@@ -411,10 +414,10 @@ class HubNode(Node):
         if k < 0:
             return
         rate = k / max(now - self.t_start, 1e-9)
-        err = (float(np.linalg.norm(self.lockstep.x.mean(axis=0) - self.x_star))
+        err = (float(np.linalg.norm(self.positions().mean(axis=0) - self.x_star))
                if self.x_star is not None else None)
         self.status.write("progress", k=k, iterations=self.iterations, ips=round(rate, 2),
-                          centroid_error=err, held=self.lockstep.held)
+                          centroid_error=err, held=self.held())
 
     def drained(self) -> bool:
         """Whether the bag holds every agent's telemetry of the last iteration and the
@@ -436,17 +439,25 @@ class HubNode(Node):
             return
         self.finished = True
         self.get_logger().info(f"done: {self.iterations} iterations in {elapsed:.3f} s, "
-                               f"{self.lockstep.held} agent-iterations held; bag closed")
+                               f"{self.held()} agent-iterations held; bag closed")
         self.status.write("done", k=self.iterations, seconds=round(elapsed, 3),
-                          held=self.lockstep.held, refused=self.refused)
+                          held=self.held(), refused=self.refused)
 
     @property
     def refused(self) -> int:
         return self.refusals.count
 
+    def held(self) -> int:
+        """Agent-iterations held in place so far."""
+        return self.lockstep.held
+
+    def positions(self) -> np.ndarray:
+        """The agents' positions now, (n, d)."""
+        return self.lockstep.x
+
     def bag_facts(self, iterations: int, **extra: str) -> dict[str, str]:
         """The bag's metadata ``custom_data``: counts, scenario, provenance."""
-        return {"iterations": str(iterations), "held": str(self.lockstep.held),
+        return {"iterations": str(iterations), "held": str(self.held()),
                 "refused": str(self.refused), **extra, "scenario": self.scenario.name,
                 **self.provenance}
 
@@ -470,7 +481,9 @@ def _type_name(msg_type: type) -> str:
     return f"{module}/msg/{msg_type.__name__}"
 
 
-def main(args: list[str] | None = None) -> int:
+def main(args: list[str] | None = None, node_class: type[HubNode] = HubNode,
+         prog: str = "zo-hub") -> int:
+    """Run one hub node (``node_class``) in this process until its run ends."""
     hubs: list[HubNode] = []
 
     def close(nodes: list[Node]) -> None:
@@ -479,10 +492,10 @@ def main(args: list[str] | None = None) -> int:
                 node.close()
 
     def make() -> Iterator[HubNode]:
-        hubs.append(HubNode())
+        hubs.append(node_class())
         yield hubs[-1]
 
-    status = runtime.run("zo-hub", sys.argv if args is None else args, make,
+    status = runtime.run(prog, sys.argv if args is None else args, make,
                          errors=(ScenarioError, ValueError),
                          done=lambda nodes: bool(nodes) and all(
                              isinstance(n, HubNode) and n.finished for n in nodes),
@@ -490,7 +503,7 @@ def main(args: list[str] | None = None) -> int:
     failed = next((h.write_error for h in hubs if h.write_error is not None), None)
     if failed is not None:
         with contextlib.suppress(OSError):  # the log may sit on the full disk too
-            print(f"zo-hub: {failed}", file=sys.stderr, flush=True)
+            print(f"{prog}: {failed}", file=sys.stderr, flush=True)
         return EXIT_BAG_WRITE
     return status
 

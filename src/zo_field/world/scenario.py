@@ -48,6 +48,7 @@ from zo_agent.core.params import CONSTANT_LIMIT, PARAMETERS
 from zo_agent.core.step import AgentParams
 from zo_field.world import fields, shapes
 from zo_field.world.sensing import FAULT_KINDS, SensorFault, SensorModel
+from zo_field.world.timing import MAX_RATE, RealtimeSettings
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -202,6 +203,7 @@ class Scenario:
         initial: Initial positions, shape (n, d).
         raw: The parsed YAML, as loaded.
         sensors: The readings' noise, dropout and faults (default: exact readings).
+        realtime: Real-time mode's rates and limits (:mod:`zo_field.world.timing`).
     """
 
     name: str
@@ -215,10 +217,16 @@ class Scenario:
     initial: FloatArray
     raw: dict[str, Any]
     sensors: SensorModel = dataclass_field(default_factory=SensorModel)
+    realtime: RealtimeSettings = dataclass_field(default_factory=RealtimeSettings)
 
     @property
     def n(self) -> int:
         return self.formation.n
+
+    @property
+    def is_realtime_run(self) -> bool:
+        """Whether this is a real-time run's derived scenario (ticks, not iterations)."""
+        return self.realtime.step_time is not None
 
     def replace(self, **changes: Any) -> Scenario:
         """A variant with other top-level values (``name``, ``seed``, ``iterations``,
@@ -489,10 +497,44 @@ def parse(data: Any, *, source: str = "scenario") -> Scenario:
     agent = _agent(top.section("algorithm", {}), field, form)
     initial = _initial(top.section("initial"), form, seed, agent.potential.r_safe)
     sensors = _sensors(top.section("sensors", {}), form.n)
+    realtime = _realtime(top.section("realtime", {}), form.n)
     top.done()
     del source
     return Scenario(name, d, seed, iterations, dt, form, field, agent, initial, dict(data),
-                    sensors)
+                    sensors, realtime)
+
+
+def _realtime(sec: _Section, n: int) -> RealtimeSettings:
+    """The optional ``realtime:`` section (:mod:`zo_field.world.timing`)."""
+    def rate(s: _Section, key: str, default: float) -> float:
+        return float(s.get(key, "float", default, check=lambda v: 0.0 < v <= MAX_RATE,
+                           why=f"a rate in (0, {MAX_RATE:g}] Hz"))
+
+    base = RealtimeSettings()
+    sensor_rate = rate(sec, "sensor_rate", base.sensor_rate)
+    physics_rate = rate(sec, "physics_rate", base.physics_rate)
+    ratio = physics_rate / sensor_rate
+    if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+        raise ScenarioError(f"scenario key '{sec.key('physics_rate')}' must be a whole "
+                            f"multiple of sensor_rate = {sensor_rate:g}, got {physics_rate:g}")
+    rates = []
+    for j, item in enumerate(sec.get("rates", "list", [])):
+        r = _Section(item, sec.key(f"rates[{j}]"))
+        agent = r.get("agent", "int", check=lambda v: 0 <= v < n, why=f"an agent in 0..{n - 1}")
+        rates.append((agent, rate(r, "rate", base.rate)))
+        r.done()
+    step_time = sec.get("step_time", "float", None, check=lambda v: 1e-6 <= v <= 3600.0,
+                        why="in [1e-06, 3600] seconds")
+    out = RealtimeSettings(
+        rate=rate(sec, "rate", base.rate), rates=tuple(rates),
+        jitter=float(sec.get("jitter", "float", base.jitter, check=lambda v: 0.0 <= v <= 0.5,
+                             why="in [0, 0.5]")),
+        staleness=sec.positive("staleness", base.staleness),
+        sensor_rate=sensor_rate, physics_rate=physics_rate,
+        command_timeout=sec.positive("command_timeout", base.command_timeout),
+        step_time=step_time)
+    sec.done()
+    return out
 
 
 def _sensors(sec: _Section, n: int) -> SensorModel:

@@ -1,0 +1,147 @@
+"""The real-time hub: the hub's topics and recording, with ẋ = v on the wall clock.
+
+``zo-launch --mode realtime`` starts this instead of :mod:`zo_field.ros.hub`. Nobody waits
+for anybody: :class:`zo_field.ros.physics.Physics` integrates each agent's last velocity at
+``realtime.physics_rate`` on the steady clock, and at every sensor tick (``realtime.
+sensor_rate``) the hub publishes every pose, range reading, ``/clock`` (= tick · period) and
+the markers, stamped with the tick, as the lockstep hub does with its iterations. The field
+node answers each pose as it comes; each agent steps on its own timer
+(:mod:`zo_agent.ros.realtime`).
+
+A command is the agent's velocity (``linear``), held until its next one and zeroed after
+``realtime.command_timeout`` seconds without one; the agent is then reported absent on
+``/diagnostics`` as in lockstep ("tick k: no command from agents [...]") and "back" when it
+is heard again. A command stamped with a tick not yet published, not finite, or whose step
+‖v‖ · step_time exceeds ``max_step`` is refused. The run ends after its last tick
+(``--duration``), as the lockstep ends after its last iteration.
+
+Parameters: the lockstep hub's (``command_timeout`` is the real-time one here).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticStatus
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.parameter import Parameter
+
+from zo_field.ros.hub import DRAIN_TIMEOUT, HubNode
+from zo_field.ros.hub import main as hub_main
+from zo_field.ros.physics import Physics
+from zo_field.ros.physics import Refused as PhysicsRefused
+from zo_msgs_py import convert, runtime, topics
+
+
+class RealtimeHub(HubNode):
+    """See the module docstring. The inherited lockstep object only counts ticks here
+    (``lockstep.k`` is the tick last published)."""
+
+    def __init__(self, **kwargs: object) -> None:
+        super().__init__(**kwargs)
+        sc = self.scenario
+        rt = sc.realtime
+        if rt.step_time is None:
+            raise ValueError("the real-time hub needs a real-time run's scenario (made by "
+                             "zo-launch --mode realtime: realtime.step_time is not set)")
+        self.physics = Physics(sc.initial, rt.physics_rate,
+                               round(rt.physics_rate / rt.sensor_rate),
+                               float(self.get_parameter("command_timeout").value),
+                               self.lockstep.max_step, rt.step_time)
+        self.physics_timer = runtime.steady_timer(self, 1.0 / rt.physics_rate,
+                                                  self.on_physics)
+
+    def on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        result = super().on_set_parameters(params)
+        if result.successful:
+            for p in params:
+                if p.name == "command_timeout" and hasattr(self, "physics"):
+                    self.physics.command_timeout = float(p.value)
+        return result
+
+    def held(self) -> int:
+        """Agent-ticks held in place after a timeout so far."""
+        return round(self.physics.held_seconds * self.scenario.realtime.sensor_rate)
+
+    def positions(self) -> np.ndarray:
+        return self.physics.x
+
+    def publish_iteration(self, k: int, final: bool = False) -> None:
+        self.publish_state(k, self.physics.x, final)
+        self.lockstep.begin(k)
+
+    def on_timer(self) -> None:
+        if self.finished:
+            return
+        now = time.monotonic()
+        if self.draining_since is not None:
+            if self.drained() or now - self.draining_since > DRAIN_TIMEOUT:
+                self.finish()
+            return
+        if self.lockstep.k < 0:
+            self.maybe_start(now)
+            return
+        if now - self.last_progress >= float(self.get_parameter("progress_period").value):
+            self.progress(now)
+
+    def on_physics(self) -> None:
+        """Integrate up to now; publish every tick crossed, the last one final."""
+        if self.lockstep.k < 0 or self.finished or self.draining_since is not None:
+            return
+        gone, ticks = self.physics.advance(time.monotonic() - self.t_start)
+        if gone:
+            k = self.lockstep.k
+            timeout = self.physics.command_timeout
+            self.report(DiagnosticStatus.WARN,
+                        f"tick {k}: no command from agents {gone} within {timeout:g} s; "
+                        f"held in place until they are heard again",
+                        {"iteration": str(k), "agents": ",".join(map(str, gone)),
+                         "event": "absent"})
+        for k, x in ticks:
+            final = k >= self.iterations
+            self.publish_state(k, x, final)
+            self.lockstep.begin(k)
+            if final:
+                self.report_refusals()
+                self.draining_since = time.monotonic()
+                return
+
+    def on_command(self, i: int, data: bytes, _t: int) -> None:
+        if self.lockstep.k < 0 or self.finished or self.draining_since is not None:
+            return
+        try:
+            # dt = 1: the velocity itself (linear), not a displacement.
+            k, v = convert.decode_command(data, self.d, 1.0, self.dt_ns)
+            if k > self.lockstep.k:
+                raise PhysicsRefused(f"tick {k}: command of agent {i} for a tick not yet "
+                                     f"published (the last is {self.lockstep.k})")
+            got = self.physics.command(i, k, v)
+        except (convert.ConversionError, PhysicsRefused) as exc:
+            self.refuse(f"command on {topics.command(i)}: {exc}")
+            return
+        if got.rejoined:
+            self.report(DiagnosticStatus.WARN, f"agent {i} is back at tick {k}",
+                        {"iteration": str(k), "agent": str(i), "event": "rejoined"})
+
+    def drained(self) -> bool:
+        """Whether the bag holds the field's answer to every tick's poses."""
+        counts = self.recorder.counts()
+        final = self.iterations + 1
+        return (all(counts[topics.measurement(i)] >= final for i in range(self.n))
+                and counts[topics.FIELD_MINIMISER] >= final)
+
+    def bag_facts(self, iterations: int, **extra: str) -> dict[str, str]:
+        rt = self.scenario.realtime
+        return super().bag_facts(iterations, mode="realtime",
+                                 held_seconds=f"{self.physics.held_seconds:.3f}",
+                                 sensor_rate=f"{rt.sensor_rate:g}", **extra)
+
+
+def main(args: list[str] | None = None) -> int:
+    return hub_main(args, RealtimeHub, "zo-hub-realtime")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

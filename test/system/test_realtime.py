@@ -1,0 +1,89 @@
+"""Real-time mode with real processes: agents on their own timers, the hub on the wall clock.
+
+The scenario is the default one started beside the path (so that a run of tens of seconds
+reaches the steady state); lockstep is the reference simulator on the same scenario and the
+same number of seconds.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+
+import numpy as np
+import pytest
+import yaml
+from mcap.reader import make_reader
+
+from zo_field.bag.reader import load_run
+from zo_field.bag.tools import info, verify
+from zo_field.sim import metrics, simulate
+from zo_field.world import scenario
+
+from .conftest import alive, wait_for
+
+NEAR = "initial={kind: random_box, low: [0.0, -16.0], high: [12.0, -6.0], min_separation: 1.5}"
+SECONDS = 40.0
+#: A real-time run's steady error may exceed lockstep's by at most this factor.
+FACTOR = 1.5
+
+
+def _lockstep_error() -> float:
+    doc = scenario.apply_overrides(yaml.safe_load(scenario.builtin("default").read_text()),
+                                   [NEAR])
+    sc = scenario.parse(doc)
+    sc = sc.replace(iterations=round(SECONDS / sc.dt))
+    return float(metrics(simulate(sc), sc)["mean_error"])
+
+
+def test_a_realtime_run_forms_tracks_and_its_bag_verifies(launched) -> None:
+    run = launched("--mode", "realtime", "--duration", str(SECONDS), "--set", NEAR,
+                   name="rt")
+    assert run.wait(timeout=SECONDS + 120) == 0, run.output
+    summary = json.loads((run.folder / "summary.json").read_text())
+    lockstep = _lockstep_error()
+    assert summary["in_shape_at"] is not None and summary["tracking_at"] is not None, summary
+    assert summary["in_shape_at"] <= summary["tracking_at"] + 20
+    assert summary["mean_error"] <= FACTOR * lockstep, (summary["mean_error"], lockstep)
+    assert summary["min_pairwise_distance"] > 1.0  # r_safe
+    timing = summary["realtime"]
+    assert timing["tick_seconds"] == pytest.approx(0.05)
+    for a in timing["agents"]:  # 10 Hz timers, each stepping on a newer tick
+        assert 6.0 <= a["update_rate_hz"] <= 10.5, a
+        assert a["neighbours_left_out"] < 0.05, a
+    bag = run.folder / "bag"
+    with (bag / "bag.mcap").open("rb") as f:
+        assert make_reader(f).get_summary() is not None
+    facts = info(bag)
+    assert facts["mode"] == "realtime"
+    checked, bad = verify(bag)
+    assert checked >= 0.6 * 7 * 10 * SECONDS and not bad, bad[:3]
+    assert "## Real time" in (run.folder / "report.md").read_text()
+
+
+def test_a_killed_agent_is_held_and_the_run_goes_on(launched) -> None:
+    victim = 3
+    run = launched("--mode", "realtime", "--duration", "20", "--set", NEAR,
+                   "--on-agent-death", "continue", "--no-report", name="rtkill")
+    wait_for(lambda: run.iteration() >= 0, 60, "the run to start")
+    pids = run.pids()
+    wait_for(lambda: run.iteration() >= 60, 60, "tick 60")
+    os.kill(pids[f"agent_{victim}"], signal.SIGKILL)
+    assert run.wait(timeout=120) == 0, run.output
+    assert "going on without it" in run.output
+    assert not any(alive(p) for p in run.pids().values())
+    sc, rec = load_run(run.folder / "bag")
+    events = [m for _, m in rec.events]
+    absent = [m for m in events if re.search(rf"no command from agents \[.*{victim}.*\]", m)]
+    assert absent, events
+    k_gone = int(re.search(r"tick (\d+)", absent[0]).group(1))
+    # Held in place from the timeout on: its pose no longer changes.
+    x = rec.x[k_gone + 1:, victim]
+    np.testing.assert_array_equal(x, np.broadcast_to(x[0], x.shape))
+    # The others went on commanding to the end.
+    last = max(k for k, _ in rec.velocity)
+    for i in range(sc.n):
+        if i != victim:
+            assert max(k for k, a in rec.velocity if a == i) >= last - 4, i
