@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from zo_agent.ros.latest import MAX_PENDING, NO_STAMP, LatestInputs
+from zo_agent.ros.latest import MAX_PENDING, NO_STAMP, EmulatedNetwork, LatestInputs
 
 
 def _store(max_age: int = 4) -> LatestInputs:
@@ -101,3 +101,34 @@ def test_held_poses_stay_bounded_and_every_pair_is_consistent(events) -> None:
         if got.stamp_nb[slot] != NO_STAMP:
             assert got.x_nb[slot, 1] == got.stamp_nb[slot]
             assert got.y_nb[slot] == 10 * j + got.stamp_nb[slot]
+
+
+def test_the_emulated_network_holds_each_message_for_its_delay() -> None:
+    now = [0.0]
+    net = EmulatedNetwork(0.2, 0.0, 1, clock=lambda: now[0])
+    got: list[int] = []
+    net.send(got.append, 1)
+    now[0] = 0.1
+    net.send(got.append, 2)
+    net.deliver()
+    assert got == []
+    now[0] = 0.2
+    net.deliver()
+    assert got == [1]
+    now[0] = 0.35
+    net.deliver()
+    assert got == [1, 2]
+
+
+def test_the_emulated_network_loses_the_seeded_fraction() -> None:
+    def lost(seed: int) -> list[int]:
+        net = EmulatedNetwork(0.0, 0.2, seed)
+        got: list[int] = []
+        for m in range(5000):
+            net.send(got.append, m)
+        return sorted(set(range(5000)) - set(got))
+
+    a = lost(7)
+    assert a == lost(7)  # seeded: the same messages every time
+    assert 0.17 < len(a) / 5000 < 0.23
+    assert EmulatedNetwork(0.0, 0.0, 7).lost == 0

@@ -118,3 +118,12 @@ def test_a_derived_scenario_is_not_derived_again() -> None:
     rt = scenario.parse(derived)
     with pytest.raises(ValueError, match="already a real-time run's"):
         realtime_document(derived, rt.dt, rt.realtime, 5.0)
+
+
+def test_a_command_moves_the_agent_by_one_step_at_most() -> None:
+    p = Physics(np.zeros((1, 2)), physics_rate=100.0, steps_per_tick=5, command_timeout=1.0,
+                max_step=1.0, step_time=0.1, hold=[0.1])
+    p.command(0, 0, np.array([2.0, 0.0]))  # u = 0.2 over 0.1 s
+    gone, _ = p.advance(0.5)  # no new command: it holds 0.1 s, then the agent stands
+    assert gone == []
+    np.testing.assert_allclose(p.x[0], [0.2, 0.0], atol=1e-12)

@@ -17,6 +17,7 @@ third agent.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -188,6 +189,20 @@ def step_cap(distances: npt.ArrayLike, params: AgentParams) -> float:
     if np.any(r <= r_safe):
         cap = min(cap, params.step_fraction * r_safe)
     return cap
+
+
+#: Real time: each step is capped at this share of the lockstep's cap. A command's window
+#: may overlap the previous one's, and the relative positions it was computed from are
+#: about a window old, so within one window an agent may carry out two steps and each of a
+#: pair closes their gap by at most 2 · 0.5 · 0.45 = 0.45 of it: 0.9 together, as in
+#: lockstep. Inputs older than one window void this argument (the report shows their ages).
+REALTIME_CAP_SHARE = 0.5
+
+
+def realtime_params(params: AgentParams) -> AgentParams:
+    """The constants a real-time agent steps with: the step cap scaled by
+    :data:`REALTIME_CAP_SHARE` (the hub and the bag reader accept the lockstep's)."""
+    return dataclasses.replace(params, step_fraction=params.step_fraction * REALTIME_CAP_SHARE)
 
 
 def accepted_step(params: AgentParams) -> float:

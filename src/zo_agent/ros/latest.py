@@ -23,7 +23,9 @@ Stamps are ticks: the hub's sensor ticks, k · period.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import time
+from collections import deque
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -149,3 +151,41 @@ class LatestInputs:
                 stamps[s], x_nb[s], y_nb[s] = got
         return Snapshot(self.now, own[1], own[2], x_nb, y_nb, prox[1], own[0], prox[0],
                         tuple(stamps))
+
+
+class EmulatedNetwork:
+    """Input delay and loss emulated in the receiver (for a kernel without ``tc netem``).
+
+    :meth:`send` drops a message with probability ``loss`` (a generator seeded by ``seed``)
+    or holds it; :meth:`deliver` hands over every held message that arrived at least
+    ``delay`` seconds ago, in arrival order. With neither, :meth:`send` hands over at once.
+
+    Args:
+        delay: Seconds each message is held.
+        loss: Probability that a message is lost.
+        seed: Seed of the loss draws.
+        clock: Monotonic seconds (tests pass their own).
+    """
+
+    def __init__(self, delay: float, loss: float, seed: Sequence[int] | int,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.delay, self.loss, self.clock = delay, loss, clock
+        self.rng = np.random.default_rng(seed)
+        self.held: deque[tuple[float, Callable[..., None], tuple[object, ...]]] = deque()
+        #: Messages lost so far.
+        self.lost = 0
+
+    def send(self, deliver: Callable[..., None], *args: object) -> None:
+        if self.loss > 0 and float(self.rng.random()) < self.loss:
+            self.lost += 1
+            return
+        if self.delay <= 0:
+            deliver(*args)
+            return
+        self.held.append((self.clock(), deliver, args))
+
+    def deliver(self) -> None:
+        now = self.clock()
+        while self.held and now - self.held[0][0] >= self.delay:
+            _, fn, args = self.held.popleft()
+            fn(*args)

@@ -90,7 +90,7 @@ class AgentNode(Node):
         self.d = self.c_nb.shape[1]
         self.dt = float(self.get_parameter("dt").value)
         self.dt_ns = convert.dt_nanoseconds(self.dt)
-        self.params = AgentParams.from_values(self._values())
+        self.params = self.make_params(self._values())
         self.buffer = InputBuffer(agent_id, self.neighbours, self.d,
                                   int(self.get_parameter("iterations").value) or None)
         n_agents = int(self.get_parameter("agents").value)
@@ -177,6 +177,10 @@ class AgentNode(Node):
 
     # -- parameters ---------------------------------------------------------------------
 
+    def make_params(self, values: dict[str, object]) -> AgentParams:
+        """The constants the step uses, from the parameter values (validated)."""
+        return AgentParams.from_values(values)
+
     def _values(self) -> dict[str, object]:
         return {p.name: self.get_parameter(p.name).value for p in PARAMETERS}
 
@@ -191,7 +195,7 @@ class AgentNode(Node):
             if p.name in values:
                 values[p.name] = p.value
         try:
-            new = AgentParams.from_values(values)
+            new = self.make_params(values)
         except (ValueError, TypeError) as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         self.params = new

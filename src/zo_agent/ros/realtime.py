@@ -8,15 +8,17 @@ scenario's seed and the agent id) and, when a tick newer than its last step's ha
 heard, it steps with the newest pose and reading of itself and each neighbour and the
 newest range reading, leaving out inputs older than ``staleness`` seconds. The command is a
 velocity, u / max(``step_time``, 1 / rate), stamped with the newest tick heard; the hub holds
-it until the next one.
+it for that long at most (so one command moves the agent by u at most). The step cap is
+half the lockstep's (:func:`zo_agent.core.step.realtime_params`).
 
 Telemetry adds, after the lockstep's values, ``step_period`` and the tick of every input
 the step used (``input_self``, ``input_proximity``, ``input_agent_j``; −1 where left out), so
 ``zo-verify`` recomputes each command from the bag.
 
 Parameters (besides the agent node's; ``dt`` is the tick period): ``rate`` (Hz),
-``jitter`` (fraction), ``staleness`` (s), ``step_time`` (s, the lockstep's dt) and ``seed``,
-all read-only.
+``jitter`` (fraction), ``staleness`` (s), ``step_time`` (s, the lockstep's dt), ``seed``,
+and the emulated network's ``input_delay`` (s) and ``input_loss`` (probability), all
+read-only.
 """
 
 from __future__ import annotations
@@ -26,8 +28,8 @@ import sys
 import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor
 
-from zo_agent.core.step import agent_step
-from zo_agent.ros.latest import LatestInputs
+from zo_agent.core.step import AgentParams, agent_step, realtime_params
+from zo_agent.ros.latest import EmulatedNetwork, LatestInputs
 from zo_agent.ros.node import AgentNode
 from zo_agent.ros.node import main as agent_main
 from zo_msgs_py import runtime, topics
@@ -40,7 +42,7 @@ class RealtimeAgent(AgentNode):
         super().__init__(agent_id, **kwargs)
         ro = ParameterDescriptor(read_only=True)
         for name, default in (("rate", 10.0), ("jitter", 0.0), ("staleness", 0.5),
-                              ("step_time", 0.1)):
+                              ("step_time", 0.1), ("input_delay", 0.0), ("input_loss", 0.0)):
             self.declare_parameter(name, default, ro)
         self.declare_parameter("seed", 0, ro)
         self.rate = self._positive("rate")
@@ -52,12 +54,22 @@ class RealtimeAgent(AgentNode):
         self.latest = LatestInputs(agent_id, self.neighbours, self.d,
                                    max(1, round(staleness / self.dt)))
         self.step_period = max(self.step_time, 1.0 / self.rate)
-        self.rng = np.random.default_rng([int(self.get_parameter("seed").value), agent_id])
+        seed = int(self.get_parameter("seed").value)
+        self.rng = np.random.default_rng([seed, agent_id])
+        self.delay = float(self.get_parameter("input_delay").value)
+        self.loss = float(self.get_parameter("input_loss").value)
+        if not (0.0 <= self.delay <= 10.0 and 0.0 <= self.loss < 1.0):
+            raise ValueError(f"parameters input_delay (got {self.delay!r}) and input_loss "
+                             f"(got {self.loss!r}) must be in [0, 10] s and [0, 1)")
+        self.network = EmulatedNetwork(self.delay, self.loss, [seed, agent_id, 1])
         self.last_tick = -1
         #: The run's last tick: its poses are final, no step is taken on them.
         self.k_final = int(self.get_parameter("iterations").value) or 2**62
         self.steps = 0
         self.step_timer = runtime.steady_timer(self, self._period(), self.on_step_timer)
+
+    def make_params(self, values: dict[str, object]) -> AgentParams:
+        return realtime_params(AgentParams.from_values(values))
 
     def _positive(self, name: str) -> float:
         value = float(self.get_parameter(name).value)
@@ -68,15 +80,16 @@ class RealtimeAgent(AgentNode):
     def _period(self) -> float:
         return (1.0 + self.jitter * float(self.rng.uniform(-1.0, 1.0))) / self.rate
 
-    # What is heard goes to the newest-inputs store; nothing waits for an iteration.
+    # What is heard goes (through the emulated network, if any) to the newest-inputs
+    # store; nothing waits for an iteration.
     def offer_pose(self, j: int, k: int, x: np.ndarray) -> None:
-        self.latest.pose(j, k, x)
+        self.network.send(self.latest.pose, j, k, x)
 
     def offer_measurement(self, j: int, k: int, y: float) -> None:
-        self.latest.measurement(j, k, y)
+        self.network.send(self.latest.measurement, j, k, y)
 
     def offer_proximity(self, k: int, rel: np.ndarray) -> None:
-        self.latest.proximity(k, rel)
+        self.network.send(self.latest.proximity, k, rel)
 
     def has_stepped(self) -> bool:
         return self.steps > 0
@@ -87,6 +100,7 @@ class RealtimeAgent(AgentNode):
     def on_step_timer(self) -> None:
         if self.jitter > 0:
             self.step_timer.timer_period_ns = round(self._period() * 1e9)
+        self.network.deliver()
         got = self.latest.snapshot()
         if got is None or got.tick <= self.last_tick or got.tick >= self.k_final:
             return  # nothing newer than the last step, no fresh own inputs, or the end

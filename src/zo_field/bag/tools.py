@@ -25,7 +25,7 @@ import numpy as np
 import yaml
 from rosbags.highlevel import AnyReader
 
-from zo_agent.core.step import AgentParams, agent_step
+from zo_agent.core.step import AgentParams, agent_step, realtime_params
 from zo_field.bag.reader import ParameterChange, RunRecord, load_run
 from zo_field.bag.recorder import (
     BAG_FILE,
@@ -216,7 +216,7 @@ def verify_realtime(sc: Scenario, run: RunRecord,
                                       "the bag"))
             continue
         r = agent_step(run.x[s_self, i], float(run.y[s_self, i]), x_nb, y_nb,
-                       form.displacements(i), rel, sc.agent)
+                       form.displacements(i), rel, realtime_params(sc.agent))
         want = velocity_command(r.u, stamps["step_period"])
         checked += 1
         diff = float(np.max(np.abs(want - vel)))

@@ -177,6 +177,7 @@ def node_parameters(sc: Scenario, scenario_path: Path, bag: Path, iterations: in
         if rt.step_time is not None:
             params.update({"rate": rt.rate_of(i), "jitter": rt.jitter,
                            "staleness": rt.staleness, "step_time": rt.step_time,
+                           "input_delay": rt.input_delay, "input_loss": rt.input_loss,
                            "seed": sc.seed})
         out[topics.agent_node_fqn(i)] = {"ros__parameters": params}
     return out

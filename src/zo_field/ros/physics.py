@@ -6,10 +6,12 @@ the positions of every sensor tick that integration crossed (a late timer crosse
 each with the positions of its own time).
 
 Rules: integration runs in fixed steps of ``1 / physics_rate`` seconds; a velocity holds
-until the agent's next command replaces it and is zeroed when none has come for
-``command_timeout`` seconds (the agent is then *absent*, held in place, until it is heard
-again). A command older than the agent's last (by stamp) is ignored; one that is not finite
-or whose step ‖v‖ · ``step_time`` exceeds ``max_step`` is refused and changes nothing.
+until the agent's next command replaces it, for at most the agent's ``hold`` seconds (the
+time its step is spread over, so one command moves it by its step at most), and when no
+command has come for ``command_timeout`` seconds the agent is *absent*, held in place, until
+it is heard again. A command older than the agent's last (by stamp) is ignored; one that
+is not finite or whose step ‖v‖ · ``step_time`` exceeds ``max_step`` is refused and
+changes nothing.
 """
 
 from __future__ import annotations
@@ -45,10 +47,12 @@ class Physics:
         max_step: Longest accepted step ‖v‖ · step_time.
         step_time: Seconds one step of the algorithm is spread over at most (the lockstep's
             dt), for the ``max_step`` check.
+        hold: Per agent, the longest a velocity holds (None: until replaced).
     """
 
     def __init__(self, x0: npt.ArrayLike, physics_rate: float, steps_per_tick: int,
-                 command_timeout: float, max_step: float, step_time: float) -> None:
+                 command_timeout: float, max_step: float, step_time: float,
+                 hold: npt.ArrayLike | None = None) -> None:
         for name, value in (("physics_rate", physics_rate),
                             ("command_timeout", command_timeout), ("step_time", step_time)):
             if not (math.isfinite(value) and value > 0):
@@ -64,6 +68,8 @@ class Physics:
         self.max_step = max_step
         self.step_time = step_time
         self.v = np.zeros((self.n, self.d))
+        self.hold = (np.full(self.n, math.inf) if hold is None
+                     else np.asarray(hold, dtype=np.float64).reshape(self.n))
         #: Per agent: when its last command came (seconds on the physics clock; the start
         #: counts as one, so every agent has ``command_timeout`` for its first).
         self.heard_at = np.zeros(self.n)
@@ -109,7 +115,7 @@ class Physics:
                 if int(i) not in self.absent:
                     self.absent.add(int(i))
                     gone.append(int(i))
-            self.v[silent] = 0.0
+            self.v[silent | (self.t - self.heard_at >= self.hold - 1e-12)] = 0.0
             self.held_seconds += self.h * int(np.count_nonzero(silent))
             self.x = self.x + self.v * self.h
             self.steps += 1

@@ -8,9 +8,10 @@ the markers, stamped with the tick, as the lockstep hub does with its iterations
 node answers each pose as it comes; each agent steps on its own timer
 (:mod:`zo_agent.ros.realtime`).
 
-A command is the agent's velocity (``linear``), held until its next one and zeroed after
-``realtime.command_timeout`` seconds without one; the agent is then reported absent on
-``/diagnostics`` as in lockstep ("tick k: no command from agents [...]") and "back" when it
+A command is the agent's velocity (``linear``), held until its next one, for at most the
+agent's step period max(step_time, 1 / rate) (so it moves the agent by one step at most);
+after ``realtime.command_timeout`` seconds without a command the agent is reported absent
+on ``/diagnostics`` as in lockstep ("tick k: no command from agents [...]") and "back" when it
 is heard again. A command stamped with a tick not yet published, not finite, or whose step
 ‖v‖ · step_time exceeds ``max_step`` is refused. The run ends after its last tick
 (``--duration``), as the lockstep ends after its last iteration.
@@ -49,7 +50,8 @@ class RealtimeHub(HubNode):
         self.physics = Physics(sc.initial, rt.physics_rate,
                                round(rt.physics_rate / rt.sensor_rate),
                                float(self.get_parameter("command_timeout").value),
-                               self.lockstep.max_step, rt.step_time)
+                               self.lockstep.max_step, rt.step_time,
+                               [rt.step_period(i, rt.step_time) for i in range(sc.n)])
         self.physics_timer = runtime.steady_timer(self, 1.0 / rt.physics_rate,
                                                   self.on_physics)
 

@@ -532,6 +532,10 @@ def _realtime(sec: _Section, n: int) -> RealtimeSettings:
         staleness=sec.positive("staleness", base.staleness),
         sensor_rate=sensor_rate, physics_rate=physics_rate,
         command_timeout=sec.positive("command_timeout", base.command_timeout),
+        input_delay=float(sec.get("input_delay", "float", 0.0,
+                                  check=lambda v: 0.0 <= v <= 10.0, why="in [0, 10] s")),
+        input_loss=float(sec.get("input_loss", "float", 0.0,
+                                 check=lambda v: 0.0 <= v < 1.0, why="in [0, 1)")),
         step_time=step_time)
     sec.done()
     return out

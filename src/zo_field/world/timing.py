@@ -21,10 +21,18 @@ Section (every key optional)::
       sensor_rate: 20.0     # Hz: poses, range readings and /clock (one tick)
       physics_rate: 200.0   # Hz: integration steps, a whole multiple of sensor_rate
       command_timeout: 0.5  # s: a velocity without a newer command is zeroed
+      input_delay: 0.0      # s: every input an agent hears is held back this long, and
+      input_loss: 0.0       #   lost with this probability (seeded): an emulated network
 
 An agent at rate r spreads each step u over max(step_time, 1/r) seconds (velocity
 u / max(step_time, 1/r)): at r = 1/step_time it moves as in lockstep; faster, in smaller
 steps; slower, never more than one step per update, so the step cap still holds.
+
+``input_delay`` and ``input_loss`` emulate a network in the receiving agent, for
+machines whose kernel has no ``tc netem`` (this project's CI: "Specified qdisc kind is
+unknown"): a message counts as heard ``input_delay`` seconds after it arrives, or never.
+The bag holds the messages as sent, and each step's telemetry the ticks it used, so
+``zo-verify`` still recomputes every command.
 """
 
 from __future__ import annotations
@@ -49,6 +57,8 @@ class RealtimeSettings:
     sensor_rate: float = 20.0
     physics_rate: float = 200.0
     command_timeout: float = 0.5
+    input_delay: float = 0.0
+    input_loss: float = 0.0
     #: Set in a real-time run's derived scenario: the lockstep's dt (None: not derived).
     step_time: float | None = None
 
