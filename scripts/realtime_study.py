@@ -30,6 +30,7 @@ import contextlib
 import json
 import math
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -88,6 +89,8 @@ def _row(summary: dict[str, Any], dt: float, **what: Any) -> dict[str, Any]:
             "tracking_s": None if track is None else round(track * dt, 2),
             "update_hz": med("update_rate_hz"), "age_nb_median_s": med("neighbour_age_median_s"),
             "age_nb_max_s": worst("neighbour_age_max_s"),
+            "loop_median_s": med("loop_latency_median_s"),
+            "loop_max_s": worst("loop_latency_max_s"),
             "left_out": med("neighbours_left_out")}
 
 
@@ -227,6 +230,31 @@ def can_make_hosts(netem: bool) -> str | None:
     return None
 
 
+def reported(out: Path) -> list[dict[str, Any]]:
+    """The rows of the runs already in ``out``, each reported again from its bag."""
+    rows = []
+    for rate in RATES:
+        if (out / f"rate_{rate:g}" / "bag").exists():
+            rows.append(_row(_report(out / f"rate_{rate:g}"), 1.0 / max(20.0, rate),
+                             mode="realtime", setting=f"{rate:g} Hz"))
+    for delay_ms, loss in NETWORK:
+        if (out / f"net_{delay_ms}ms_{loss}pct" / "bag").exists():
+            rows.append(_row(_report(out / f"net_{delay_ms}ms_{loss}pct"), 0.05,
+                             mode="realtime, emulated network",
+                             setting=f"delay {delay_ms} ms, loss {loss}%"))
+    for folder in sorted(out.glob("hosts_*")):
+        delay_ms, loss = (int(v) for v in re.findall(r"\d+", folder.name))
+        rows.append(_row(_report(folder), 0.05, mode="realtime, 2 hosts (netns)",
+                         setting=f"netem delay {delay_ms} ms, loss {loss}%" if delay_ms or loss
+                         else "no added delay"))
+    return rows
+
+
+def _report(folder: Path) -> dict[str, Any]:
+    sc, run = load_run(folder / "bag")
+    return write_report(sc, run, folder, title=folder.name, bag=folder / "bag")
+
+
 # -- output ---------------------------------------------------------------------------------
 
 COLUMNS = (("mode", "mode"), ("setting", "setting"), ("mean_error", "steady mean f − f*"),
@@ -234,12 +262,15 @@ COLUMNS = (("mode", "mode"), ("setting", "setting"), ("mean_error", "steady mean
            ("tracking_s", "tracking from (s)"), ("update_hz", "median update rate (Hz)"),
            ("age_nb_median_s", "neighbour input age median (s)"),
            ("age_nb_max_s", "neighbour input age max (s)"),
+           ("loop_median_s", "loop latency median (s)"), ("loop_max_s", "loop latency max (s)"),
            ("left_out", "neighbour inputs left out"))
 
 
 def _cell(v: Any) -> str:
     if v is None:
         return "never"
+    if isinstance(v, float) and math.isnan(v):
+        return "–"
     return f"{v:.4g}" if isinstance(v, float) else str(v)
 
 
@@ -254,33 +285,38 @@ def write(rows: list[dict[str, Any]], out: Path) -> None:
 
 
 def figure(rows: list[dict[str, Any]], path: Path) -> None:
+    """Top: against the agent rate; bottom: against the emulated input delay (no loss);
+    lockstep dashed, r_safe dotted."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 3, figsize=(12, 3.6))
     ref = next((r for r in rows if r["mode"] == "lockstep"), None)
-    rate = [r for r in rows if r["mode"] == "realtime"]
-    net = [r for r in rows if r["mode"] != "lockstep" and r not in rate]
-    for ax, key, label in zip(axes, ("mean_error", "mean_potential", "min_distance"),
-                              ("steady mean f − f*", "steady mean Σφ", "min distance"),
-                              strict=True):
-        if rate:
-            ax.plot([float(r["setting"].split()[0]) for r in rate], [r[key] for r in rate],
-                    "o-", label="real time, one host")
-            ax.set_xscale("log")
-            ax.set_xlabel("agent rate (Hz)")
-        if ref is not None:
-            ax.axhline(ref[key], color="k", ls="--", label="lockstep")
-        if net:
-            for r in net:
-                ax.axhline(r[key], color="tab:red", alpha=0.25, lw=1)
-            ax.plot([], [], color="tab:red", alpha=0.5, label="delay, loss, 2 hosts (lines)")
-        if key == "min_distance":
-            ax.axhline(1.0, color="r", ls=":", label="r_safe")
-        ax.set_title(label)
-        ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=7)
+    rate = [(float(r["setting"].split()[0]), r) for r in rows if r["mode"] == "realtime"]
+    delay = [(float(r["setting"].split()[1]), r) for r in rows
+             if r["mode"] == "realtime, emulated network" and r["setting"].endswith(" 0%")]
+    series = (("mean_error", "steady mean f − f*", True), ("mean_potential", "steady mean Σφ",
+                                                          False),
+              ("min_distance", "min distance", False))
+    fig, axes = plt.subplots(2, 3, figsize=(12, 6.4))
+    for row, (points, xlabel) in enumerate(((rate, "agent rate (Hz)"),
+                                            (delay, "input delay (ms), 10 Hz"))):
+        for ax, (key, label, log) in zip(axes[row], series, strict=True):
+            if points:
+                ax.plot([x for x, _ in points], [r[key] for _, r in points], "o-",
+                        label="real time")
+            if ref is not None:
+                ax.axhline(ref[key], color="k", ls="--", label="lockstep")
+            if key == "min_distance":
+                ax.axhline(1.0, color="r", ls=":", label="r_safe")
+            if row == 0:
+                ax.set_xscale("log")
+            if log:
+                ax.set_yscale("log")
+            ax.set_xlabel(xlabel)
+            ax.set_title(label)
+            ax.grid(alpha=0.3)
+    axes[0][2].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -291,11 +327,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--duration", type=float, default=40.0)
     p.add_argument("--out", type=Path, default=Path("runs/realtime"))
     p.add_argument("--only", choices=["rates", "network", "hosts"], default=None)
+    p.add_argument("--report-only", action="store_true",
+                   help="no runs: report the bags already in OUT again and rebuild the table")
     p.add_argument("--netem", action="store_true",
                    help="two hosts with tc netem on the link (needs sch_netem in the kernel)")
     args = p.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     rows = [lockstep(args.duration)]
+    if args.report_only:
+        write(rows + reported(args.out), args.out)
+        return 0
     if args.only in (None, "rates"):
         for rate in RATES:
             rows.append(rate_run(rate, args.duration, args.out))

@@ -10,6 +10,10 @@
    start, the minimiser on a waypoint path: when the group forms and tracks, and how well.
 3. Two agents that start at one point (and two 1e-9 apart): when they part.
 
+``--crawl`` prints instead how far a formed 19-lattice's centroid is from the minimiser
+after 0, 1000, 2000, 4000 and 8000 iterations, from start boxes 32 to 201 units away, with
+the paper's λ rule and with ``potential`` (seed 0, batch engine).
+
 Every run is the default scenario with the changes named in the table, 3000 iterations.
 """
 
@@ -74,11 +78,38 @@ def _parting(offset: float) -> int | None:
     return int(apart[0]) if apart.size else None
 
 
+CRAWL_BOXES = ((-30.0, -5.0), (-55.0, -30.0), (-80.0, -55.0), (-150.0, -125.0))
+CRAWL_AT = (0, 1000, 2000, 4000, 8000)
+
+
+def crawl() -> list[str]:
+    """The crawl table (see the module docstring)."""
+    out = ["| start box | λ rule | " + " | ".join(f"k = {k}" for k in CRAWL_AT) + " |",
+           "|---|---|" + "---|" * len(CRAWL_AT)]
+    for weight in ("paper", "potential"):
+        for lo, hi in CRAWL_BOXES:
+            doc = yaml.safe_load(scenario.builtin("lattice").read_text())
+            doc["algorithm"]["weight"] = weight
+            doc["initial"] = {"kind": "random_box", "low": [lo, lo], "high": [hi, hi],
+                              "min_separation": 2.0}
+            doc["iterations"] = CRAWL_AT[-1]
+            sc = scenario.parse(doc)
+            res = sim.simulate(sc, engine="batch")
+            dist = np.linalg.norm(res.x.mean(axis=1) - res.x_star, axis=1)
+            out.append(f"| [{lo:g}, {hi:g}]² | {weight} | "
+                       + " | ".join(f"{dist[k]:.1f}" for k in CRAWL_AT) + " |")
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seeds", type=int, default=20)
     p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--crawl", action="store_true", help="print the crawl table only")
     args = p.parse_args(argv)
+    if args.crawl:
+        print("\n".join(crawl()))
+        return 0
     seeds = range(args.seeds)
     jobs = [(s, k, "barrier", False) for s in ("hexagon", "hexagon_centre") for k in seeds]
     jobs += [("lattice19", k, pot, True) for k in seeds for pot in ("barrier", "additive")]

@@ -18,7 +18,7 @@ import yaml
 from mcap.reader import make_reader
 
 from zo_field.bag.reader import load_run
-from zo_field.bag.tools import info, verify
+from zo_field.bag.tools import info, verify, verify_main
 from zo_field.sim import metrics, simulate
 from zo_field.world import scenario
 
@@ -38,7 +38,7 @@ def _lockstep_error() -> float:
     return float(metrics(simulate(sc), sc)["mean_error"])
 
 
-def test_a_realtime_run_forms_tracks_and_its_bag_verifies(launched) -> None:
+def test_a_realtime_run_forms_tracks_and_its_bag_verifies(launched, capsys) -> None:
     run = launched("--mode", "realtime", "--duration", str(SECONDS), "--set", NEAR,
                    name="rt")
     assert run.wait(timeout=SECONDS + 120) == 0, run.output
@@ -60,6 +60,9 @@ def test_a_realtime_run_forms_tracks_and_its_bag_verifies(launched) -> None:
     assert facts["mode"] == "realtime"
     checked, bad = verify(bag)
     assert checked >= 0.6 * 7 * 10 * SECONDS and not bad, bad[:3]
+    assert verify_main([str(bag)]) == 0
+    out = capsys.readouterr().out
+    assert f"all {checked} commands match" in out and "real-time bag:" in out
     assert "## Real time" in (run.folder / "report.md").read_text()
 
 

@@ -85,6 +85,8 @@ class RunRecord:
         y_heard: (K + 1, n), where a measurement was recorded, "no reading" included.
         inputs: Real time: (tick, i) → the telemetry after the lockstep's names (the step
             period and the tick of each input the step used, :data:`topics.REALTIME_TELEMETRY`).
+        log_times: ``"pose"`` and ``"cmd"`` → (iteration, agent) → when the hub recorded it
+            (ns, the hub's clock: its own poses as it published them, commands as received).
     """
 
     x: FloatArray
@@ -102,6 +104,7 @@ class RunRecord:
     parameter_changes: list[ParameterChange] = field(default_factory=list)
     y_heard: npt.NDArray[np.bool_] | None = None
     inputs: dict[tuple[int, int], dict[str, float]] = field(default_factory=dict)
+    log_times: dict[str, dict[tuple[int, int], int]] = field(default_factory=dict)
 
     @property
     def iterations(self) -> int:
@@ -186,7 +189,7 @@ def read_run(bag: Path, n: int, d: int, dt: float, max_step: float = math.inf) -
         for con, _t, raw in reader.messages():
             scan.counts[con.topic] = scan.counts.get(con.topic, 0) + 1
             if con.topic in route:
-                scan.take(con.topic, *route[con.topic], bytes(raw))
+                scan.take(con.topic, *route[con.topic], bytes(raw), _t)
             elif con.topic == topics.PARAMETER_EVENTS:
                 scan.changes += _parameter_changes(reader.deserialize(raw, con.msgtype),
                                                    rd.dt_ns)
@@ -207,14 +210,20 @@ class _Scan:
     events: list[tuple[str, str]] = field(default_factory=list)
     reported: dict[str, int] = field(default_factory=dict)
     changes: list[ParameterChange] = field(default_factory=list)
+    #: Kind ("pose", "cmd") → (iteration, agent) → the bag's log time (ns) of that value.
+    times: dict[str, dict[tuple[int, int], int]] = field(default_factory=dict)
 
-    def take(self, topic: str, kind: str, i: int, decode: Any, raw: bytes) -> None:
+    def take(self, topic: str, kind: str, i: int, decode: Any, raw: bytes,
+             log_time: int = 0) -> None:
         try:
             k, value = decode(raw)
         except convert.ConversionError:
             self.refused[topic] = self.refused.get(topic, 0) + 1
             return
-        self.slots[kind].setdefault((k, i), value)  # first valid wins
+        if (k, i) not in self.slots[kind]:  # first valid wins
+            self.slots[kind][(k, i)] = value
+            if kind in ("pose", "cmd"):
+                self.times.setdefault(kind, {})[(k, i)] = log_time
 
     def status(self, msg: Any) -> None:
         """Faults (level ≥ WARN) and the refusal counts nodes report on /diagnostics."""
@@ -264,7 +273,7 @@ class _Scan:
                   for key, vals in s["tel"].items() if len(vals) > len(base)}
         return RunRecord(x, y, u, telemetry, x_star[:, 0], f_star[:, 0], s["prox"], vel,
                          self.counts, self.events, self.refused, self.reported, self.changes,
-                         heard, inputs)
+                         heard, inputs, self.times)
 
 
 def _filled(values: dict[tuple[int, int], Any], shape: tuple[int, ...], k_last: int) -> FloatArray:

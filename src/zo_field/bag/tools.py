@@ -312,7 +312,16 @@ def verify_main(argv: list[str] | None = None) -> int:
         print(f"zo-verify: {len(bad)} of {checked + len(bad)} commands do not match")
         return 1
     print(f"zo-verify: all {checked} commands match the core library")
+    if _custom_data(args.bag).get("mode") == "realtime":
+        print(f"zo-verify: {REALTIME_CAVEAT}")
     return 0
+
+
+#: What verifying a real-time bag shows, and what it cannot.
+REALTIME_CAVEAT = ("real-time bag: each command is the core's function of the recorded "
+                   "messages its telemetry names; not shown: when each message reached its "
+                   "agent, that a neighbour left out was stale, or how the hub moved the "
+                   "agents between ticks")
 
 
 if __name__ == "__main__":

@@ -22,3 +22,4 @@ initial:
   low: [-40.0, -40.0]
   high: [-15.0, -15.0]
   min_separation: 2.0
+  assign: nearest           # slots by minimum total distance: no agent crosses the crowd
