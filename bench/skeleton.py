@@ -1,19 +1,20 @@
 """The lockstep's graph with nothing but the messages: an upper bound on its rate.
 
-``python -m bench.skeleton ROLE ITERATIONS`` with ROLE ``hub``, ``field`` or
-``agent_I``: nine processes (for the default scenario) with the system's topics, message
-types, QoS, executor, raw codecs (:mod:`zo_msgs_py.convert`) and ``/clock`` subscriptions
-(``use_sim_time``), so exactly the deliveries of a real iteration, but callbacks that only
-count: no estimate, no formation term, no integration, no recording, no checks. The hub
-publishes every pose, range reading and ``/clock`` of iteration k, the field answers each
-pose with its measurement (and the ground truth once per iteration), each agent sends its
-telemetry and command once it has all its inputs of k, and the hub starts k + 1 when it
-has every command. After ITERATIONS the hub prints
-``SKELETON iterations=K seconds=S cpu_s=C`` (C: its CPU over those S seconds) and exits;
-the bench ends the others (SIGINT), and each prints ``SKELETON iterations=K cpu_s=C``:
-the iterations it answered and its CPU from its first input to its last answer. Nodes
-say ``ready`` on ``/skeleton/ready`` once their endpoints are matched, and the hub starts
-when all have.
+``python -m bench.skeleton ROLE ITERATIONS [--clock-subscribers]`` with ROLE ``hub``,
+``field`` or ``agent_I``: nine processes (for the default scenario) with the system's
+topics, message types, QoS, executor and raw codecs (:mod:`zo_msgs_py.convert`), so exactly
+the deliveries of a real iteration, 7n + 4|E| + 2, but callbacks that only count: no
+estimate, no formation term, no integration, no recording, no checks
+(``--clock-subscribers``: the field and the agents also subscribe ``/clock`` through
+``use_sim_time``, as the system did before, 8n + 4|E| + 3). The hub publishes every pose,
+range reading and ``/clock`` of iteration k, the field answers each pose with its
+measurement (and the ground truth once per iteration), each agent sends its telemetry and
+command once it has all its inputs of k, and the hub starts k + 1 when it has every
+command. After ITERATIONS the hub prints ``SKELETON iterations=K seconds=S cpu_s=C`` (C:
+its CPU over those S seconds) and exits; the bench ends the others (SIGINT), and each
+prints ``SKELETON iterations=K cpu_s=C``: the iterations it answered and its CPU from its
+first input to its last answer. Nodes say ``ready`` on ``/skeleton/ready`` once their
+endpoints are matched, and the hub starts when all have.
 """
 
 from __future__ import annotations
@@ -44,9 +45,9 @@ READY = "/skeleton/ready"
 class _Skeleton(Node):
     """Plumbing of every role: raw lockstep endpoints, counted by a Readiness."""
 
-    def __init__(self, role: str, sc: scenario.Scenario) -> None:
+    def __init__(self, role: str, sc: scenario.Scenario, sim_time: bool = False) -> None:
         super().__init__(f"skeleton_{role}",
-                         parameter_overrides=[Parameter("use_sim_time", value=True)])
+                         parameter_overrides=[Parameter("use_sim_time", value=sim_time)])
         self.role, self.sc = role, sc
         self.d, self.dt_ns = sc.dimension, convert.dt_nanoseconds(sc.dt)
         self.x = np.zeros(sc.dimension)  # every position and vector sent: no computation
@@ -136,8 +137,8 @@ class _Answerer(_Skeleton):
     """The field or an agent: says ``ready`` until its first input, and counts its CPU
     from the first input to the last answer."""
 
-    def __init__(self, role: str, sc: scenario.Scenario) -> None:
-        super().__init__(role, sc)
+    def __init__(self, role: str, sc: scenario.Scenario, sim_time: bool = False) -> None:
+        super().__init__(role, sc, sim_time)
         self.announce = self.create_publisher(String, READY, 64)
         self.started = False
         self.cpu_first = self.cpu_last = 0.0
@@ -168,8 +169,8 @@ class _Answerer(_Skeleton):
 class _Field(_Answerer):
     """Answers each pose with its measurement, and the ground truth once per iteration."""
 
-    def __init__(self, sc: scenario.Scenario) -> None:
-        super().__init__("field", sc)
+    def __init__(self, sc: scenario.Scenario, sim_time: bool = False) -> None:
+        super().__init__("field", sc, sim_time)
         nbs = sc.formation.neighbours
         self.meas = [self.pub(Temperature, topics.measurement(i), 2 + len(nbs[i]))
                      for i in range(sc.n)]
@@ -193,8 +194,8 @@ class _Field(_Answerer):
 class _Agent(_Answerer):
     """Sends telemetry and command of k once it has all its inputs of k."""
 
-    def __init__(self, sc: scenario.Scenario, i: int) -> None:
-        super().__init__(f"agent_{i}", sc)
+    def __init__(self, sc: scenario.Scenario, i: int, sim_time: bool = False) -> None:
+        super().__init__(f"agent_{i}", sc, sim_time)
         self.i = i
         self.cmd = self.pub(TwistStamped, topics.command(i), 1)
         self.tel = self.pub(JointState, topics.telemetry(i), 1)
@@ -230,6 +231,8 @@ class _Agent(_Answerer):
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv if argv is None else argv
+    clock_subscribers = "--clock-subscribers" in argv
+    argv = [a for a in argv if a != "--clock-subscribers"]
     role, iterations = argv[1], int(argv[2])
     sc = scenario.load(scenario.builtin("default"))
     agent = role[6:] if role.startswith("agent_") else ""
@@ -240,7 +243,8 @@ def main(argv: list[str] | None = None) -> int:
     rclpy.init(args=argv)
     executor = runtime.make_executor()
     node: _Hub | _Answerer = (_Hub(sc, iterations) if role == "hub" else
-                              _Field(sc) if role == "field" else _Agent(sc, int(agent)))
+                              _Field(sc, clock_subscribers) if role == "field" else
+                              _Agent(sc, int(agent), clock_subscribers))
     executor.add_node(node)
     try:
         return node.run(executor)

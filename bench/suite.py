@@ -97,12 +97,23 @@ def ring(n_roles: int, executor: str, seconds: float = 3.0, fan: int = 1) -> tup
     return rounds / float(m.group(2)), float(m.group(3)) / max(rounds * fan, 1)
 
 
-def skeleton(executor: str, iterations: int = 2000) -> tuple[float, float]:
+def deliveries_per_iteration(n: int, edges: int, clock: bool = False) -> int:
+    """Subscriber callbacks per lockstep iteration: each pose to the field, its agent and
+    its neighbours (2n + 2|E|); each reading to its agent, its neighbours and the recorder
+    (2n + 2|E|); range reading, command and telemetry once (3n); ground truth twice; with
+    ``clock``, /clock to the field and the n agents too (before they took time from stamps)."""
+    return 7 * n + 4 * edges + 2 + (n + 1 if clock else 0)
+
+
+def skeleton(executor: str, iterations: int = 2000,
+             clock_subscribers: bool = False) -> tuple[float, float]:
     """Iterations per second of the lockstep's graph with callbacks that only count
     (:mod:`bench.skeleton`), and its CPU milliseconds per iteration over all nine
-    processes."""
+    processes; ``clock_subscribers``: the graph as it was, with the field and the agents
+    subscribed to /clock."""
     env = _env(ZO_EXECUTOR=executor)
-    cmd = [sys.executable, "-m", "bench.skeleton"]
+    cmd = [sys.executable, "-m", "bench.skeleton", *(["--clock-subscribers"]
+                                                      if clock_subscribers else [])]
     n = scenario.parse(DEFAULT_DOC).n
     others = [subprocess.Popen([*cmd, role, str(iterations)], env=env, text=True,
                                stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
@@ -470,6 +481,7 @@ def run(quick: bool) -> str:
     ring_rate: dict[str, float] = {}
     costs: dict[str, tuple[float, float]] = {}
     bare: list[tuple[float, float]] = []  # the graph alone: (it/s, CPU ms per iteration)
+    before: list[tuple[float, float]] = []  # the graph with /clock subscribers, as it was
     for ex in ("events", "single"):
         log(f"ring, {ex}")
         two, _ = ring(2, ex)
@@ -483,6 +495,7 @@ def run(quick: bool) -> str:
             if ex == "events":
                 log("skeleton")
                 bare.append(skeleton(ex))
+                before.append(skeleton(ex, clock_subscribers=True))
         three = statistics.median(threes)
         ring_rate[ex], costs[ex] = three, (alone, batched)
         med = statistics.median(r["ips"] for r in lock[ex])
@@ -504,19 +517,29 @@ def run(quick: bool) -> str:
     dds_ms = sum(v["dds_ms"] for v in cpu.values())
     wakeups = sum(v["wakeups"] for v in cpu.values())
     form = scenario.parse(DEFAULT_DOC).formation
-    deliveries = 8 * form.n + 4 * len(form.edges()) + 3
+    deliveries = deliveries_per_iteration(form.n, len(form.edges()))
     cores = os.cpu_count() or 1
     alone, batched = costs["events"]
     need = cores / (GOAL * ring_rate["events"]) / deliveries  # CPU s per delivery, all in
     bare_ips = statistics.median(b[0] for b in bare)
     bare_ms = statistics.median(b[1] for b in bare)
+    old_ips = statistics.median(b[0] for b in before)
+    old_ms = statistics.median(b[1] for b in before)
+    lock_ips = statistics.median(r["ips"] for r in lock["events"])
     lines += [f"The graph alone (`python -m bench.skeleton`: the same nine processes, "
-              f"topics, types, QoS, executor, codecs and /clock subscriptions, but callbacks that "
-              f"only count, no computation, recording or checks) runs at {bare_ips:.0f} it/s "
-              f"(median of {len(bare)} runs of 2000 iterations: "
+              f"topics, types, QoS, executor and codecs, {deliveries} deliveries per iteration, "
+              f"but callbacks that only count, no computation, recording or checks) runs at "
+              f"{bare_ips:.0f} it/s (median of {len(bare)} runs of 2000 iterations: "
               f"{', '.join(f'{b[0]:.0f}' for b in bare)}), "
               f"{bare_ips / ring_rate['events']:.3f} of the ring rate, and costs {bare_ms:.1f} ms "
-              f"of CPU per iteration over the nine processes.", ""]
+              f"of CPU per iteration over the nine processes. Before the field and the agents "
+              f"left /clock (`--clock-subscribers`: "
+              f"{deliveries_per_iteration(form.n, len(form.edges()), clock=True)} deliveries), "
+              f"the same graph ran at {old_ips:.0f} it/s "
+              f"({', '.join(f'{b[0]:.0f}' for b in before)}) and cost {old_ms:.1f} ms, "
+              f"alternating with the runs above.", "",
+              f"lockstep/skeleton: {lock_ips / bare_ips:.2f} (the default run's median "
+              f"{lock_ips:.1f} it/s over the graph's {bare_ips:.0f}; goal 0.85).", ""]
     per_delivery = total_ms * 1e-3 / deliveries
     nearer = "lone" if abs(per_delivery - alone) < abs(per_delivery - batched) else "batched"
     lines += [f"Why: one lockstep iteration of the default scenario has {deliveries} "
@@ -582,17 +605,17 @@ def run(quick: bool) -> str:
         r = launch(doc, k, per_process=per, sample_rss=True)
         mem = statistics.median(r["rss_mib"].values()) if r["rss_mib"] else float("nan")
         form = scenario.parse(doc).formation
-        deliveries = 8 * form.n + 4 * len(form.edges()) + 3
+        deliveries = deliveries_per_iteration(form.n, len(form.edges()))
         lines.append(f"| {r['n']} | {r['processes']} | {k} | {1e3 / r['ips']:.1f} | "
                      f"{1e6 / r['ips'] / r['n']:.0f} | {r['startup_s']:.1f} | "
                      f"{r['messages'] / k:.0f} | {deliveries} | {mem:.0f} |")
     lines += ["", "n = 7 is the hexagon with centre (one agent per process); 19, 37, 61 are "
               "hexagonal lattices with 5, 10, 16 agents per process. Deliveries per iteration "
-              "(subscriber callbacks) are 8n + 4|E| + 3: each pose goes to the field, its agent "
+              "(subscriber callbacks) are 7n + 4|E| + 2: each pose goes to the field, its agent "
               "and its neighbours; each reading to its agent, its neighbours and the recorder; "
-              "range reading, command and telemetry once; /clock to n + 1 nodes; ground truth "
-              "twice. They grow linearly in n (|E| ≤ 3n on a lattice), and so does the time: "
-              "the time per agent-iteration stays flat.", ""]
+              "range reading, command and telemetry once; ground truth twice (no node but "
+              "tools subscribes /clock). They grow linearly in n (|E| ≤ 3n on a lattice), and "
+              "so does the time: the time per agent-iteration stays flat.", ""]
 
     # 4: recording
     r = lock["events"][0]

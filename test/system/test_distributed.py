@@ -119,7 +119,7 @@ def test_graph_parameters_and_sigint(probe) -> None:
     ros_own = {"/parameter_events"}
     for i in range(DEFAULT.n):
         nbs = DEFAULT.formation.neighbours[i]
-        want = {topics.pose(i), topics.measurement(i), topics.proximity(i), topics.CLOCK}
+        want = {topics.pose(i), topics.measurement(i), topics.proximity(i)}
         want |= {topics.pose(j) for j in nbs} | {topics.measurement(j) for j in nbs}
         got: set[str] = set()
 
@@ -136,6 +136,7 @@ def test_graph_parameters_and_sigint(probe) -> None:
         assert want <= got and got - want <= ros_own, (i, sorted(got - want))
         non_neighbours = set(range(DEFAULT.n)) - set(nbs) - {i}
         assert not any(topics.pose(j) in got for j in non_neighbours)
+        assert topics.CLOCK not in got  # time is the stamps: no /clock callback per iteration
 
     # -- 3. parameters ------------------------------------------------------------------
     client = AsyncParameterClient(node, topics.agent_node_fqn(3))
@@ -146,7 +147,7 @@ def test_graph_parameters_and_sigint(probe) -> None:
     values = _call(ex, client.get_parameters(["neighbours", "lambda0", "use_sim_time"])).values
     assert list(values[0].integer_array_value) == list(DEFAULT.formation.neighbours[3])
     assert values[1].double_value == DEFAULT.agent.lambda0
-    assert values[2].bool_value is True
+    assert values[2].bool_value is False
     refused = _call(ex, client.set_parameters([Parameter("lambda0", value=2.0)])).results[0]
     assert not refused.successful and "lambda0" in refused.reason and "2.0" in refused.reason
     refused = _call(ex, client.set_parameters([Parameter("agent_id", value=5)])).results[0]

@@ -1,14 +1,15 @@
 """The agent node: one agent of the formation (``/agent_i/agent``).
 
-It hears only its own and its neighbours' poses and measurements, its own range sensor
-and ``/clock``; it never hears a non-neighbour except through the range sensor. When it
+It hears only its own and its neighbours' poses and measurements and its own range sensor;
+it never hears a non-neighbour except through the range sensor. When it
 holds all of them for iteration k it runs :func:`zo_agent.core.step.agent_step` and
 publishes its command and telemetry for k.
 
 Topics (i = ``agent_id``, j ∈ ``neighbours``):
     subscribes ``/agent_i/pose``, ``/agent_j/pose`` (PointStamped),
     ``/agent_i/measurement``, ``/agent_j/measurement`` (Temperature),
-    ``/agent_i/proximity`` (PoseArray), ``/clock`` (use_sim_time);
+    ``/agent_i/proximity`` (PoseArray); time comes from their stamps (iterations), so the
+    launcher sets ``use_sim_time`` false and the node does not subscribe ``/clock``;
     publishes ``/agent_i/cmd_vel`` (TwistStamped, linear = u/dt),
     ``/agent_i/telemetry`` (JointState) and readiness on ``/diagnostics``.
 

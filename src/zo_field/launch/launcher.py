@@ -163,14 +163,17 @@ def node_parameters(sc: Scenario, scenario_path: Path, bag: Path, iterations: in
             "scenario": str(scenario_path), "bag": str(bag), "iterations": iterations,
             "command_timeout": command_timeout, "foxglove_port": foxglove_port,
             "status_file": str(status_file or "")}},
+        # The field and the agents take time from their inputs' stamps, never from a clock:
+        # without use_sim_time they do not subscribe /clock, n + 1 deliveries per iteration
+        # fewer (the hub still publishes /clock for tools, RViz and bag replay).
         "/" + topics.FIELD_NODE: {"ros__parameters": {
-            "scenario": str(scenario_path), "iterations": iterations, "use_sim_time": True}},
+            "scenario": str(scenario_path), "iterations": iterations, "use_sim_time": False}},
     }
     for i in range(sc.n):
         c = sc.formation.displacements(i)
         params = {"agent_id": i, "neighbours": list(sc.formation.neighbours[i]),
                   "desired_displacements": [float(v) for v in c.reshape(-1)],
-                  "dimension": sc.dimension, "dt": sc.dt, "use_sim_time": True,
+                  "dimension": sc.dimension, "dt": sc.dt, "use_sim_time": False,
                   "iterations": iterations, "agents": sc.n,
                   "neighbour_timeout": neighbour_timeout}
         params.update(sc.agent.values())

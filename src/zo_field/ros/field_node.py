@@ -10,7 +10,8 @@ Topics:
 
 Parameters:
     ``scenario`` (string, read-only): path of the scenario YAML (field, formation, dt).
-    ``use_sim_time`` (bool): true (set by the launcher).
+    ``use_sim_time`` (bool): false (set by the launcher): the node's time is its poses'
+    stamps, so it does not subscribe ``/clock``.
 
 A pose that is not valid gets no measurement and does not count as answered, so a forged
 one cannot displace the hub's: bytes that are not a PointStamped, a stamp that is not an
