@@ -264,6 +264,27 @@ PROFILE_CATEGORIES = (
 MESSAGES = "message encoding and decoding (Python: rosbags, convert, rclpy message classes)"
 
 
+#: The product's own code, as profile file names show it.
+PRODUCT = ("zo_agent/", "zo_field/", "zo_msgs_py/")
+
+
+def product_functions(folder: Path, pid: int, top: int = 6) -> list[tuple[str, float, float]]:
+    """The product's functions that took the most CPU in one profiled process: (module:
+    function, own seconds, seconds including callees), by seconds including callees, with
+    the spin loop and the process's entry points left out (they include everything)."""
+    path = folder / f"{pid}.prof"
+    if not path.exists():
+        return []
+    st = pstats.Stats(str(path))
+    rows = []
+    for (file, _line, func), (_cc, _nc, tt, ct, _callers) in st.stats.items():  # type: ignore[attr-defined]
+        where = next((file[file.index(m):] for m in PRODUCT if m in file), None)
+        if where is None or func in ("spin", "run", "main", "<module>"):
+            continue
+        rows.append((f"{where.removesuffix('.py')}:{func}", tt, ct))
+    return sorted(rows, key=lambda r: -r[2])[:top]
+
+
 def profile_split(folder: Path, pids: list[int] | None = None) -> dict[str, float]:
     """CPU seconds by category over every profiled process (cProfile on process time), or
     over those of ``pids``."""
@@ -567,6 +588,8 @@ def run(quick: bool) -> str:
         profiled = launch(DEFAULT_DOC, 300, profile=Path(prof))
         split = profile_split(Path(prof))
         hub_split = profile_split(Path(prof), [profiled["pids"]["hub"]])
+        per_process = {name: product_functions(Path(prof), profiled["pids"][name])
+                       for name in ("hub", "field", "agent_0")}
     record_share = hub_split["recording (mcap writer)"] / max(sum(hub_split.values()), 1e-9)
     total = sum(split.values())
     agents = [v for n, v in cpu.items() if n.startswith("agent")]
@@ -590,6 +613,11 @@ def run(quick: bool) -> str:
               "| category | CPU s | share |", "|---|---|---|"]
     lines += [f"| {k} | {v:.2f} | {v / total:.0%} |" for k, v in
               sorted(split.items(), key=lambda kv: -kv[1]) if v > 0]
+    lines += ["", "The product's own functions per process (the same profile; seconds over the "
+              "300 iterations, including callees, and their own):", "",
+              "| process | function | CPU s with callees | own CPU s |", "|---|---|---|---|"]
+    lines += [f"| {name} | `{func}` | {ct:.3f} | {tt:.3f} |"
+              for name, rows in per_process.items() for func, tt, ct in rows]
     lines += [""]
 
     # 3: scale

@@ -40,12 +40,40 @@ def test_thread_accounting_of_this_process() -> None:
     assert switches >= 0
 
 
-def test_skeleton_runs_the_lockstep_graph(monkeypatch: pytest.MonkeyPatch, domain: int) -> None:
+@pytest.mark.parametrize("clock_subscribers", [False, True])
+def test_skeleton_runs_the_lockstep_graph(monkeypatch: pytest.MonkeyPatch, domain: int,
+                                          clock_subscribers: bool) -> None:
     monkeypatch.setattr(bench, "DOMAIN", domain)
     # skeleton() raises unless every node answered all iterations.
-    rate, cpu_ms = bench.skeleton("events", iterations=50)
+    rate, cpu_ms = bench.skeleton("events", iterations=50, clock_subscribers=clock_subscribers)
     assert rate > 0.0
     assert cpu_ms > 0.0
+
+
+def test_deliveries_per_iteration_of_the_default_scenario() -> None:
+    # 7 agents, 12 formation edges: 7·7 + 4·12 + 2, and 8 more with the /clock subscribers.
+    assert bench.deliveries_per_iteration(7, 12) == 99
+    assert bench.deliveries_per_iteration(7, 12, clock=True) == 107
+
+
+def test_the_profile_names_the_products_own_functions(tmp_path) -> None:
+    import cProfile
+    import time
+
+    import numpy as np
+
+    from zo_agent import AgentParams, agent_step
+
+    prof = cProfile.Profile(time.process_time)
+    nb = np.array([[4.0, 0.0], [0.0, 4.0]])
+    prof.runcall(lambda: [agent_step(np.zeros(2), 1.0, nb, np.ones(2), -nb, np.zeros((0, 2)),
+                                     AgentParams(lipschitz=12.0, lipschitz_phi=8.0))
+                          for _ in range(50)])
+    prof.dump_stats(str(tmp_path / "123.prof"))
+    rows = bench.product_functions(tmp_path, 123)
+    assert rows and rows[0][0] == "zo_agent/core/step:agent_step"
+    assert all(0.0 <= own <= total for _, own, total in rows)
+    assert bench.product_functions(tmp_path, 999) == []
 
 
 def test_skeleton_refuses_a_bad_role() -> None:

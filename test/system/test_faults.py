@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 from mcap.reader import make_reader
 
 from zo_field.bag.reader import read_run
-from zo_field.bag.tools import info
+from zo_field.bag.tools import info, verify
 from zo_field.launch.launcher import main as launch_main
 from zo_field.world import scenario
 from zo_msgs_py.status import STATUS_FILE, StatusReader
@@ -223,3 +223,38 @@ def test_hand_written_bad_scenarios_exit_2_naming_the_key(tmp_path: Path, capsys
     assert launch_main([str(path), "--runs-dir", str(tmp_path / "runs")]) == 2
     assert message in capsys.readouterr().err
     assert not (tmp_path / "runs").exists()
+
+
+def test_a_fork_server_run_keeps_each_node_its_own_isolated_process(launched) -> None:
+    """--fork-server: every node forked from one pre-imported interpreter, still a process
+    of its own with the run's environment and its own log; the run equals a cold one."""
+    run = launched("--fork-server", "--iterations", "60", "--no-report", name="fork")
+    assert run.wait(timeout=120) == 0, run.output
+    pids = run.pids()
+    assert len(set(pids.values())) == len(pids) == DEFAULT.n + 2
+    assert not any(alive(p) for p in pids.values())
+    for name in pids:
+        log = (run.folder / "logs" / f"{name}.log").read_text()
+        assert "started (pid" in log, name
+    rec = read_run(run.folder / "bag", DEFAULT.n, DEFAULT.dimension, DEFAULT.dt)
+    assert not np.isnan(rec.x).any()
+    checked, bad = verify(run.folder / "bag")
+    assert checked == 60 * DEFAULT.n and not bad
+
+
+def test_fork_server_children_carry_the_runs_environment_and_respawn(launched) -> None:
+    run = launched("--fork-server", "--respawn", "--iterations", "1000000",
+                   "--command-timeout", "0.5", name="forkenv")
+    wait_for(lambda: run.iteration() >= 0, 60, "the run to start")
+    before = run.pids()
+    for name, pid in before.items():
+        env = dict(kv.split("=", 1) for kv in
+                   Path(f"/proc/{pid}/environ").read_text().split("\0") if "=" in kv)
+        assert env["ROS_DOMAIN_ID"] == str(run.domain), name
+        assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST", name
+    os.kill(before["agent_2"], signal.SIGKILL)  # forked again by the server, and rejoins
+    wait_for(lambda: "agent 2 is back" in _hub_log(run.folder), 90, "agent 2 to rejoin")
+    assert run.pids()["agent_2"] != before["agent_2"]
+    run.proc.send_signal(signal.SIGINT)
+    assert run.wait(timeout=60) == 130, run.output
+    assert not any(alive(p) for p in run.pids().values())

@@ -66,27 +66,39 @@ def test_a_realtime_run_forms_tracks_and_its_bag_verifies(launched, capsys) -> N
     assert "## Real time" in (run.folder / "report.md").read_text()
 
 
-def test_a_killed_agent_is_held_and_the_run_goes_on(launched) -> None:
+@pytest.mark.parametrize("death", ["continue", "respawn"])
+def test_a_killed_agent_is_held_and_the_run_goes_on(launched, death: str) -> None:
+    """As in lockstep: the hub holds the dead agent in place and says so; with --respawn
+    the restarted agent is heard again ("back") and commands to the end."""
     victim = 3
-    run = launched("--mode", "realtime", "--duration", "20", "--set", NEAR,
-                   "--on-agent-death", "continue", "--no-report", name="rtkill")
+    run = launched("--mode", "realtime", "--duration", "25", "--set", NEAR,
+                   "--on-agent-death", death, "--no-report", name=f"rt{death}")
     wait_for(lambda: run.iteration() >= 0, 60, "the run to start")
     pids = run.pids()
     wait_for(lambda: run.iteration() >= 60, 60, "tick 60")
     os.kill(pids[f"agent_{victim}"], signal.SIGKILL)
     assert run.wait(timeout=120) == 0, run.output
-    assert "going on without it" in run.output
+    assert ("going on without it" in run.output) == (death == "continue")
+    assert ("restarting it" in run.output) == (death == "respawn")
     assert not any(alive(p) for p in run.pids().values())
     sc, rec = load_run(run.folder / "bag")
     events = [m for _, m in rec.events]
     absent = [m for m in events if re.search(rf"no command from agents \[.*{victim}.*\]", m)]
     assert absent, events
     k_gone = int(re.search(r"tick (\d+)", absent[0]).group(1))
-    # Held in place from the timeout on: its pose no longer changes.
-    x = rec.x[k_gone + 1:, victim]
-    np.testing.assert_array_equal(x, np.broadcast_to(x[0], x.shape))
-    # The others went on commanding to the end.
     last = max(k for k, _ in rec.velocity)
-    for i in range(sc.n):
+    for i in range(sc.n):  # the others went on commanding to the end
         if i != victim:
             assert max(k for k, a in rec.velocity if a == i) >= last - 4, i
+    back = [m for m in events if f"agent {victim} is back" in m]
+    if death == "continue":
+        assert not back
+        x = rec.x[k_gone + 1:, victim]  # held in place from the timeout on
+        np.testing.assert_array_equal(x, np.broadcast_to(x[0], x.shape))
+    else:
+        assert back, events
+        k_back = int(re.search(r"at tick (\d+)", back[-1]).group(1))
+        assert k_back > k_gone
+        held = rec.x[k_gone + 1:k_back, victim]  # in place while it was away
+        np.testing.assert_array_equal(held, np.broadcast_to(held[0], held.shape))
+        assert max(k for k, a in rec.velocity if a == victim) >= last - 4

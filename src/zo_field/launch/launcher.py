@@ -18,6 +18,8 @@
   node's name and the tail of its log). Children get SIGKILL if the launcher itself dies
   (``PR_SET_PDEATHSIG``), so no orphan is left.
 * ``--agents-per-process K`` hosts K agent nodes per process (one executor), same topics.
+* ``--fork-server`` forks every node from one interpreter that has imported the nodes
+  (:mod:`zo_field.launch.forkserver`) instead of starting a cold one per node.
 * ``--mode realtime`` (lockstep is the default): no node waits for another. The hub
   integrates ẋ = v on the wall clock, each agent steps on its own timer (``--rate HZ``,
   per-agent rates and jitter in the scenario's ``realtime:`` section,
@@ -56,6 +58,7 @@ from zo_field.analysis import paper
 from zo_field.analysis.report import write_report
 from zo_field.bag.reader import load_run
 from zo_field.bag.recorder import EXIT_BAG_WRITE
+from zo_field.launch.forkserver import ForkedProcess, ForkServer
 from zo_field.world.scenario import (
     Scenario,
     ScenarioError,
@@ -237,11 +240,15 @@ class Child:
     name: str
     argv: list[str]
     log_path: Path
-    proc: subprocess.Popen[bytes] | None = None
+    proc: subprocess.Popen[bytes] | ForkedProcess | None = None
     log: IO[bytes] | None = None
     respawns: int = 0
 
-    def start(self, env: dict[str, str]) -> None:
+    def start(self, env: dict[str, str], server: ForkServer | None = None) -> None:
+        """Start (or restart) the node: a new interpreter, or forked by ``server``."""
+        if server is not None:  # argv is [python, -m, module, args...]
+            self.proc = server.spawn(self.argv[2], self.argv[3:], self.log_path)
+            return
         if self.log is not None:
             self.log.close()
         self.log = open(self.log_path, "ab")  # appends across respawns
@@ -359,6 +366,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--peers", default=None, help="ROS_STATIC_PEERS for a multi-host run")
     p.add_argument("--agents-per-process", type=int, default=1)
     p.add_argument("--executor", choices=["events", "single"], default="events")
+    p.add_argument("--fork-server", action="store_true",
+                   help="fork every node from one interpreter that has imported them (each "
+                        "stays its own process and DDS participant; starts many agents faster)")
     p.add_argument("--command-timeout", type=float, default=5.0,
                    help="seconds the hub waits for an agent's command before holding it")
     p.add_argument("--neighbour-timeout", type=float, default=2.0,
@@ -510,13 +520,17 @@ def _run(args: argparse.Namespace, sc: Scenario, src: Path | dict[str, Any], ite
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     _announce(args, sc, launch, folder, env, iterations, domain)
     t0 = time.monotonic()
+    server = ForkServer(env) if args.fork_server else None
     try:
         for c in launch.children:
-            c.start(env)
+            c.start(env, server)
         _write_pids(folder, launch)
-        status = Watch(args, launch, folder, env, StatusReader(folder / STATUS_FILE)).run()
+        status = Watch(args, launch, folder, env, StatusReader(folder / STATUS_FILE),
+                       server=server).run()
     finally:
         launch.stop(args.grace)
+        if server is not None:
+            server.close()
         for s, h in old.items():
             signal.signal(s, h)
     wall = time.monotonic() - t0
@@ -549,6 +563,7 @@ class Watch:
     folder: Path
     env: dict[str, str]
     status: StatusReader
+    server: ForkServer | None = None
     t0: float = field(default_factory=time.monotonic)
     tty: bool = field(default_factory=sys.stdout.isatty)
 
@@ -587,7 +602,7 @@ class Watch:
                 c.respawns += 1
                 print(f"\nzo-launch: node {c.name} exited with status {code}; restarting it "
                       f"({c.respawns}/{self.args.max_respawns})", flush=True)
-                c.start(self.env)
+                c.start(self.env, self.server)
                 revived.append(c)
         if revived:
             _write_pids(self.folder, self.launch)

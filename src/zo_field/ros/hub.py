@@ -315,6 +315,12 @@ class HubNode(Node):
         if self.lockstep.k < 0:
             self.maybe_start(now)
             return
+        self.check_silent()
+        if now - self.last_progress >= float(self.get_parameter("progress_period").value):
+            self.progress(now)
+
+    def check_silent(self) -> None:
+        """Hold the agents silent for ``command_timeout`` in this iteration, and go on."""
         timeout = float(self.get_parameter("command_timeout").value)
         silent = self.lockstep.overdue(timeout)
         if silent is not None:
@@ -324,8 +330,6 @@ class HubNode(Node):
                         {"iteration": str(self.lockstep.k), "agents": ",".join(map(str, silent)),
                          "event": "absent"})
             self.advance()
-        if now - self.last_progress >= float(self.get_parameter("progress_period").value):
-            self.progress(now)
 
     def maybe_start(self, now: float) -> None:
         """Start iteration 0 once every node and the hub's own endpoints are ready; until

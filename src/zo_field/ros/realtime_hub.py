@@ -29,7 +29,7 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.parameter import Parameter
 
-from zo_field.ros.hub import DRAIN_TIMEOUT, HubNode
+from zo_field.ros.hub import HubNode
 from zo_field.ros.hub import main as hub_main
 from zo_field.ros.physics import Physics
 from zo_field.ros.physics import Refused as PhysicsRefused
@@ -74,19 +74,8 @@ class RealtimeHub(HubNode):
         self.publish_state(k, self.physics.x, final)
         self.lockstep.begin(k)
 
-    def on_timer(self) -> None:
-        if self.finished:
-            return
-        now = time.monotonic()
-        if self.draining_since is not None:
-            if self.drained() or now - self.draining_since > DRAIN_TIMEOUT:
-                self.finish()
-            return
-        if self.lockstep.k < 0:
-            self.maybe_start(now)
-            return
-        if now - self.last_progress >= float(self.get_parameter("progress_period").value):
-            self.progress(now)
+    def check_silent(self) -> None:
+        """Nothing to wait for: :meth:`on_physics` finds the silent agents."""
 
     def on_physics(self) -> None:
         """Integrate up to now; publish every tick crossed, the last one final."""

@@ -1,0 +1,221 @@
+"""A fork server: node processes forked from one interpreter that has imported them already.
+
+A cold node process spends about half a second of CPU importing rclpy, numpy and the
+project before it creates its node; 63 of them on 2 cores spend half a minute on that
+alone. ``zo-launch --fork-server`` starts this module once, with the run's environment; it
+imports the node modules (never initialising rclpy or DDS) and then, for every request,
+forks a child that redirects its output to its log, starts its own session and runs the
+node's ``main``. Each node is still its own OS process with its own DDS participant, and
+``/proc/PID/environ`` shows the run's environment (the server was started with it).
+
+Protocol (JSON lines): the launcher writes ``{"id": N, "module": M, "argv": [...], "log":
+PATH}`` to the server's stdin; the server answers ``{"id": N, "pid": P}`` once forked, and
+``{"pid": P, "exit": CODE}`` when a child ends (negative: killed by that signal, as
+:class:`subprocess.Popen` says it). The server ends when its stdin closes, after its
+children. If the launcher dies, the server gets SIGKILL (``PR_SET_PDEATHSIG``), and so do
+its children.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import importlib
+import json
+import os
+import select
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import IO, Any
+
+#: What the server imports before any fork: every node's module.
+NODE_MODULES = ("zo_agent.ros.node", "zo_agent.ros.realtime", "zo_field.ros.field_node",
+                "zo_field.ros.hub", "zo_field.ros.realtime_hub")
+_PR_SET_PDEATHSIG = 1
+
+
+def _die_with_parent() -> None:
+    with contextlib.suppress(OSError):
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
+
+
+# -- the launcher's side ---------------------------------------------------------------------
+
+class ForkedProcess:
+    """A node forked by the server: the part of :class:`subprocess.Popen` the launcher uses."""
+
+    def __init__(self, server: ForkServer, pid: int) -> None:
+        self.server, self.pid = server, pid
+        self.returncode: int | None = None
+
+    def poll(self) -> int | None:
+        if self.returncode is None:
+            self.returncode = self.server.exits.get(self.pid)
+        return self.returncode
+
+    def send_signal(self, sig: int) -> None:
+        if self.poll() is None:
+            os.kill(self.pid, sig)
+
+    def kill(self) -> None:
+        self.send_signal(signal.SIGKILL)
+
+    def wait(self, timeout: float | None = None) -> int:
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while self.poll() is None:
+            if deadline is not None and time.monotonic() > deadline:
+                raise subprocess.TimeoutExpired(f"pid {self.pid}", timeout or 0.0)
+            time.sleep(0.02)
+        assert self.returncode is not None
+        return self.returncode
+
+
+class ForkServer:
+    """The launcher's handle on one server process (see the module docstring).
+
+    Args:
+        env: The run's environment (the server and every node get it).
+        timeout: Seconds to wait for the server to fork a child.
+    """
+
+    def __init__(self, env: dict[str, str], timeout: float = 30.0) -> None:
+        self.timeout = timeout
+        self.proc = subprocess.Popen([sys.executable, "-m", "zo_field.launch.forkserver"],
+                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                     env=env, text=True, bufsize=1,
+                                     preexec_fn=_die_with_parent)
+        self.exits: dict[int, int] = {}
+        self._pids: dict[int, int] = {}
+        self._next = 0
+        self._lock = threading.Condition()
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            msg = json.loads(line)
+            with self._lock:
+                if "exit" in msg:
+                    self.exits[int(msg["pid"])] = int(msg["exit"])
+                else:
+                    self._pids[int(msg["id"])] = int(msg["pid"])
+                self._lock.notify_all()
+
+    def spawn(self, module: str, argv: list[str], log: Path) -> ForkedProcess:
+        """Fork a node running ``module``'s ``main`` with ``argv``, its output to ``log``.
+
+        Raises:
+            RuntimeError: If the server does not answer within ``timeout`` seconds.
+        """
+        assert self.proc.stdin is not None
+        with self._lock:
+            ident = self._next
+            self._next += 1
+        self.proc.stdin.write(json.dumps({"id": ident, "module": module, "argv": argv,
+                                          "log": str(log)}) + "\n")
+        self.proc.stdin.flush()
+        with self._lock:
+            if not self._lock.wait_for(lambda: ident in self._pids, self.timeout):
+                raise RuntimeError(f"the fork server did not start {module} within "
+                                   f"{self.timeout:g} s (exit status {self.proc.poll()})")
+            return ForkedProcess(self, self._pids.pop(ident))
+
+    def close(self) -> None:
+        """End the server (after the launcher has ended every node)."""
+        if self.proc.stdin is not None:
+            with contextlib.suppress(OSError):
+                self.proc.stdin.close()
+        try:
+            self.proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+
+
+# -- the server's side -----------------------------------------------------------------------
+
+def _child(request: dict[str, Any], keep: list[int]) -> None:
+    """In the forked child: become the node (never returns)."""
+    code = 1
+    try:
+        os.setsid()
+        _die_with_parent()
+        # Open first, then dup2 over 0–2 (the server's pipes are 0 and 1), then close the
+        # rest: a close first would hand the pipes' numbers to these very files.
+        log = os.open(request["log"], os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+        null = os.open(os.devnull, os.O_RDONLY)
+        os.dup2(null, 0)
+        os.dup2(log, 1)
+        os.dup2(log, 2)
+        for fd in {log, null, *keep} - {0, 1, 2}:
+            os.close(fd)
+        sys.stdin = open(0, closefd=False)
+        sys.stdout = open(1, "w", buffering=1, closefd=False)
+        sys.stderr = open(2, "w", buffering=1, closefd=False)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        main = importlib.import_module(request["module"]).main
+        argv = [request["module"], *request["argv"]]
+        sys.argv = argv
+        code = int(main(argv) or 0)
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else 1
+    except BaseException:  # the node's own error: print it to its log, as Python would
+        import traceback
+        traceback.print_exc()
+        code = 1
+    finally:
+        with contextlib.suppress(Exception):
+            sys.stdout.flush()
+            sys.stderr.flush()
+        os._exit(code)
+
+
+def _exit_code(status: int) -> int:
+    return -os.WTERMSIG(status) if os.WIFSIGNALED(status) else os.WEXITSTATUS(status)
+
+
+def serve(stdin: IO[str], stdout: IO[str]) -> int:
+    """The server's loop (see the module docstring)."""
+    for module in NODE_MODULES:
+        importlib.import_module(module)
+    children: set[int] = set()
+    buffer = ""
+    open_input = True
+    while open_input or children:
+        if open_input:
+            ready, _, _ = select.select([stdin], [], [], 0.05)
+            if ready:
+                chunk = os.read(stdin.fileno(), 65536).decode()
+                if not chunk:
+                    open_input = False
+                buffer += chunk
+                while "\n" in buffer:
+                    line, buffer = buffer.split("\n", 1)
+                    request = json.loads(line)
+                    pid = os.fork()
+                    if pid == 0:
+                        _child(request, [stdin.fileno(), stdout.fileno()])
+                    children.add(pid)
+                    stdout.write(json.dumps({"id": request["id"], "pid": pid}) + "\n")
+                    stdout.flush()
+        else:
+            time.sleep(0.05)
+        while children:
+            pid, status = os.waitpid(-1, os.WNOHANG)
+            if pid == 0:
+                break
+            children.discard(pid)
+            stdout.write(json.dumps({"pid": pid, "exit": _exit_code(status)}) + "\n")
+            stdout.flush()
+    return 0
+
+
+if __name__ == "__main__":
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the launcher ends the nodes, then stdin
+    sys.exit(serve(sys.stdin, sys.stdout))
