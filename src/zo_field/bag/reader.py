@@ -36,7 +36,9 @@ class ParameterChange:
 
     Attributes:
         node: Fully qualified node name, e.g. ``/agent_3/agent``.
-        iteration: The iteration of the event's stamp (the node's simulated clock).
+        iteration: The iteration in progress when the hub recorded the event: the last whose
+            poses it had published by then (the nodes take time from their inputs' stamps,
+            not from a clock, so the event's own stamp is wall time).
         name: Parameter name.
         value: Its new value.
     """
@@ -55,9 +57,9 @@ def _parameter_value(v: Any) -> Any:
             9: list(v.string_array_value)}.get(int(v.type))
 
 
-def _parameter_changes(msg: Any, dt_ns: int) -> list[ParameterChange]:
-    k = (msg.stamp.sec * 1_000_000_000 + msg.stamp.nanosec) // dt_ns
-    return [ParameterChange(str(msg.node), int(k), str(p.name), _parameter_value(p.value))
+def _parameter_changes(msg: Any) -> list[tuple[str, str, Any]]:
+    """(node, name, value) of every parameter an /parameter_events message changed."""
+    return [(str(msg.node), str(p.name), _parameter_value(p.value))
             for p in msg.changed_parameters]
 
 
@@ -191,8 +193,8 @@ def read_run(bag: Path, n: int, d: int, dt: float, max_step: float = math.inf) -
             if con.topic in route:
                 scan.take(con.topic, *route[con.topic], bytes(raw), _t)
             elif con.topic == topics.PARAMETER_EVENTS:
-                scan.changes += _parameter_changes(reader.deserialize(raw, con.msgtype),
-                                                   rd.dt_ns)
+                scan.changed += [(_t, *c) for c in
+                                 _parameter_changes(reader.deserialize(raw, con.msgtype))]
             elif con.topic == topics.DIAGNOSTICS:
                 scan.status(reader.deserialize(raw, con.msgtype))
     scan.drop_after_last_pose()
@@ -209,7 +211,8 @@ class _Scan:
     refused: dict[str, int] = field(default_factory=dict)
     events: list[tuple[str, str]] = field(default_factory=list)
     reported: dict[str, int] = field(default_factory=dict)
-    changes: list[ParameterChange] = field(default_factory=list)
+    #: (log time, node, name, value) of each run-time parameter change.
+    changed: list[tuple[int, str, str, Any]] = field(default_factory=list)
     #: Kind ("pose", "cmd") → (iteration, agent) → the bag's log time (ns) of that value.
     times: dict[str, dict[tuple[int, int], int]] = field(default_factory=dict)
 
@@ -272,8 +275,21 @@ class _Scan:
         inputs = {key: {n: v for n, v in vals.items() if n not in base}
                   for key, vals in s["tel"].items() if len(vals) > len(base)}
         return RunRecord(x, y, u, telemetry, x_star[:, 0], f_star[:, 0], s["prox"], vel,
-                         self.counts, self.events, self.refused, self.reported, self.changes,
-                         heard, inputs, self.times)
+                         self.counts, self.events, self.refused, self.reported,
+                         self.parameter_changes(), heard, inputs, self.times)
+
+    def parameter_changes(self) -> list[ParameterChange]:
+        """Each change at the iteration in progress when the hub recorded it."""
+        first: dict[int, int] = {}
+        for (k, _i), t in self.times.get("pose", {}).items():
+            first[k] = min(first.get(k, t), t)
+        ks = sorted(first)
+        times = np.array([first[k] for k in ks], dtype=np.int64)
+        out = []
+        for t, node, name, value in self.changed:
+            at = int(np.searchsorted(times, t, side="right")) - 1
+            out.append(ParameterChange(node, ks[at] if at >= 0 else -1, name, value))
+        return out
 
 
 def _filled(values: dict[tuple[int, int], Any], shape: tuple[int, ...], k_last: int) -> FloatArray:
