@@ -198,3 +198,11 @@ def test_the_potential_weight_rule_follows_the_gradient_once_formed() -> None:
     assert formation_weight(far, small, 0.0, rule="potential", lambda0=0.7) == 0.7
     assert formation_weight(far, small, math.inf, rule="potential") == 0.0
     assert formation_weight(far, small, 0.8, rule="potential", estimate_ok=False) == 0.0
+
+
+def test_step_size_with_a_vanishing_gap_is_the_plain_bound() -> None:
+    """Λ within 1e-170 of ∇φ: 2c/gap² is beyond a double, and α is min(1/L_φ, 1/L)
+    (it raised OverflowError from (√(2c)/gap) ** 2)."""
+    alpha = step_size(np.array([1e-170, 0.0]), np.zeros(2), 0.5, lipschitz=2.0,
+                      lipschitz_phi=12.0)
+    assert alpha == 1.0 / 12.0

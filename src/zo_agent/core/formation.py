@@ -367,8 +367,10 @@ def step_size(
     if estimate_ok and phi <= phi_bound:
         gap = scaled_norm(grad_est - grad_phi)
         if gap > 0.0:
-            # (√(2c)/gap)² rather than 2c/gap²: gap² overflows from gap ≈ 1e154 on.
-            alpha = min(alpha, (math.sqrt(2.0 * c) / gap) ** 2)
+            # (√(2c)/gap)² rather than 2c/gap²: gap² overflows from gap ≈ 1e154 on; and as
+            # r · r, which is inf for a tiny gap where r ** 2 raises OverflowError.
+            ratio = math.sqrt(2.0 * c) / gap
+            alpha = min(alpha, ratio * ratio)
     # Never 0 while the agent can move: below the smallest normal double Theorem 2's bound
     # is not representable, and the step is that small anyway.
     return max(alpha, TINY)

@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
+from zo_agent.core import scalar
 from zo_agent.core.certificates import delta_bar
 from zo_agent.core.estimator import (
     DEFAULT_COND_LIMIT,
@@ -246,6 +247,20 @@ def agent_step(
     # Absurd but finite inputs (readings of 1e200, coordinates of 1e150) overflow on the
     # way to a certificate; those paths end in inf (not certified), checked below, so the
     # floating-point warnings say nothing the result does not.
+    if estimator is None:  # d = 2, 3 and ordinary inputs: the same equations in floats
+        fast = scalar.step(x_i, y_i, x_nb, y_nb, c_nb, sensed_rel, params, certify)
+        if fast is not None:
+            return StepResult(*fast)  # type: ignore[arg-type]
+    return reference_step(x_i, y_i, x_nb, y_nb, c_nb, sensed_rel, params,
+                          estimator=estimator, certify=certify)
+
+
+def reference_step(x_i: npt.ArrayLike, y_i: float, x_nb: npt.ArrayLike, y_nb: npt.ArrayLike,
+                   c_nb: npt.ArrayLike, sensed_rel: npt.ArrayLike, params: AgentParams, *,
+                   estimator: Estimator | None = None, certify: bool = True) -> StepResult:
+    """:func:`agent_step` in numpy for every input and dimension: the reference the
+    float path (:mod:`zo_agent.core.scalar`) is tested against, and the path it hands
+    anything out of the ordinary to."""
     with np.errstate(over="ignore", invalid="ignore", under="ignore", divide="ignore"):
         return _agent_step(x_i, y_i, x_nb, y_nb, c_nb, sensed_rel, params, estimator, certify)
 
