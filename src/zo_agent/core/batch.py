@@ -8,6 +8,12 @@ certificate δ and δ̄. The agents' neighbour lists are padded to the largest d
 marks the real slots) and the range sensor is the full distance matrix, so one iteration is
 a few dozen array operations whatever n is.
 
+Layout: every array has its long axis (agents, sensed pairs, subsets) last and a vector's
+components first, (d, ..., n): numpy's inner loops then run over agents, where the
+(n, M, d) layout spends its time in loops of length 2 or 3 (1.6 times slower at n = 61, 2.2
+at n = 127, with certificates). Λ uses the closed forms of :mod:`.scalar` (eigenvalues and
+the adjugate of the d × d normal matrix) rather than a stacked eigh.
+
 It equals the per-agent step up to rounding (sums and solves in another order; tested to
 1e-12 on random groups). The nodes, the bit-exact engine of the simulator and ``zo-verify``
 keep calling :func:`~zo_agent.core.step.agent_step`; this is the engine of sweeps.
@@ -24,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from zo_agent.core.estimator import FEASIBILITY_RTOL, EstimateStatus, sign_patterns, vertices
+from zo_agent.core.estimator import FEASIBILITY_RTOL, EstimateStatus, sign_patterns
 from zo_agent.core.formation import COINCIDENT, MAX_LOG, SIGMAS, TINY, PotentialParams
 from zo_agent.core.step import AgentParams
 
@@ -48,14 +54,23 @@ class Graph:
     c: FloatArray
 
     @functools.cached_property
+    def slots(self) -> tuple[IntArray, BoolArray]:
+        """``neighbours`` and ``mask`` slot-major, (M, n): the layout of the step's arrays."""
+        return np.ascontiguousarray(self.neighbours.T), np.ascontiguousarray(self.mask.T)
+
+    @functools.cached_property
+    def c_slots(self) -> FloatArray:
+        """``c`` component-first and slot-major, (d, M, n)."""
+        return np.ascontiguousarray(np.transpose(self.c, (2, 1, 0)))
+
+    @functools.cached_property
     def subsets(self) -> tuple[IntArray, IntArray]:
         """Every (agent, d-subset of its neighbour slots): the agents (P,), ascending, and
-        the flat indices agent·M + slot of the subsets' slots (P, d)."""
+        the subsets' slots (P, d)."""
         width = self.mask.shape[1]
-        d = self.c.shape[2]
-        sub = _subsets(width, d)
+        sub = _subsets(width, self.c.shape[2])
         agent, which = np.nonzero(np.all(self.mask[:, sub], axis=2))
-        return agent, agent[:, None] * width + sub[which]
+        return agent, sub[which]
 
     @classmethod
     def of(cls, neighbours: Sequence[Sequence[int]], displacements: Sequence[npt.ArrayLike],
@@ -101,104 +116,160 @@ def batch_step(x: FloatArray, y: FloatArray, graph: Graph, params: AgentParams, 
                            graph, params, certify)
 
 
+#: A vector per agent (or per pair, per slot) as one array with its d components first,
+#: (d, ...): numpy's inner loops then run over agents, not over 2 or 3 components, and one
+#: call treats every component.
+Components = FloatArray
+
+
 def _batch_step(x: FloatArray, y: FloatArray, graph: Graph, params: AgentParams,
                 certify: bool) -> BatchResult:
     n = x.shape[0]
-    self_ok = np.all(np.isfinite(x), axis=1)
-    grad_est, status, used, v, q, dist_nb = _estimate(x, y, graph, params)
+    xs = np.ascontiguousarray(x.T)  # (d, n)
+    self_ok = np.all(np.isfinite(xs), axis=0)
+    grad_est, status, used, v, q, dist_nb = _estimate(xs, y, graph, params, self_ok)
     ok = status == EstimateStatus.OK
-    rel = x[None, :, :] - x[:, None, :]  # rel[i, k] = x_k − x_i, the range reading
-    dist = np.linalg.norm(rel, axis=2)
-    sensed = (dist <= params.sensing_radius) & ~np.eye(n, dtype=bool)
-    sensed &= np.all(np.isfinite(rel), axis=2)
-    phi, grad_phi, nearest = _potential(x, graph, rel, dist, sensed, params.potential)
+    rel = xs[:, None, :] - xs[:, :, None]  # rel[:, i, k] = x_k − x_i, the range sensor
+    dist = np.sqrt(_sum_sq(rel))
+    sensed = dist <= params.sensing_radius  # False for a non-finite relative position
+    np.fill_diagonal(sensed, False)
+    phi, grad_phi, nearest = _potential(xs, graph, rel, dist, sensed, params.potential)
+    diff = grad_est - grad_phi
+    gap = _scaled_norm(diff)
     if params.formation:
-        lam = _weight(grad_est, grad_phi, phi, ok, params)
+        lam = _weight(gap, _scaled_norm(grad_phi), phi, ok, params)
     else:
         lam = np.where(ok, 1.0, 0.0)
-    alpha = _step_size(grad_est, grad_phi, phi, ok, params)
+    alpha = _step_size(gap, phi, ok, params)
     lam = np.where(nearest <= params.potential.r_safe, 0.0, lam)
-    p = lam[:, None] * grad_est + (1.0 - lam)[:, None] * grad_phi
+    mu = 1.0 - lam
+    p = lam * grad_est + mu * grad_phi
     norm_p = _scaled_norm(p)
     cap = _cap(dist, sensed, params)
     alpha_eff = np.where((norm_p > 0.0) & (alpha * norm_p > cap), cap / norm_p, alpha)
-    u = -alpha_eff[:, None] * p
+    u = -alpha_eff * p
     delta = np.full(n, math.inf)
     if certify:
         a = 0.5 * params.lipschitz * dist_nb
         delta = np.where(ok, _slab(v, q, a, used, grad_est, graph), math.inf)
     delta = np.where(delta >= 0.0, delta, math.inf)  # NaN from absurd readings: not certified
-    dbar = delta + (1.0 - lam) * np.linalg.norm(grad_est - grad_phi, axis=1)
+    dbar = delta + mu * np.sqrt(_sum_sq(diff))
     dbar = np.where(dbar >= 0.0, dbar, math.inf)
-    n_used = np.count_nonzero(used, axis=1)
+    n_used = np.count_nonzero(used, axis=0)
     # Without a position nothing is defined: hold still (as agent_step does).
     zero = ~self_ok
-    for arr in (u, grad_est, grad_phi, p):
+    u_n, est_n, phi_n, p_n = (np.ascontiguousarray(vec.T) for vec in (u, grad_est, grad_phi, p))
+    for arr in (u_n, est_n, phi_n, p_n):
         arr[zero] = 0.0
     for arr, hold in ((lam, 0.0), (alpha, 0.0), (alpha_eff, 0.0), (phi, math.inf),
                       (delta, math.inf), (dbar, math.inf)):
         arr[zero] = hold
     status = np.where(zero, int(EstimateStatus.INVALID_SELF), status)
     n_used = np.where(zero, 0, n_used)
-    return BatchResult(u, grad_est, grad_phi, p, lam, alpha, alpha_eff, phi, delta, dbar,
-                       status, n_used)
+    return BatchResult(u_n, est_n, phi_n, p_n, lam, alpha, alpha_eff, phi, delta, dbar, status,
+                       n_used)
 
 
-def _estimate(x: FloatArray, y: FloatArray, graph: Graph,
-              params: AgentParams) -> tuple[FloatArray, IntArray, BoolArray, FloatArray,
-                                            FloatArray, FloatArray]:
-    """Λ of every agent (:func:`~zo_agent.core.estimator.estimate_gradient`); also the
-    used-neighbour mask, the unit directions v, the quotients q and the distances."""
-    d = x.shape[1]
-    xn = x[graph.neighbours]  # (n, M, d)
-    yn = y[graph.neighbours]
-    self_ok = np.all(np.isfinite(x), axis=1) & np.isfinite(y)
-    finite = graph.mask & np.all(np.isfinite(xn), axis=2) & np.isfinite(yn)
-    diff = np.where(finite[:, :, None], xn - x[:, None, :], 0.0)
-    dist = np.linalg.norm(diff, axis=2)
-    used = finite & (dist > params.min_distance) & np.isfinite(dist) & self_ok[:, None]
+def _sum_sq(vec: Components) -> FloatArray:
+    """Σ_j vec_j² over the first axis, in component order (as numpy's norm over a last axis
+    of 2 or 3)."""
+    out: FloatArray = np.add.reduce(vec * vec, axis=0)
+    return out
+
+
+def _estimate(xs: Components, y: FloatArray, graph: Graph, params: AgentParams,
+              self_ok: BoolArray) -> tuple[Components, IntArray, BoolArray, Components,
+                                           FloatArray, FloatArray]:
+    """Λ of every agent (:func:`~zo_agent.core.estimator.estimate_gradient`, by the closed
+    forms of :func:`zo_agent.core.scalar.gradient`); also the used-slot mask, the unit
+    directions v (d, M, n), the quotients q and the distances (M, n: slot, agent)."""
+    d = xs.shape[0]
+    nb, mask = graph.slots
+    xn = xs[:, nb]  # (d, M, n)
+    yn = y[nb]
+    self_ok = self_ok & np.isfinite(y)
+    finite = mask & np.isfinite(yn) & np.all(np.isfinite(xn), axis=0)
+    diff = np.where(finite, xn - xs[:, None, :], 0.0)
+    dist = np.sqrt(_sum_sq(diff))
+    used = finite & (dist > params.min_distance) & np.isfinite(dist) & self_ok[None, :]
     safe = np.where(used, dist, 1.0)
-    v = np.where(used[:, :, None], diff / safe[:, :, None], 0.0)
-    vt = np.swapaxes(v, 1, 2)  # (n, d, M); matmul, not einsum: several times faster here
-    normal = vt @ v
-    w, vecs = np.linalg.eigh(normal)
-    trusted = w >= w[:, -1:] / params.cond_limit
-    rank = np.count_nonzero(trusted, axis=1)
-    q = np.where(used, (yn - y[:, None]) / safe, 0.0)
-    b = vt @ q[:, :, None]  # (n, d, 1)
-    t = (np.swapaxes(vecs, 1, 2) @ b)[:, :, 0] / np.where(w != 0.0, w, 1.0)
-    grad = (vecs @ t[:, :, None])[:, :, 0]
-    enough = (np.count_nonzero(used, axis=1) >= d) & (rank >= d)
-    good = self_ok & enough & np.all(np.isfinite(grad), axis=1)
+    v = np.where(used, diff / safe, 0.0)
+    q = np.where(used, (yn - y[None, :]) / safe, 0.0)
+    normal = np.einsum("imn,jmn->ijn", v, v)  # (d, d, n): Σ over slots of v vᵀ
+    b = np.einsum("imn,mn->in", v, q)
+    w_min, w_max, grad = _solve_normal(normal, b)
+    trusted = w_min >= w_max / params.cond_limit
+    enough = np.count_nonzero(used, axis=0) >= d
+    good = self_ok & enough & trusted & np.all(np.isfinite(grad), axis=0)
     status = np.where(good, int(EstimateStatus.OK), int(EstimateStatus.DEGENERATE))
     status = np.where(self_ok, status, int(EstimateStatus.INVALID_SELF))
-    used = np.where(self_ok[:, None], used, False)
-    return np.where(good[:, None], grad, 0.0), status, used, v, q, dist
+    used = used & self_ok[None, :]
+    return np.where(good, grad, 0.0), status, used, v, q, dist
+
+
+def _solve_normal(normal: FloatArray, b: Components) -> tuple[FloatArray, FloatArray,
+                                                              Components]:
+    """The smallest and largest eigenvalues of every agent's normal matrix (d, d, n) and
+    N⁻¹ b, in closed form (:func:`zo_agent.core.scalar.gradient` and ``_solve3``,
+    elementwise)."""
+    if b.shape[0] == 2:
+        n00, n01, n11 = normal[0, 0], normal[0, 1], normal[1, 1]
+        half = 0.5 * (n00 + n11)
+        rad = np.hypot(0.5 * (n00 - n11), n01)
+        det = n00 * n11 - n01 * n01
+        return half - rad, half + rad, np.stack([(n11 * b[0] - n01 * b[1]) / det,
+                                                 (n00 * b[1] - n01 * b[0]) / det])
+    a00, a01, a02 = normal[0]
+    a11, a12, a22 = normal[1, 1], normal[1, 2], normal[2, 2]
+    m = (a00 + a11 + a22) / 3.0
+    off = a01 * a01 + a02 * a02 + a12 * a12
+    p2 = (a00 - m) ** 2 + (a11 - m) ** 2 + (a22 - m) ** 2 + 2.0 * off
+    p = np.sqrt(p2 / 6.0)
+    flat = p2 <= 0.0
+    sp = np.where(flat, 1.0, p)
+    c00, c11, c22 = (a00 - m) / sp, (a11 - m) / sp, (a22 - m) / sp
+    e01, e02, e12 = a01 / sp, a02 / sp, a12 / sp
+    det_b = (c00 * (c11 * c22 - e12 * e12) - e01 * (e01 * c22 - e12 * e02)
+             + e02 * (e01 * e12 - c11 * e02))
+    angle = np.arccos(np.clip(0.5 * det_b, -1.0, 1.0)) / 3.0
+    w_max = np.where(flat, m, m + 2.0 * p * np.cos(angle))
+    w_min = np.where(flat, m, m + 2.0 * p * np.cos(angle + 2.0 * math.pi / 3.0))
+    k00 = a11 * a22 - a12 * a12
+    k01 = a02 * a12 - a01 * a22
+    k02 = a01 * a12 - a02 * a11
+    k11 = a00 * a22 - a02 * a02
+    k12 = a01 * a02 - a00 * a12
+    k22 = a00 * a11 - a01 * a01
+    det = a00 * k00 + a01 * k01 + a02 * k02
+    b0, b1, b2 = b
+    return w_min, w_max, np.stack([(k00 * b0 + k01 * b1 + k02 * b2) / det,
+                                   (k01 * b0 + k11 * b1 + k12 * b2) / det,
+                                   (k02 * b0 + k12 * b1 + k22 * b2) / det])
 
 
 def _per_agent(n: int, agent: IntArray, values: FloatArray) -> FloatArray:
-    """Σ over each agent's pairs of ``values`` ((P,) or (P, d)), in pair order."""
+    """Σ over each agent's pairs of ``values``, (P,) or (d, P), in pair order."""
     if values.ndim == 1:
         return np.bincount(agent, weights=values, minlength=n).astype(np.float64)
-    return np.stack([np.bincount(agent, weights=values[:, j], minlength=n)
-                     for j in range(values.shape[1])], axis=1)
+    return np.stack([np.bincount(agent, weights=t, minlength=n) for t in values])
 
 
-def _potential(x: FloatArray, graph: Graph, rel: FloatArray, dist: FloatArray,
-               sensed: BoolArray, pp: PotentialParams) -> tuple[FloatArray, FloatArray,
+def _potential(xs: Components, graph: Graph, rel: Components, dist: FloatArray,
+               sensed: BoolArray, pp: PotentialParams) -> tuple[FloatArray, Components,
                                                                  FloatArray]:
     """φ, ∇φ and the nearest sensed distance of every agent
     (:func:`~zo_agent.core.formation.formation_potential`). The barrier is computed over
     the sensed pairs only (about a tenth of the distance matrix in a formed lattice)."""
-    n = x.shape[0]
-    xn = x[graph.neighbours]
-    heard = graph.mask & np.all(np.isfinite(xn), axis=2) & np.all(np.isfinite(graph.c), axis=2)
-    err = np.where(heard[:, :, None], x[:, None, :] - xn - graph.c, 0.0)
-    gamma = np.sum(err * err, axis=(1, 2))
+    n = dist.shape[0]
+    nb, mask = graph.slots
+    xn = xs[:, nb]  # (d, M, n)
+    heard = mask & np.all(np.isfinite(xn), axis=0) & np.all(np.isfinite(graph.c_slots), axis=0)
+    err = np.where(heard, xs[:, None, :] - xn - graph.c_slots, 0.0)
+    gamma = np.sum(_sum_sq(err), axis=0)
     grad_gamma = 2.0 * np.sum(err, axis=1)
     nearest = np.min(np.where(sensed, dist, math.inf), axis=1)
     agent, other = np.nonzero(sensed)  # pairs in agent order, then the other's index
-    rel_p, dist_p = rel[agent, other], dist[agent, other]
+    rel_p, dist_p = rel[:, agent, other], dist[agent, other]
     inside = dist_p <= pp.r_safe
     any_inside = np.bincount(agent[inside], minlength=n) > 0
     escape = _escape(n, agent, rel_p, dist_p, inside, grad_gamma, pp)
@@ -206,99 +277,91 @@ def _potential(x: FloatArray, graph: Graph, rel: FloatArray, dist: FloatArray,
     b, db = t * t * (3.0 - 2.0 * t), 6.0 * t * (1.0 - t) / pp.margin
     active = db > 0.0
     agent, b, db = agent[active], b[active], db[active]
-    unit_away = -rel_p[active] / np.maximum(dist_p[active], 1e-300)[:, None]
+    unit_away = -rel_p[:, active] / np.maximum(dist_p[active], 1e-300)
     log_beta = _per_agent(n, agent, np.log(b))
     beta = np.exp(log_beta)
     if pp.kind == "exponential":
-        dlog_beta = _per_agent(n, agent, (db / b)[:, None] * unit_away)
+        dlog_beta = _per_agent(n, agent, db / b * unit_away)
         scale = np.exp(-beta)
-        grad = np.where(any_inside[:, None], escape,
-                        scale[:, None] * (grad_gamma - (gamma * beta)[:, None] * dlog_beta))
+        grad = np.where(any_inside, escape, scale * (grad_gamma - gamma * beta * dlog_beta))
         return gamma * scale, grad, nearest
     rho = pp.offset
     if pp.kind == "additive":
         value = gamma + rho * _per_agent(n, agent, 1.0 / b - 1.0)
-        grad = grad_gamma - rho * _per_agent(n, agent, (db / (b * b))[:, None] * unit_away)
-        fine = np.isfinite(value) & np.all(np.isfinite(grad), axis=1)
+        grad = grad_gamma - rho * _per_agent(n, agent, db / (b * b) * unit_away)
+        fine = np.isfinite(value)
         fallback = grad
     else:  # the ratio barrier (γ + ρ)/β − ρ
-        dlog_beta = _per_agent(n, agent, (db / b)[:, None] * unit_away)
-        pull = np.where(dlog_beta == 0.0, 0.0, (gamma + rho)[:, None] * dlog_beta)
-        grad_dir = grad_gamma - pull
+        dlog_beta = _per_agent(n, agent, db / b * unit_away)
+        fallback = grad_gamma - np.where(dlog_beta == 0.0, 0.0, (gamma + rho) * dlog_beta)
         inv_beta = np.exp(-log_beta)
         value = (gamma + rho) * inv_beta - rho
-        grad = inv_beta[:, None] * grad_dir
-        fine = ((-log_beta < MAX_LOG) & np.isfinite(gamma) & np.isfinite(value)
-                & np.all(np.isfinite(grad), axis=1))
-        fallback = grad_dir
+        grad = inv_beta * fallback
+        fine = (-log_beta < MAX_LOG) & np.isfinite(gamma) & np.isfinite(value)
+    fine = fine & np.all(np.isfinite(grad), axis=0)
     # Beyond floating point: φ = ∞ and ∇φ of unit length in its own direction.
-    phi = np.where(fine, np.maximum(value, 0.0), math.inf)
-    grad = np.where(fine[:, None], grad, _unit(fallback))
-    phi = np.where(any_inside, math.inf, phi)
-    grad = np.where(any_inside[:, None], escape, grad)
-    return phi, grad, nearest
+    phi = np.where(fine & ~any_inside, np.maximum(value, 0.0), math.inf)
+    if not np.all(fine):
+        grad = np.where(fine, grad, _unit(fallback))
+    return phi, np.where(any_inside, escape, grad), nearest
 
 
-def _escape(n: int, agent: IntArray, rel: FloatArray, dist: FloatArray, inside: BoolArray,
-            grad_gamma: FloatArray, pp: PotentialParams) -> FloatArray:
+def _escape(n: int, agent: IntArray, rel: Components, dist: FloatArray, inside: BoolArray,
+            grad_gamma: Components, pp: PotentialParams) -> Components:
     """∇φ inside r_safe (``formation._escape``), from the sensed pairs: unit vectors towards
-    the violators, each agent's own ∇γ for coincident ones, e_1 when they cancel (rows
+    the violators, each agent's own ∇γ for coincident ones, e_1 when they cancel (agents
     without a violator: whatever; the caller uses only the others)."""
     if not np.any(inside):
         return np.zeros_like(grad_gamma)
-    towards = rel[inside] / np.maximum(dist[inside], 1e-300)[:, None]
-    grad = _per_agent(n, agent[inside], towards)
+    grad = _per_agent(n, agent[inside], rel[:, inside] / np.maximum(dist[inside], 1e-300))
     coincident = np.bincount(agent[inside & (dist <= COINCIDENT * pp.r_safe)], minlength=n)
     tie = _unit(grad_gamma)
-    tie[~np.any(tie != 0.0, axis=1), 0] = 1.0
-    grad = np.where(coincident[:, None] > 0, grad + coincident[:, None] * tie, grad)
-    still = ~np.any(grad != 0.0, axis=1)
-    grad[still] = 0.0
-    grad[still, 0] = 1.0
-    return np.asarray(grad)
+    tie[0] = np.where(np.any(tie != 0.0, axis=0), tie[0], 1.0)
+    grad = np.where(coincident > 0, grad + coincident * tie, grad)
+    still = ~np.any(grad != 0.0, axis=0)
+    grad[:, still] = 0.0
+    grad[0, still] = 1.0
+    return grad
 
 
-def _unit(v: FloatArray) -> FloatArray:
-    """Row-wise ``formation.unit_vector``: v/‖v‖ without overflow; 0 stays 0."""
-    v = np.where(np.isinf(v), np.sign(v), v) if np.any(np.isinf(v)) else v
-    v = np.nan_to_num(v, nan=0.0)
-    big = np.max(np.abs(v), axis=1)
-    w = v / np.where(big > 0.0, big, 1.0)[:, None]
-    norm = np.linalg.norm(w, axis=1)
-    return np.where(big[:, None] > 0.0, w / np.where(norm > 0.0, norm, 1.0)[:, None], 0.0)
+def _unit(v: Components) -> Components:
+    """Elementwise ``formation.unit_vector``: v/‖v‖ without overflow; 0 stays 0."""
+    v = np.nan_to_num(np.where(np.isinf(v), np.sign(v), v), nan=0.0)
+    big = np.max(np.abs(v), axis=0)
+    w = v / np.where(big > 0.0, big, 1.0)
+    norm = np.sqrt(_sum_sq(w))
+    return np.where(big > 0.0, w / np.where(norm > 0.0, norm, 1.0), 0.0)
 
 
-def _scaled_norm(v: FloatArray) -> FloatArray:
-    """Row-wise ``formation.scaled_norm``."""
-    big = np.max(np.abs(v), axis=1)
+def _scaled_norm(v: Components) -> FloatArray:
+    """Elementwise ``formation.scaled_norm``."""
+    big = np.max(np.abs(v), axis=0)
     plain = (big == 0.0) | ~np.isfinite(big)
-    scaled = big * np.linalg.norm(v / np.where(plain, 1.0, big)[:, None], axis=1)
-    return np.where(plain, big, scaled)
+    return np.where(plain, big, big * np.sqrt(_sum_sq(v / np.where(plain, 1.0, big))))
 
 
-def _weight(grad_est: FloatArray, grad_phi: FloatArray, phi: FloatArray, ok: BoolArray,
+def _weight(gap: FloatArray, norm_phi: FloatArray, phi: FloatArray, ok: BoolArray,
             params: AgentParams) -> FloatArray:
-    """λ of every agent (``formation.formation_weight``)."""
+    """λ of every agent (``formation.formation_weight``) from ‖Λ − ∇φ‖ and ‖∇φ‖."""
     sigma = SIGMAS[params.sigma]
     sig_phi = sigma(phi)  # type: ignore[arg-type]
     if params.weight == "potential":
         lam = np.where(sig_phi <= 0.0, params.lambda0, np.minimum(
             params.lambda0, sigma(params.phi_bound) / np.where(sig_phi > 0.0, sig_phi, 1.0)))
         return np.where(ok & np.isfinite(phi), lam, 0.0)
-    gap = _scaled_norm(grad_est - grad_phi)
-    ratio = _scaled_norm(grad_phi) / np.where(gap > 0.0, gap, 1.0) * (
+    ratio = norm_phi / np.where(gap > 0.0, gap, 1.0) * (
         sigma(params.phi_bound) / np.where(sig_phi > 0.0, sig_phi, 1.0))
     lam = np.where((sig_phi <= 0.0) | (gap <= 0.0) | ~np.isfinite(ratio), params.lambda0,
                    np.minimum(params.lambda0, np.maximum(ratio, 0.0)))
     return np.where(ok & np.isfinite(phi), lam, 0.0)
 
 
-def _step_size(grad_est: FloatArray, grad_phi: FloatArray, phi: FloatArray, ok: BoolArray,
+def _step_size(gap: FloatArray, phi: FloatArray, ok: BoolArray,
                params: AgentParams) -> FloatArray:
-    """α of every agent (``formation.step_size``)."""
+    """α of every agent (``formation.step_size``) from ‖Λ − ∇φ‖."""
     alpha0 = min(1.0 / params.lipschitz_phi, 1.0 / params.lipschitz)
-    gap = _scaled_norm(grad_est - grad_phi)
-    bounded = np.minimum(alpha0, (math.sqrt(2.0 * params.c) / np.where(gap > 0, gap, 1.0)) ** 2)
+    ratio = math.sqrt(2.0 * params.c) / np.where(gap > 0, gap, 1.0)
+    bounded = np.minimum(alpha0, ratio * ratio)
     alpha = np.where(ok & (phi <= params.phi_bound) & (gap > 0.0), bounded, alpha0)
     return np.maximum(alpha, TINY)
 
@@ -331,35 +394,69 @@ def _segments(n: int, agent: IntArray, values: FloatArray, ufunc: np.ufunc,
     return out
 
 
-def _slab(v: FloatArray, q: FloatArray, a: FloatArray, used: BoolArray, lam: FloatArray,
+def _slab(v: Components, q: FloatArray, a: FloatArray, used: BoolArray, lam: Components,
           graph: Graph) -> FloatArray:
     """The slab certificate δ of every agent (``estimator.slab_bound``): the farthest vertex
     of the polytope of gradients consistent with every neighbour's slab. Computed over the
-    (agent, d-subset of its used neighbours) pairs only."""
-    n, width = used.shape
-    d = v.shape[2]
-    if np.array_equal(used, graph.mask):  # every neighbour usable: the graph's own subsets
-        agent, flat = graph.subsets
+    (agent, d-subset of its used neighbours) pairs only, P of them, with P last in every
+    array (``v``, ``q``, ``a`` and ``used`` are (M, n): slot, agent)."""
+    width, n = used.shape
+    d = len(v)
+    if np.array_equal(used, graph.slots[1]):  # every neighbour usable: the graph's subsets
+        agent, slots = graph.subsets
     else:
         sub = _subsets(width, d)
-        agent, which = np.nonzero(np.all(used[:, sub], axis=2))
-        flat = agent[:, None] * width + sub[which]
+        agent, which = np.nonzero(np.all(used.T[:, sub], axis=2))
+        slots = sub[which]
+    cols = (slots * n + agent[:, None]).T  # (d, P): flat (slot, agent) of each subset row
     signs = sign_patterns(d)  # (V, d)
-    qs, as_ = q.reshape(-1)[flat], a.reshape(-1)[flat]  # (P, d)
-    rhs = qs[:, None, :] + signs[None] * as_[:, None, :]
-    dets, verts = vertices(v.reshape(-1, d)[flat], rhs)  # (P,), (P, V, d): as slab_bound
-    good = np.abs(dets) > 1e-8
+    vf = v.reshape(v.shape[0], -1)
+    qs, as_ = q.reshape(-1)[cols], a.reshape(-1)[cols]  # (d, P)
+    rows = [[vf[j][cols[i]] for j in range(d)] for i in range(d)]  # rows[i][j]: (P,)
+    rhs = [[qs[i] + sign[i] * as_[i] for i in range(d)] for sign in signs]  # [V][d]: (P,)
+    det, x = _vertices(rows, rhs)  # (P,), (d, V, P), as estimator.vertices
+    good = np.abs(det) > 1e-8
     if not np.all(good):
-        agent, verts = agent[good], verts[good]
-    far = np.linalg.norm(verts - lam[agent][:, None, :], axis=2)  # (P, V)
-    parallelotope = _segments(n, agent, np.max(far, axis=1), np.minimum, math.inf)
-    vn = v[agent]  # (P, M, d): the projection of each vertex on every neighbour direction
-    proj = sum(verts[:, :, j, None] * vn[:, None, :, j] for j in range(d))  # (P, V, M)
+        agent, x = agent[good], x[:, :, good]
+    far = np.sqrt(_sum_sq(x - lam[:, None, agent]))  # (V, P)
+    parallelotope = _segments(n, agent, np.max(far, axis=0), np.minimum, math.inf)
     limit = a + FEASIBILITY_RTOL * (1.0 + np.abs(q) + a)
     limit = np.where(used, limit, math.inf)  # no constraint from an unused slot
-    outside = np.abs(proj - q[agent][:, None, :]) > limit[agent][:, None, :]
-    inside = ~np.any(outside, axis=2)
-    farthest = _segments(n, agent, np.max(np.where(inside, far, -math.inf), axis=1),
+    v_p = v[:, :, agent]  # (d, M, P): every neighbour direction of each pair
+    q_p, limit_p = q[:, agent], limit[:, agent]  # (M, P)
+    outside = np.zeros(far.shape, dtype=bool)
+    for m in range(width):  # each vertex's projection on every neighbour direction
+        proj = x[0] * v_p[0, m]
+        for j in range(1, d):
+            proj = proj + x[j] * v_p[j, m]
+        outside |= np.abs(proj - q_p[m]) > limit_p[m]
+    farthest = _segments(n, agent, np.max(np.where(outside, -math.inf, far), axis=0),
                          np.maximum, -math.inf)
     # No vertex inside (L too small for the data): the parallelotope, as slab_bound does.
     return np.where(farthest > -math.inf, farthest, parallelotope)
+
+
+def _vertices(rows: list[list[FloatArray]],
+              rhs: list[list[FloatArray]]) -> tuple[FloatArray, FloatArray]:
+    """:func:`~zo_agent.core.estimator.vertices` with the long axis last: rows[i][j] is
+    component j of every system's row i (P,), rhs[s][i] the i-th right-hand side of sign
+    pattern s; returns det (P,) and the solutions (d, V, P), by the same operations on the
+    same numbers."""
+    d = len(rows)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        if d == 2:
+            (a, b), (c, e) = rows
+            det = a * e - b * c
+            return det, np.stack([np.stack([(e * h[0] - b * h[1]) / det for h in rhs]),
+                                  np.stack([(a * h[1] - c * h[0]) / det for h in rhs])])
+        if d != 3:
+            raise ValueError(f"closed-form vertices for d = 2 or 3, got d = {d}")
+
+        def cross(u: list[FloatArray], w: list[FloatArray]) -> list[FloatArray]:
+            return [u[1] * w[2] - u[2] * w[1], u[2] * w[0] - u[0] * w[2],
+                    u[0] * w[1] - u[1] * w[0]]
+
+        c0, c1, c2 = cross(rows[1], rows[2]), cross(rows[2], rows[0]), cross(rows[0], rows[1])
+        det = rows[0][0] * c0[0] + rows[0][1] * c0[1] + rows[0][2] * c0[2]
+        return det, np.stack([np.stack([(h[0] * c0[j] + h[1] * c1[j] + h[2] * c2[j]) / det
+                                        for h in rhs]) for j in range(3)])
