@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import functools
 import json
 import math
 import os
@@ -158,11 +159,14 @@ def _process_cpu(pid: int) -> float | None:
 
 def launch(doc: dict[str, Any], iterations: int, *, executor: str = "events",
            per_process: int = 1, profile: Path | None = None,
-           sample_rss: bool = False) -> dict[str, Any]:
+           sample_rss: bool = False, fork: bool = False, discovery: str = "localhost",
+           quality: bool = False, startup_timeout: float = 180.0) -> dict[str, Any]:
     """One distributed run; returns its figures. Everything is measured from outside: the
-    status channel (start, iterations, seconds), /proc (the hub's CPU, RSS), the bag; with
-    ``profile`` every node runs under :mod:`bench.profiled`'s wrapper from the start of
-    iteration 0 and leaves ``<pid>.prof`` there."""
+    status channel (start, iterations, seconds), /proc (the hub's and every node's CPU from
+    iteration 0 to the end, RSS), the bag; with ``profile`` every node runs under
+    :mod:`bench.profiled`'s wrapper from the start of iteration 0 and leaves
+    ``<pid>.prof`` there; with ``quality`` the run's tracking figures from its bag
+    (``zo_field.sim.metrics``, as summary.json has them)."""
     with tempfile.TemporaryDirectory() as tmp:
         src = Path(tmp) / "scenario.yaml"
         src.write_text(yaml.safe_dump(doc))
@@ -175,7 +179,9 @@ def launch(doc: dict[str, Any], iterations: int, *, executor: str = "events",
         proc = subprocess.Popen(
             [sys.executable, "-m", "zo_field.launch", str(src), "--runs-dir", tmp, "--name", "b",
              "--iterations", str(iterations), "--executor", executor, "--agents-per-process",
-             str(per_process), "--no-report", "--domain-id", str(DOMAIN)],
+             str(per_process), "--no-report", "--domain-id", str(DOMAIN), "--discovery",
+             discovery, "--startup-timeout", str(startup_timeout),
+             *(["--fork-server"] if fork else [])],
             env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
         folder = Path(tmp) / "b"
         status = StatusReader(folder / STATUS_FILE)
@@ -183,14 +189,19 @@ def launch(doc: dict[str, Any], iterations: int, *, executor: str = "events",
         rss: dict[str, float] = {}
         hub_cpu: list[float] = []
         pids: dict[str, int] = {}
+        cpu_start: dict[int, float] = {}
+        run_cpu = math.nan
         while proc.poll() is None:
             status.poll()
             if started is None and status.last("started") is not None:
                 started = time.monotonic() - t0
                 pids = json.loads((folder / "pids.json").read_text())
+                cpu_start = {pid: _process_cpu(pid) or 0.0 for pid in pids.values()}
                 if profile:
                     for pid in pids.values():
                         os.kill(pid, signal.SIGUSR1)
+            if cpu_start and math.isnan(run_cpu) and status.last("done") is not None:
+                run_cpu = sum((_process_cpu(pid) or c) - c for pid, c in cpu_start.items())
             if started is not None and status.last("done") is None:
                 cpu = _process_cpu(pids["hub"])
                 if cpu is not None:
@@ -210,15 +221,26 @@ def launch(doc: dict[str, Any], iterations: int, *, executor: str = "events",
         from zo_field.bag.tools import info
 
         facts = info(folder / "bag")
-        n = scenario.parse(doc).n
+        sc = scenario.parse(doc)
+        n = sc.n
         bag_bytes = (folder / "bag" / "bag.mcap").stat().st_size
+        tracking: dict[str, Any] = {}
+        if quality:
+            from zo_field.bag.reader import read_run, to_result
+            from zo_field.sim.metrics import metrics
+
+            rec = read_run(folder / "bag", n, sc.dimension, sc.dt)
+            tracking = metrics(to_result(rec, sc), sc)
+            tracking["equals_simulator"] = bool(np.array_equal(
+                rec.x, sim.simulate(sc, iterations=k).x))
         return {"compression": compression_ratio(folder / "bag" / "bag.mcap"),
                 "iterations": k, "seconds": seconds, "ips": k / seconds, "held": done["held"],
                 "hub_cpu_s": hub_cpu[-1] - hub_cpu[0] if len(hub_cpu) > 1 else math.nan,
                 "startup_s": started, "wall_s": wall,
                 "n": n, "messages": facts["messages"], "topics": facts["topics"],
                 "bag_bytes_per_iteration": bag_bytes / max(k, 1), "rss_mib": rss,
-                "processes": len(pids), "pids": pids}
+                "processes": len(pids), "pids": pids, "run_cpu_s": run_cpu,
+                "tracking": tracking}
 
 
 def compression_ratio(mcap_path: Path) -> float:
@@ -387,22 +409,18 @@ def cpu_per_iteration(doc: dict[str, Any],
 # --------------------------------------------------------------------- 5. the simulator
 
 
-def lattice_doc(rings: int) -> dict[str, Any]:
-    doc = copy.deepcopy(DEFAULT_DOC)
-    doc["formation"] = {"shape": "lattice", "side": 4.0, "rings": rings}
-    n = 1 + 3 * rings * (rings + 1)
-    half = 2.0 * (n ** 0.5) + 5
-    doc["initial"] = {"kind": "random_box", "low": [-20 - 2 * half, -20 - 2 * half],
-                      "high": [-20.0, -20.0], "min_separation": 1.5}
-    return doc
-
-
-def simulator_rate(rings: int, iterations: int, engine: str = "agent") -> tuple[int, float]:
-    """(n, agent-iterations per second) of the simulator with certificates on a lattice."""
-    sc = scenario.parse(dict(lattice_doc(rings), iterations=iterations))
-    t = time.perf_counter()
-    sim.simulate(sc, engine=engine)
-    return sc.n, sc.n * iterations / (time.perf_counter() - t)
+def simulator_rate(rings: int, iterations: int, engine: str = "agent",
+                   repeat: int = 3) -> tuple[int, float]:
+    """(n, agent-iterations per second) of the simulator with certificates on the scale
+    table's lattice (:func:`scale_doc`), best of ``repeat`` runs (a shared machine's
+    interference only ever slows a run down)."""
+    sc = scenario.parse(scale_doc(rings, iterations))
+    best = math.inf
+    for _ in range(repeat):
+        t = time.perf_counter()
+        sim.simulate(sc, engine=engine)
+        best = min(best, time.perf_counter() - t)
+    return sc.n, sc.n * iterations / best
 
 
 # --------------------------------------------------------------------- 7. replay
@@ -470,6 +488,150 @@ def replay_loss(bag_doc: dict[str, Any], rates: list[float]) -> list[tuple[float
 
 
 # --------------------------------------------------------------------- main
+
+
+# --------------------------------------------------------------------- 3. scale
+
+
+#: Sizes of the scale table: (lattice rings, agents).
+SCALE_SIZES = ((1, 7), (2, 19), (3, 37), (4, 61), (6, 127))
+#: Iterations of each scale run: long enough to form and track from a start near the
+#: source (the last third is the steady state the quality columns describe).
+SCALE_ITERATIONS = 240
+
+
+def scale_doc(rings: int, iterations: int = SCALE_ITERATIONS) -> dict[str, Any]:
+    """The shipped lattice scenario with ``rings`` rings, started in a box around the
+    source's start, so that it is formed and tracking within the run."""
+    doc: dict[str, Any] = yaml.safe_load(scenario.builtin("lattice").read_text())
+    doc["formation"]["rings"] = rings
+    n = 1 + 3 * rings * (rings + 1)
+    half = 2.0 * n ** 0.5 + 4.0
+    doc["initial"] = {"kind": "random_box", "low": [10.0 - half, -half],
+                      "high": [10.0 + half, half], "min_separation": 2.0, "assign": "nearest"}
+    doc["iterations"] = iterations
+    return doc
+
+
+def _scale_row(label: str, r: dict[str, Any], k: int) -> str:
+    mem = statistics.median(r["rss_mib"].values()) if r["rss_mib"] else math.nan
+    q = r["tracking"]
+    cpu = r["run_cpu_s"] / (r["n"] * k) * 1e6
+    return (f"| {r['n']} | {label} | {r['processes']} | {r['ips']:.1f} | {cpu:.0f} | "
+            f"{r['startup_s']:.1f} | {mem:.0f} | {r['bag_bytes_per_iteration']:.0f} | "
+            f"{q['in_shape_at']} | {q['error_to_shape']:.2f} | "
+            f"{q['mean_centroid_distance']:.2f} | {q['min_pairwise_distance']:.2f} | "
+            f"{'yes' if q['equals_simulator'] else '**no**'} |")
+
+
+def scale_section(quick: bool) -> list[str]:
+    """Section 3: the scale table (one process per agent and grouped) and 61 agents as 63
+    processes started four ways."""
+    k = 120 if quick else SCALE_ITERATIONS
+    lines = ["## 3. Scale", "",
+             f"The shipped `lattice` scenario (hexagonal lattices, additive barrier, λ by the "
+             f"potential rule), {k} iterations from a random start in a box around the "
+             "source's start, so that every run forms and tracks. Each size twice: one process "
+             "per agent, and the agents grouped four processes' worth (`--agents-per-process "
+             "⌈n/4⌉`), both with `--fork-server --discovery server`. CPU = every node "
+             "process's CPU from iteration 0 to the end, per agent-iteration; start-up = the "
+             "launcher's start to the hub's \"all nodes ready\"; RSS = median over the "
+             "processes during the run. Tracking quality of the same runs, from their bags: "
+             "the iteration from which the group holds its shape (up to position and scale), "
+             "the steady mean f − f* over the shape's own (the desired shape centred on the "
+             "minimiser), the steady mean distance of the centroid from the minimiser, the "
+             "closest pair over the run, and whether the run equals the reference simulator "
+             "bit for bit.", "",
+             "| n | agents per process | processes | it/s | CPU µs / agent-iteration | "
+             "start-up + discovery s | median RSS / process MiB | bag bytes / iteration | "
+             "in shape from | error / shape's | ‖centroid − x*‖ | closest pair | = simulator |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for rings, n in SCALE_SIZES[:2] if quick else SCALE_SIZES:
+        doc = scale_doc(rings, k)
+        group = math.ceil(n / 4)
+        for per in (1, group):
+            r = launch(doc, k, per_process=per, sample_rss=True, fork=True,
+                       discovery="server", quality=True)
+            lines.append(_scale_row("1" if per == 1 else str(per), r, k))
+    form = scenario.parse(scale_doc(1)).formation
+    lines += ["", "Deliveries per iteration (subscriber callbacks) are 7n + 4|E| + 2 "
+              f"({deliveries_per_iteration(form.n, len(form.edges()))} for n = 7): each pose "
+              "goes to the field, its agent and its neighbours; each reading to its agent, its "
+              "neighbours and the recorder; range reading, command and telemetry once; ground "
+              "truth twice (no node but tools subscribes /clock). They grow linearly in n "
+              "(|E| ≤ 3n on a lattice).", ""]
+    lines += ["### 61 agents as 63 processes, started four ways", "",
+              "`zo-launch` of the 61-agent lattice above with `--agents-per-process 1`: each "
+              "node a cold interpreter or forked from one that has imported them "
+              "(`--fork-server`), and discovery between every pair of participants (simple "
+              "discovery, `--discovery localhost`) or through one Fast DDS discovery server "
+              "(`--discovery server`):", "",
+              "| nodes started as | discovery | start-up + discovery s | it/s | median RSS / "
+              "process MiB | CPU µs / agent-iteration |", "|---|---|---|---|---|---|"]
+    if quick:
+        return [*lines, "(not in --quick)", ""]
+    doc = scale_doc(4, 40)
+    for fork, how in ((False, "localhost"), (True, "localhost"), (False, "server"),
+                      (True, "server")):
+        r = launch(doc, 40, per_process=1, sample_rss=True, fork=fork, discovery=how)
+        mem = statistics.median(r["rss_mib"].values()) if r["rss_mib"] else math.nan
+        lines.append(f"| {'forked' if fork else 'cold interpreters'} | {how} | "
+                     f"{r['startup_s']:.1f} | {r['ips']:.1f} | {mem:.0f} | "
+                     f"{r['run_cpu_s'] / (r['n'] * 40) * 1e6:.0f} |")
+    lines += ["", "Simple discovery has every participant announce itself and every endpoint "
+              "to every other, so its traffic grows with the square of the processes; with a "
+              "server each node learns only the endpoints it matches. Forking saves each node "
+              "its imports (about half a second of CPU).", ""]
+    return lines
+
+
+# --------------------------------------------------------------------- 5. one agent's step
+
+
+def agent_step_cost(repeat: int = 5, number: int = 300) -> list[tuple[int, int, float, float]]:
+    """(d, neighbours, µs of agent_step, µs of the numpy reference): a formed neighbourhood
+    near no source, 12 sensed agents, with certification; best of ``repeat`` × ``number``."""
+    import timeit
+
+    from zo_agent import AgentParams, agent_step
+    from zo_agent.core.step import reference_step
+
+    rng = np.random.default_rng(1)
+    params = AgentParams(lipschitz=4.0, lipschitz_phi=12.0)
+    out = []
+    for d in (2, 3):
+        for m in (3, 6):
+            angle = np.linspace(0.0, 2.0 * np.pi, m, endpoint=False) + rng.normal(0.0, 0.05, m)
+            x_i = np.full(d, 0.1)
+            x_nb = np.zeros((m, d))
+            x_nb[:, 0], x_nb[:, 1] = 4.0 * np.cos(angle), 4.0 * np.sin(angle)
+            if d == 3:
+                x_nb[:, 2] = rng.normal(0.0, 1.5, m)
+            y_nb = np.sum((x_nb - 30.0) ** 2, axis=1)
+            y_i = float(np.sum((x_i - 30.0) ** 2))
+            c_nb = -x_nb + rng.normal(0.0, 0.1, (m, d))
+            rel = rng.normal(0.0, 1.0, (12, d))
+            rel *= rng.uniform(1.5, 4.0, (12, 1)) / np.linalg.norm(rel, axis=1)[:, None]
+            args = (x_i, y_i, x_nb, y_nb, c_nb, rel, params)
+            times = [min(timeit.repeat(functools.partial(f, *args), number=number,
+                                       repeat=repeat)) / number * 1e6
+                     for f in (agent_step, reference_step)]
+            out.append((d, m, times[0], times[1]))
+    return out
+
+
+def python_loop_ns() -> float:
+    """Nanoseconds per iteration of ``for i in range(N): x += i * 1.5``: this machine's
+    plain-Python speed, to scale the float path's figures to another machine."""
+    import timeit
+
+    def loop() -> float:
+        x = 0.0
+        for i in range(10_000):
+            x += i * 1.5
+        return x
+
+    return min(timeit.repeat(loop, number=20, repeat=5)) / 20 / 10_000 * 1e9
 
 
 def run(quick: bool) -> str:
@@ -622,28 +784,7 @@ def run(quick: bool) -> str:
 
     # 3: scale
     log("scale")
-    lines += ["## 3. Scale", "", "| n | processes | iterations | ms / iteration | "
-              "µs / agent-iteration | start-up + discovery s | messages published / iteration "
-              "| deliveries / iteration | median RSS / process MiB |",
-              "|---|---|---|---|---|---|---|---|---|"]
-    for rings, per, k in ((1, 1, 200), (2, 5, 100), (3, 10, 60), (4, 16, 40)):
-        if quick and rings > 2:
-            break
-        doc = lattice_doc(rings)
-        r = launch(doc, k, per_process=per, sample_rss=True)
-        mem = statistics.median(r["rss_mib"].values()) if r["rss_mib"] else float("nan")
-        form = scenario.parse(doc).formation
-        deliveries = deliveries_per_iteration(form.n, len(form.edges()))
-        lines.append(f"| {r['n']} | {r['processes']} | {k} | {1e3 / r['ips']:.1f} | "
-                     f"{1e6 / r['ips'] / r['n']:.0f} | {r['startup_s']:.1f} | "
-                     f"{r['messages'] / k:.0f} | {deliveries} | {mem:.0f} |")
-    lines += ["", "n = 7 is the hexagon with centre (one agent per process); 19, 37, 61 are "
-              "hexagonal lattices with 5, 10, 16 agents per process. Deliveries per iteration "
-              "(subscriber callbacks) are 7n + 4|E| + 2: each pose goes to the field, its agent "
-              "and its neighbours; each reading to its agent, its neighbours and the recorder; "
-              "range reading, command and telemetry once; ground truth twice (no node but "
-              "tools subscribes /clock). They grow linearly in n (|E| ≤ 3n on a lattice), and "
-              "so does the time: the time per agent-iteration stays flat.", ""]
+    lines += scale_section(quick)
 
     # 4: recording
     r = lock["events"][0]
@@ -661,14 +802,28 @@ def run(quick: bool) -> str:
     # 5: simulator
     log("simulator")
     lines += ["## 5. Reference simulator", "",
-              "Agent-iterations per second with certificates, per-agent engine (what the "
-              "nodes run, bit-exact) and batch engine (`zo_agent.core.batch`, equal to "
-              "rounding), measured one after the other:", "",
+              "Agent-iterations per second with certificates on the scale table's lattices "
+              "(best of 3 runs each), per-agent engine (what the nodes run, bit-exact: "
+              "`agent_step` per agent) and batch engine (`zo_agent.core.batch`, every agent "
+              "at once, equal to `agent_step` to 1e-12), measured one after the other:", "",
               "| n | agent engine | batch engine | batch / agent |", "|---|---|---|---|"]
     for rings in (1, 2, 3, 4, 5, 6):
-        n, rate = simulator_rate(rings, 30 if quick else 60)
+        n, rate = simulator_rate(rings, 40 if quick else 100)
         _, fast = simulator_rate(rings, 100 if quick else 300, "batch")
         lines.append(f"| {n} | {rate:.0f} | {fast:.0f} | {fast / rate:.1f} |")
+    loop_ns = python_loop_ns()
+    lines += ["", "### One agent's step", "",
+              "`agent_step` (the float path of `zo_agent.core.scalar`, which every node and the "
+              "per-agent engine call) against the numpy reference it falls back to "
+              "(`reference_step`), both with the slab certificate, for a formed neighbourhood "
+              "with 12 sensed agents, µs per call (best of 5 × 300):", "",
+              "| d | neighbours | agent_step | numpy reference | reference / agent_step |",
+              "|---|---|---|---|---|"]
+    lines += [f"| {d} | {m} | {fast_us:.1f} | {ref_us:.1f} | {ref_us / fast_us:.1f} |"
+              for d, m, fast_us, ref_us in agent_step_cost()]
+    lines += ["", f"Plain Python on this machine: {loop_ns:.0f} ns per iteration of "
+              "`x += i * 1.5` (`bench.suite.python_loop_ns`); the float path's time scales "
+              "with it, the reference's mostly with numpy's per-call overhead.", ""]
     t = time.perf_counter()
     sim.simulate(sc, iterations=k_lock)
     t_sim = time.perf_counter() - t

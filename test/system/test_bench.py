@@ -82,3 +82,27 @@ def test_skeleton_refuses_a_bad_role() -> None:
                          env=dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST"))
     assert res.returncode == 2
     assert "'agent_7'" in res.stderr
+
+
+def test_a_scale_run_reports_its_cpu_and_tracking(monkeypatch: pytest.MonkeyPatch,
+                                                  domain: int) -> None:
+    """The scale table's run: forked nodes, a discovery server, and the quality columns
+    taken from its own bag (which equals the simulator's run)."""
+    monkeypatch.setattr(bench, "DOMAIN", domain)
+    r = bench.launch(bench.scale_doc(1, 30), 30, per_process=2, sample_rss=True, fork=True,
+                     discovery="server", quality=True)
+    assert r["n"] == 7 and r["processes"] == 6 and r["iterations"] == 30
+    assert r["run_cpu_s"] > 0.0 and r["rss_mib"]
+    q = r["tracking"]
+    assert q["equals_simulator"] is True
+    assert q["iterations"] == 30 and q["min_pairwise_distance"] > 1.0
+    assert "error_to_shape" in q and "in_shape_at" in q
+    row = bench._scale_row("2", r, 30)
+    assert row.startswith("| 7 | 2 | 6 |") and row.endswith("| yes |")
+
+
+def test_the_agent_step_benchmark_times_both_paths() -> None:
+    rows = bench.agent_step_cost(repeat=1, number=3)
+    assert [(d, m) for d, m, _, _ in rows] == [(2, 3), (2, 6), (3, 3), (3, 6)]
+    assert all(fast > 0.0 and ref > 0.0 for _, _, fast, ref in rows)
+    assert bench.python_loop_ns() > 0.0

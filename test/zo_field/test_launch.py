@@ -6,7 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from zo_field.launch.launcher import DOMAIN_IDS, DomainLock, run_folder
+from zo_field.launch import discovery
+from zo_field.launch.launcher import DOMAIN_IDS, DomainLock, ros_env, run_folder, write_ros_env
 from zo_field.launch.launcher import main as launch_main
 
 
@@ -49,3 +50,39 @@ def test_a_realtime_check_derives_the_run(tmp_path: Path, capsys) -> None:
     assert launch_main(["--mode", "realtime", "--duration", "12", "--check",
                         "--runs-dir", str(tmp_path / "runs")]) == 0
     assert "240 iterations" in capsys.readouterr().out  # 12 s of 20 Hz ticks
+
+
+def test_discovery_server_environment(tmp_path: Path, monkeypatch) -> None:
+    """A server variable of the caller's shell never reaches a node; in server mode the
+    nodes are clients and ros_env.sh makes the ros2 CLI a super client."""
+    monkeypatch.setenv(discovery.SERVER_VAR, "10.0.0.9:11811")
+    monkeypatch.setenv(discovery.SUPER_CLIENT_VAR, "TRUE")
+    plain = ros_env(7, "localhost", None)
+    assert discovery.SERVER_VAR not in plain and discovery.SUPER_CLIENT_VAR not in plain
+    text = write_ros_env(tmp_path, plain).read_text()
+    assert f"unset {discovery.SERVER_VAR}" in text
+    served = discovery.client_env(ros_env(7, "server", None), "127.0.0.1:4242")
+    assert served["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+    assert served[discovery.SERVER_VAR] == "127.0.0.1:4242"
+    assert discovery.SUPER_CLIENT_VAR not in served
+    text = write_ros_env(tmp_path, served).read_text()
+    assert f"export {discovery.SERVER_VAR}=127.0.0.1:4242" in text
+    assert f"export {discovery.SUPER_CLIENT_VAR}=TRUE" in text
+
+
+def test_peers_do_not_apply_to_a_discovery_server(tmp_path: Path, capsys) -> None:
+    code = launch_main(["--discovery", "server", "--peers", "10.0.0.2", "--runs-dir",
+                        str(tmp_path), "--check"])
+    assert code == 2
+    assert "--peers applies to --discovery subnet or system_default" in capsys.readouterr().err
+
+
+def test_the_discovery_server_starts_and_stops(tmp_path: Path) -> None:
+    server = discovery.DiscoveryServer(tmp_path / "ds.log")
+    try:
+        assert server.proc.poll() is None
+        assert server.address == f"127.0.0.1:{server.port}"
+        assert discovery.READY_LINE in (tmp_path / "ds.log").read_text()
+    finally:
+        server.stop()
+    assert server.proc.poll() is not None

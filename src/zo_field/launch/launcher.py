@@ -10,6 +10,9 @@
 * isolates DDS by default: its own ``ROS_DOMAIN_ID`` (one of 1–101 that no other run on
   the machine holds, :class:`DomainLock`) and ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``;
   ``--discovery subnet`` with ``--peers`` for a multi-machine run (``ROS_STATIC_PEERS``);
+  ``--discovery server`` starts a Fast DDS discovery server on 127.0.0.1 for the run and
+  makes every node its client (:mod:`zo_field.launch.discovery`): start-up no longer grows
+  with the square of the processes (61 agents as 63 processes);
 * refuses before anything starts a run the machine has no memory or disk for, and says
   so if the disk fills up during the run (the hub exits with ``EXIT_BAG_WRITE``);
 * shows progress on a terminal (iteration, iterations per second, tracking error);
@@ -58,6 +61,7 @@ from zo_field.analysis import paper
 from zo_field.analysis.report import write_report
 from zo_field.bag.reader import load_run
 from zo_field.bag.recorder import EXIT_BAG_WRITE
+from zo_field.launch import discovery as discovery_server
 from zo_field.launch.forkserver import ForkedProcess, ForkServer
 from zo_field.world.scenario import (
     Scenario,
@@ -196,7 +200,12 @@ def ros_env(domain_id: int, discovery: str, peers: str | None,
     env, _ = environment.clean(os.environ)
     env["ZO_EXECUTOR"] = executor
     env["ROS_DOMAIN_ID"] = str(domain_id)
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = discovery.upper()
+    # ``server``: the launcher adds ROS_DISCOVERY_SERVER once its server runs; a server
+    # variable of the caller's shell never reaches a node.
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST" if discovery == "server" else (
+        discovery.upper())
+    for var in (discovery_server.SERVER_VAR, discovery_server.SUPER_CLIENT_VAR):
+        env.pop(var, None)
     if peers:
         env["ROS_STATIC_PEERS"] = peers
     else:
@@ -214,8 +223,11 @@ def write_ros_env(folder: Path, env: dict[str, str]) -> Path:
     """``folder/ros_env.sh``: what a shell needs to attach the ros2 CLI to the run."""
     lines = ["# Attach the ros2 CLI (or RViz, rqt) of a ROS 2 Jazzy install to this run:",
              f"#   source {folder / 'ros_env.sh'} && ros2 topic list"]
+    if discovery_server.SERVER_VAR in env:  # a tool sees the whole graph as a super client
+        env = discovery_server.super_client_env(env, env[discovery_server.SERVER_VAR])
     for key in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "RMW_IMPLEMENTATION",
-                "ROS_STATIC_PEERS"):
+                "ROS_STATIC_PEERS", discovery_server.SERVER_VAR,
+                discovery_server.SUPER_CLIENT_VAR):
         if key in env:
             lines.append(f"export {key}={shlex.quote(env[key])}")
         else:
@@ -361,8 +373,10 @@ def _parser() -> argparse.ArgumentParser:
                    help="realtime: seconds to run (default: the scenario's iterations × dt)")
     p.add_argument("--domain-id", type=int, default=None,
                    help="ROS_DOMAIN_ID (default: one of this launcher's own)")
-    p.add_argument("--discovery", choices=["localhost", "subnet", "system_default"],
-                   default="localhost", help="ROS_AUTOMATIC_DISCOVERY_RANGE (default localhost)")
+    p.add_argument("--discovery", choices=["localhost", "subnet", "system_default", "server"],
+                   default="localhost",
+                   help="ROS_AUTOMATIC_DISCOVERY_RANGE (default localhost), or server: a Fast "
+                        "DDS discovery server on 127.0.0.1 for the run (for many processes)")
     p.add_argument("--peers", default=None, help="ROS_STATIC_PEERS for a multi-host run")
     p.add_argument("--agents-per-process", type=int, default=1)
     p.add_argument("--executor", choices=["events", "single"], default="events")
@@ -411,6 +425,8 @@ def _bad_argument(args: argparse.Namespace) -> str | None:
          "--rate and --duration apply to --mode realtime only"),
         (args.mode == "lockstep" or not args.iterations,
          "--iterations applies to lockstep; a real-time run takes --duration"),
+        (args.discovery != "server" or args.peers is None,
+         "--peers applies to --discovery subnet or system_default, not server"),
     ]
     return next((msg for ok, msg in checks if not ok), None)
 
@@ -513,6 +529,15 @@ def _run(args: argparse.Namespace, sc: Scenario, src: Path | dict[str, Any], ite
     launch = Launch(build_children(sc, folder, params, args.agents_per_process))
     env = ros_env(domain, args.discovery, args.peers, args.executor)
     env["ROS_LOG_DIR"] = str((folder / "logs" / "ros").resolve())  # rcl's own log files
+    ds = None
+    if args.discovery == "server":
+        try:
+            ds = discovery_server.DiscoveryServer(folder / "logs" / "discovery_server.log")
+        except discovery_server.DiscoveryServerError as exc:
+            print(f"zo-launch: {exc}", file=sys.stderr, flush=True)
+            return 1
+        env = discovery_server.client_env(env, ds.address)
+        print(f"zo-launch: discovery server on {ds.address}", flush=True)
 
     def on_signal(signum: int, _frame: object) -> None:
         launch.interrupted = True
@@ -531,6 +556,8 @@ def _run(args: argparse.Namespace, sc: Scenario, src: Path | dict[str, Any], ite
         launch.stop(args.grace)
         if server is not None:
             server.close()
+        if ds is not None:
+            ds.stop()
         for s, h in old.items():
             signal.signal(s, h)
     wall = time.monotonic() - t0
