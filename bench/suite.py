@@ -212,7 +212,9 @@ def launch(doc: dict[str, Any], iterations: int, *, executor: str = "events",
         wall = time.monotonic() - t0
         out = proc.stdout.read().decode() if proc.stdout else ""
         if proc.returncode != 0:
-            raise RuntimeError(f"run failed ({proc.returncode}): {out[-2000:]}")
+            ready = sum("ready: every endpoint matched" in f.read_text(errors="replace")
+                        for f in (folder / "logs").glob("agent_*.log"))
+            raise RunFailed(f"run failed ({proc.returncode}): {out[-2000:]}", ready)
         status.poll()
         pids = pids or json.loads((folder / "pids.json").read_text())  # a run too short to see
         done = status.last("done")
@@ -497,7 +499,18 @@ def replay_loss(bag_doc: dict[str, Any], rates: list[float]) -> list[tuple[float
 SCALE_SIZES = ((1, 7), (2, 19), (3, 37), (4, 61), (6, 127))
 #: Iterations of each scale run: long enough to form and track from a start near the
 #: source (the last third is the steady state the quality columns describe).
-SCALE_ITERATIONS = 240
+SCALE_ITERATIONS = 200
+#: Start-up deadline of a scale run (the largest take about a minute when they start).
+SCALE_STARTUP = 120.0
+
+
+class RunFailed(RuntimeError):
+    """A benchmark run that did not finish; ``ready``: agent processes whose node had
+    matched every endpoint (from their logs)."""
+
+    def __init__(self, message: str, ready: int) -> None:
+        super().__init__(message)
+        self.ready = ready
 
 
 def scale_doc(rings: int, iterations: int = SCALE_ITERATIONS) -> dict[str, Any]:
@@ -526,7 +539,7 @@ def _scale_row(label: str, r: dict[str, Any], k: int) -> str:
 
 def scale_section(quick: bool) -> list[str]:
     """Section 3: the scale table (one process per agent and grouped) and 61 agents as 63
-    processes started four ways."""
+    processes started three ways."""
     k = 120 if quick else SCALE_ITERATIONS
     lines = ["## 3. Scale", "",
              f"The shipped `lattice` scenario (hexagonal lattices, additive barrier, λ by the "
@@ -550,8 +563,14 @@ def scale_section(quick: bool) -> list[str]:
         doc = scale_doc(rings, k)
         group = math.ceil(n / 4)
         for per in (1, group):
-            r = launch(doc, k, per_process=per, sample_rss=True, fork=True,
-                       discovery="server", quality=True)
+            try:
+                r = launch(doc, k, per_process=per, sample_rss=True, fork=True,
+                           discovery="server", quality=True, startup_timeout=SCALE_STARTUP)
+            except RunFailed as exc:  # said in the table, not hidden
+                lines.append(f"| {n} | {per} | {math.ceil(n / per) + 2} | did not start: "
+                             f"{exc.ready} of {n} agents matched every endpoint within "
+                             f"{SCALE_STARTUP:.0f} s | | | | | | | | | |")
+                continue
             lines.append(_scale_row("1" if per == 1 else str(per), r, k))
     form = scenario.parse(scale_doc(1)).formation
     lines += ["", "Deliveries per iteration (subscriber callbacks) are 7n + 4|E| + 2 "
@@ -560,7 +579,7 @@ def scale_section(quick: bool) -> list[str]:
               "neighbours and the recorder; range reading, command and telemetry once; ground "
               "truth twice (no node but tools subscribes /clock). They grow linearly in n "
               "(|E| ≤ 3n on a lattice).", ""]
-    lines += ["### 61 agents as 63 processes, started four ways", "",
+    lines += ["### 61 agents as 63 processes, started three ways", "",
               "`zo-launch` of the 61-agent lattice above with `--agents-per-process 1`: each "
               "node a cold interpreter or forked from one that has imported them "
               "(`--fork-server`), and discovery between every pair of participants (simple "
@@ -571,8 +590,7 @@ def scale_section(quick: bool) -> list[str]:
     if quick:
         return [*lines, "(not in --quick)", ""]
     doc = scale_doc(4, 40)
-    for fork, how in ((False, "localhost"), (True, "localhost"), (False, "server"),
-                      (True, "server")):
+    for fork, how in ((False, "localhost"), (True, "localhost"), (True, "server")):
         r = launch(doc, 40, per_process=1, sample_rss=True, fork=fork, discovery=how)
         mem = statistics.median(r["rss_mib"].values()) if r["rss_mib"] else math.nan
         lines.append(f"| {'forked' if fork else 'cold interpreters'} | {how} | "
@@ -641,8 +659,10 @@ def run(quick: bool) -> str:
     lines = ["# Benchmarks", "", f"Machine: {machine()}.", "",
              f"Produced by `python -m bench{' --quick' if quick else ''}` on "
              f"{time.strftime('%Y-%m-%d')}; every figure below comes from that run.", ""]
+    t_bench = time.monotonic()
+
     def log(msg: str) -> None:
-        print(msg, flush=True)
+        print(f"[{time.monotonic() - t_bench:6.0f} s] {msg}", flush=True)
 
     # 1 & 2: the limit and the lockstep, per executor. The ring rate drifts on a shared
     # machine, so a 3-ring is measured right before every lockstep run and the ratio is
@@ -671,10 +691,12 @@ def run(quick: bool) -> str:
         _, alone = ring(3, ex)
         _, batched = ring(3, ex, fan=12)
         threes, lock[ex] = [], []
-        for _ in range(runs_n):
+        # The single-threaded executor is the slow comparison: fewer, shorter runs.
+        for _ in range(runs_n if ex == "events" else 2):
             log(f"ring and lockstep, {ex}")
             threes.append(ring(3, ex)[0])
-            lock[ex].append(launch(DEFAULT_DOC, k_lock, executor=ex))
+            lock[ex].append(launch(DEFAULT_DOC, k_lock if ex == "events" else 300,
+                                   executor=ex))
             if ex == "events":
                 log("skeleton")
                 bare.append(skeleton(ex))
@@ -688,8 +710,9 @@ def run(quick: bool) -> str:
                      f"| {med:.1f} | {each} | {med / three:.3f} |")
     ratio = statistics.median(r["ips"] for r in lock["events"]) / ring_rate["events"]
     lines += ["", f"Lockstep: the default scenario (7 agents, 9 processes, recording on), "
-              f"{k_lock} iterations per run. First goal: at least {GOAL:.2f} of the ring "
-              f"rate with the same executor; measured {ratio:.3f} with the events executor: "
+              f"{k_lock} iterations per run (300 with the single-threaded executor). First "
+              f"goal: at least {GOAL:.2f} of the ring rate with the same executor; measured "
+              f"{ratio:.3f} with the events executor: "
               f"{'met' if ratio >= GOAL else 'not met'}. The ring rate itself varies between "
               "runs on this machine (a shared virtual machine), so compare ratios taken in one "
               "run.", ""]

@@ -175,6 +175,8 @@ def potential(xi: Vec, xn: list[Vec], cn: list[Vec], rel: list[Vec], kind: str, 
         t = (r - r_safe) / margin
         b = t * t * (3.0 - 2.0 * t)
         db = 6.0 * t * (1.0 - t) / margin
+        if not db > 0.0:  # t rounded to 1 just below r_safe + margin: inactive, as clipped
+            continue
         if additive:
             barrier += 1.0 / b - 1.0
             w = db / (b * b)
