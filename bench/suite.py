@@ -846,7 +846,7 @@ def run(quick: bool) -> str:
               for d, m, fast_us, ref_us in agent_step_cost()]
     lines += ["", f"Plain Python on this machine: {loop_ns:.0f} ns per iteration of "
               "`x += i * 1.5` (`bench.suite.python_loop_ns`); the float path's time scales "
-              "with it, the reference's mostly with numpy's per-call overhead.", ""]
+              "with it, the reference's mostly with numpy's per-call overhead."]
     t = time.perf_counter()
     sim.simulate(sc, iterations=k_lock)
     t_sim = time.perf_counter() - t

@@ -32,6 +32,7 @@ import numpy.typing as npt
 
 from zo_agent.core.estimator import FEASIBILITY_RTOL, EstimateStatus, sign_patterns
 from zo_agent.core.formation import COINCIDENT, MAX_LOG, SIGMAS, TINY, PotentialParams
+from zo_agent.core.scalar import solve_symmetric3
 from zo_agent.core.step import AgentParams
 
 FloatArray = npt.NDArray[np.float64]
@@ -234,17 +235,7 @@ def _solve_normal(normal: FloatArray, b: Components) -> tuple[FloatArray, FloatA
     angle = np.arccos(np.clip(0.5 * det_b, -1.0, 1.0)) / 3.0
     w_max = np.where(flat, m, m + 2.0 * p * np.cos(angle))
     w_min = np.where(flat, m, m + 2.0 * p * np.cos(angle + 2.0 * math.pi / 3.0))
-    k00 = a11 * a22 - a12 * a12
-    k01 = a02 * a12 - a01 * a22
-    k02 = a01 * a12 - a02 * a11
-    k11 = a00 * a22 - a02 * a02
-    k12 = a01 * a02 - a00 * a12
-    k22 = a00 * a11 - a01 * a01
-    det = a00 * k00 + a01 * k01 + a02 * k02
-    b0, b1, b2 = b
-    return w_min, w_max, np.stack([(k00 * b0 + k01 * b1 + k02 * b2) / det,
-                                   (k01 * b0 + k11 * b1 + k12 * b2) / det,
-                                   (k02 * b0 + k12 * b1 + k22 * b2) / det])
+    return w_min, w_max, np.stack(solve_symmetric3(a00, a01, a02, a11, a12, a22, *b))
 
 
 def _per_agent(n: int, agent: IntArray, values: FloatArray) -> FloatArray:

@@ -35,7 +35,7 @@ from __future__ import annotations
 import functools
 import itertools
 import math
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -48,6 +48,8 @@ if TYPE_CHECKING:
 
 FloatArray = npt.NDArray[np.float64]
 Vec = list[float]
+#: A float, or an array of them (the batch engine's every agent at once).
+F = TypeVar("F", float, FloatArray)
 
 #: Inputs whose magnitude exceeds this take the numpy path.
 SANE = 1e100
@@ -133,7 +135,14 @@ def _solve3(vs: list[Vec], qs: Vec, cond_limit: float) -> Vec | None:
         w_min = m + 2.0 * p * math.cos(phi + 2.0 * math.pi / 3.0)
     if not w_min >= w_max / cond_limit:
         return None
-    # Adjugate (cofactors) of the symmetric N.
+    return list(solve_symmetric3(a00, a01, a02, a11, a12, a22, b0, b1, b2))
+
+
+def solve_symmetric3(a00: F, a01: F, a02: F, a11: F, a12: F, a22: F, b0: F, b1: F,
+                     b2: F) -> tuple[F, F, F]:
+    """N⁻¹ b for the symmetric N = [[a00, a01, a02], [·, a11, a12], [·, ·, a22]] by its
+    adjugate: plain arithmetic, so floats here and arrays of every agent in
+    :mod:`.batch` get the same operations in the same order."""
     k00 = a11 * a22 - a12 * a12
     k01 = a02 * a12 - a01 * a22
     k02 = a01 * a12 - a02 * a11
@@ -141,8 +150,8 @@ def _solve3(vs: list[Vec], qs: Vec, cond_limit: float) -> Vec | None:
     k12 = a01 * a02 - a00 * a12
     k22 = a00 * a11 - a01 * a01
     det = a00 * k00 + a01 * k01 + a02 * k02
-    return [(k00 * b0 + k01 * b1 + k02 * b2) / det, (k01 * b0 + k11 * b1 + k12 * b2) / det,
-            (k02 * b0 + k12 * b1 + k22 * b2) / det]
+    return ((k00 * b0 + k01 * b1 + k02 * b2) / det, (k01 * b0 + k11 * b1 + k12 * b2) / det,
+            (k02 * b0 + k12 * b1 + k22 * b2) / det)
 
 
 def potential(xi: Vec, xn: list[Vec], cn: list[Vec], rel: list[Vec], kind: str, r_safe: float,
@@ -227,13 +236,9 @@ def certificate_2d(vs: list[Vec], qs: Vec, ds: Vec, lipschitz: float, lam: Vec) 
         qn, an = qs[n], a[n] + tol[n]
         s = [v0 * x + v1 * y - qn for x, y in zip(px, py, strict=True)]
         for side, line in ((1.0, 1 << 2 * n), (-1.0, 2 << 2 * n)):
-            if (max(s) if side > 0.0 else -min(s)) <= an:
-                continue  # P is inside this half-plane already
-            h = [side * t - an for t in s]  # inside: h ≤ 0
-            if min(h) > 0.0:
-                raise Fallback  # P is empty
-            if 0.0 in h:
-                raise Fallback  # the plane passes through a vertex: not simple there
+            h = _cut(s, side, an)
+            if h is None:
+                continue
             nx: Vec = []
             ny: Vec = []
             ns: Vec = []
@@ -318,13 +323,9 @@ def certificate(d: int, vs: list[Vec], qs: Vec, ds: Vec, lipschitz: float, lam: 
         qk, ak = qs[k], a[k] + tol[k]
         s = [v0 * g0 + v1 * g1 + v2 * g2 - qk for g0, g1, g2 in verts]
         for side in (1.0, -1.0):
-            if (max(s) if side > 0.0 else -min(s)) <= ak:
-                continue  # P is inside this half-space already
-            h = [side * t - ak for t in s]  # inside: h ≤ 0
-            if min(h) > 0.0:
-                raise Fallback  # P is empty
-            if 0.0 in h:
-                raise Fallback  # the plane passes through a vertex: not simple there
+            h = _cut(s, side, ak)
+            if h is None:
+                continue
             plane = 1 << (2 * k + (side < 0.0))
             index = [-1] * len(h)
             new_verts: list[Vec] = []
@@ -368,6 +369,22 @@ def certificate(d: int, vs: list[Vec], qs: Vec, ds: Vec, lipschitz: float, lam: 
             e0, e1, e2 = g[0] - l0, g[1] - l1, g[2] - l2
             best = max(best, math.sqrt(e0 * e0 + e1 * e1 + e2 * e2))
     return best
+
+
+def _cut(s: Vec, side: float, bound: float) -> Vec | None:
+    """How far each vertex lies outside the half-space side · s ≤ bound (s: the vertices'
+    ⟨v_k, g⟩ − q_k), inside ≤ 0; None when every vertex is inside already.
+
+    Raises:
+        Fallback: Every vertex is outside (P is empty), or one lies on the plane (P is not
+            simple there).
+    """
+    if (max(s) if side > 0.0 else -min(s)) <= bound:
+        return None
+    h = [side * t - bound for t in s]
+    if min(h) > 0.0 or 0.0 in h:
+        raise Fallback
+    return h
 
 
 def _tags(bits: int) -> tuple[tuple[int, float], ...]:
