@@ -158,11 +158,17 @@ def status_array(node: Node, message: str, level: bytes = DiagnosticStatus.OK,
 
 class Heartbeat:
     """A node's readiness on /diagnostics (``ready`` or ``waiting: …``, what the hub
-    starts on) every ``period`` seconds until ``started()`` holds; logs once when ready."""
+    starts on) every ``period`` seconds until ``started()`` holds; logs once when ready.
+
+    ``detail`` (optional) gives key/values for the status, such as what a ready node has
+    heard so far: a node that stays ready and never starts says why in the bag.
+    """
 
     def __init__(self, node: Node, ready: Readiness, diag_pub: Publisher,
-                 started: Callable[[], bool], period: float = 0.2) -> None:
+                 started: Callable[[], bool], period: float = 0.2,
+                 detail: Callable[[], dict[str, str]] | None = None) -> None:
         self.node, self.ready, self.diag_pub, self.started = node, ready, diag_pub, started
+        self.detail = detail
         self.said_ready = False
         self.timer = steady_timer(node, period, self.beat)
 
@@ -175,7 +181,8 @@ class Heartbeat:
         if not missing and not self.said_ready:
             self.said_ready = True
             self.node.get_logger().info("ready: every endpoint matched its peers")
-        self.diag_pub.publish(status_array(self.node, msg))
+        values = self.detail() if self.detail is not None else None
+        self.diag_pub.publish(status_array(self.node, msg, values=values))
 
 
 def steady_timer(node: Node, period: float, callback: Callable[[], None]) -> Timer:

@@ -6,6 +6,7 @@ import os
 import re
 import signal
 import subprocess
+import time
 from pathlib import Path
 
 import numpy as np
@@ -17,11 +18,12 @@ from mcap.reader import make_reader
 
 from zo_field.bag.reader import read_run
 from zo_field.bag.tools import info, verify
+from zo_field.launch import shm
 from zo_field.launch.launcher import main as launch_main
 from zo_field.world import scenario
 from zo_msgs_py.status import STATUS_FILE, StatusReader
 
-from .conftest import alive, wait_for
+from .conftest import LaunchedRun, alive, wait_for
 
 DEFAULT = scenario.load(scenario.builtin("default"))
 
@@ -175,6 +177,29 @@ def test_children_run_isolated_on_localhost_with_the_runs_domain(launched) -> No
     for key in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "RMW_IMPLEMENTATION"):
         assert sourced[key] == env[key], key
     assert "ROS_STATIC_PEERS" not in sourced
+
+
+def test_zombie_shm_ports_of_the_runs_domain_are_removed_before_its_nodes_start(
+        tmp_path: Path, domain: int) -> None:
+    """What a killed process leaves in /dev/shm (a port file, no lock file) on the port a
+    node of this run will listen on; the launcher removes it and the run is whole."""
+    port = shm.domain_ports(domain)[11]  # the user-data port of the domain's first node
+    planted = [shm.SHM_DIR / f"fastrtps_port{port}", shm.SHM_DIR / f"sem.fastrtps_port{port}_mutex"]
+    old = time.time() - 3600.0
+    for f in planted:
+        f.write_bytes(b"\xff" * 64)
+        os.utime(f, (old, old))
+    run = LaunchedRun(tmp_path / "runs", "zombie", domain, ["--iterations", "20"])
+    try:
+        assert run.wait(120) == 0, run.output
+    finally:
+        run.kill()
+        for f in planted:
+            f.unlink(missing_ok=True)
+    assert re.search(rf"removed \d+ zombie Fast DDS shared-memory port\(s\) [^\n]*{port}",
+                     run.output), run.output
+    facts = info(run.folder / "bag")
+    assert facts["iterations"] == 20 and facts["faults"] == []
 
 
 _scalars = st.one_of(st.none(), st.booleans(), st.integers(-3, 3), st.floats(allow_nan=True),

@@ -1,4 +1,5 @@
-"""The agent's input buffer without DDS: first wins, stale, bounded, beyond the run, overdue."""
+"""The agent's input buffer without DDS: first wins, stale, bounded, beyond the run, overdue,
+what is lacking."""
 
 from __future__ import annotations
 
@@ -89,3 +90,17 @@ def test_overdue_names_the_silent_neighbours_after_the_timeout() -> None:
     buf2.pose(0, 0, np.zeros(2))  # own inputs missing: never overdue
     clock.t = 10.0
     assert buf2.overdue(0.5) is None
+
+
+def test_lacking_says_what_the_oldest_iteration_still_needs() -> None:
+    buf = InputBuffer(ME, NB, 2)
+    assert buf.lacking() == "nothing heard"  # a node that is ready but hears nothing
+    buf.pose(6, 0, np.array([6.0, 1.0]))
+    buf.measurement(0, 0, 0.5)
+    assert buf.lacking() == ("iteration 0 lacks own pose, own reading, range reading, "
+                             "pose of agent 0, pose of agent 2, reading of agent 2, "
+                             "reading of agent 6")
+    _fill(buf, 1)  # a later iteration complete does not hide the older gap
+    assert buf.lacking().startswith("iteration 0 lacks own pose")
+    _fill(buf, 0)
+    assert buf.lacking() == "iteration 0 lacks nothing"

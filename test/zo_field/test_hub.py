@@ -101,6 +101,30 @@ def test_silent_agent_becomes_absent_then_rejoins(hub: HubNode) -> None:
     assert hub.lockstep.k == 3
 
 
+def test_when_every_agent_is_absent_it_is_said_once_not_every_iteration(
+        hub: HubNode, monkeypatch: pytest.MonkeyPatch) -> None:
+    said: list[str] = []
+    monkeypatch.setattr(hub, "report", lambda level, message, values: said.append(message))
+    hub.set_parameters([Parameter("command_timeout", value=0.01)])
+    for k in range(3):  # nobody answers: each iteration still waits the timeout
+        hub.lockstep.sent_at -= 1.0
+        hub.on_timer()
+        assert hub.lockstep.k == k + 1
+    assert said == [f"iteration 0: no command from agents {list(range(SC.n))} within 0.01 s; "
+                    "held in place until they are heard again",
+                    "iteration 0: every agent is absent; each iteration now takes 0.01 s with "
+                    "all held until one is heard again"]
+    hub.on_command(3, _cmd([0.0, 0.1], 3), 0)  # one is back: iteration 3 is complete
+    assert hub.lockstep.k == 4
+    hub.lockstep.sent_at -= 1.0
+    hub.on_timer()  # and all are gone again: said again
+    assert said[2:] == ["agent 3 is back at iteration 3",
+                        "iteration 4: no command from agents [3] within 0.01 s; held in place "
+                        "until they are heard again",
+                        "iteration 4: every agent is absent; each iteration now takes 0.01 s "
+                        "with all held until one is heard again"]
+
+
 def test_run_time_parameters_are_validated(hub: HubNode) -> None:
     res = hub.set_parameters([Parameter("marker_every", value=0)])[0]
     assert not res.successful and "marker_every" in res.reason and "0" in res.reason

@@ -159,6 +159,23 @@ class InputBuffer:
         k = min(self.pending, default=None)
         return k if k is not None and self.pending[k].complete() else None
 
+    def lacking(self) -> str:
+        """What the oldest pending iteration still lacks, in words ("nothing heard" when no
+        input has come yet): the agent's heartbeat says it while it has not acted."""
+        if not self.pending:
+            return "nothing heard"
+        k = min(self.pending)
+        got = self.pending[k]
+        gaps = [name for name, have in (("own pose", got.x_self is not None),
+                                        ("own reading", got.y_self is not None),
+                                        ("range reading", got.proximity is not None))
+                if not have]
+        for j, s in self.slot.items():
+            gaps += [f"{what} of agent {j}" for what, have in (("pose", got.have_x[s]),
+                                                                ("reading", got.have_y[s]))
+                     if not have]
+        return f"iteration {k} lacks " + (", ".join(gaps) if gaps else "nothing")
+
     def overdue(self, timeout: float) -> tuple[int, list[int]] | None:
         """The oldest pending iteration and its silent neighbours, when its own inputs are
         complete but some neighbour has been silent for ``timeout`` seconds."""

@@ -102,7 +102,8 @@ class AgentNode(Node):
         self.timeouts = 0
         self.ready = runtime.Readiness()
         self._create_endpoints()
-        self.heartbeat = runtime.Heartbeat(self, self.ready, self.diag_pub, self.has_stepped)
+        self.heartbeat = runtime.Heartbeat(self, self.ready, self.diag_pub, self.has_stepped,
+                                           detail=lambda: {"inputs": self.buffer.lacking()})
         self.watchdog = runtime.steady_timer(self, 0.05, self.on_watchdog)
         #: The input topics, each of which must have its one publisher (hub's or field's).
         self.inputs = [topics.pose(agent_id), topics.measurement(agent_id),

@@ -62,6 +62,7 @@ from zo_field.analysis.report import write_report
 from zo_field.bag.reader import load_run
 from zo_field.bag.recorder import EXIT_BAG_WRITE
 from zo_field.launch import discovery as discovery_server
+from zo_field.launch import shm
 from zo_field.launch.forkserver import ForkedProcess, ForkServer
 from zo_field.world.scenario import (
     Scenario,
@@ -462,11 +463,27 @@ def main(argv: list[str] | None = None) -> int:
         domain = lock.acquire(args.domain_id)
     except RuntimeError as exc:
         return bad(str(exc))
+    zombies = shm.clean([shm.domain_ports(domain), shm.HOST_PORTS])
+    if zombies:  # left by killed processes; a node that opened one would hear nothing
+        print(f"zo-launch: removed {len(zombies)} zombie Fast DDS shared-memory port(s) "
+              f"{_ranges(zombies)} from {shm.SHM_DIR}, left by processes that were killed",
+              flush=True)
     try:
         return _run(args, sc, doc if args.set or args.mode == "realtime" else src, iterations,
                     domain)
     finally:
         lock.release()
+
+
+def _ranges(ports: list[int]) -> str:
+    """Sorted port numbers as runs: ``52411-52415, 7003``."""
+    runs: list[list[int]] = []
+    for p in sorted(ports):
+        if runs and p - runs[-1][-1] <= 2:  # a participant's ports go in steps of 2
+            runs[-1].append(p)
+        else:
+            runs.append([p])
+    return ", ".join(str(r[0]) if len(r) == 1 else f"{r[0]}-{r[-1]}" for r in runs)
 
 
 def _realtime(args: argparse.Namespace, doc: Any, sc: Scenario,

@@ -105,6 +105,8 @@ class HubNode(Node):
         #: measurements and ground truth still in flight (at most DRAIN_TIMEOUT seconds).
         self.draining_since: float | None = None
         self.ready_nodes: set[str] = set()
+        #: "every agent is absent" said (again once someone rejoins and all leave again).
+        self.all_absent_said = False
         #: Each node's last status on /diagnostics before the run starts.
         self.node_status: dict[str, str] = {}
         self.last_waiting = time.monotonic()
@@ -279,6 +281,7 @@ class HubNode(Node):
             self.refuse(f"command on {topics.command(i)}: {exc}")
             return
         if got.rejoined:
+            self.all_absent_said = False
             self.report(DiagnosticStatus.WARN, f"agent {i} is back at iteration {step.k}",
                         {"iteration": str(step.k), "agent": str(i), "event": "rejoined"})
         if got.complete:
@@ -323,13 +326,23 @@ class HubNode(Node):
         """Hold the agents silent for ``command_timeout`` in this iteration, and go on."""
         timeout = float(self.get_parameter("command_timeout").value)
         silent = self.lockstep.overdue(timeout)
-        if silent is not None:
+        if silent is None:
+            return
+        if silent:
             self.report(DiagnosticStatus.WARN,
                         f"iteration {self.lockstep.k}: no command from agents {silent} within "
                         f"{timeout:g} s; held in place until they are heard again",
                         {"iteration": str(self.lockstep.k), "agents": ",".join(map(str, silent)),
                          "event": "absent"})
-            self.advance()
+        # Every agent absent: nobody is waited for, yet each iteration still waits the
+        # timeout (a chance to rejoin). Said once, not once per iteration.
+        if len(self.lockstep.absent) == self.lockstep.n and not self.all_absent_said:
+            self.all_absent_said = True
+            self.report(DiagnosticStatus.WARN,
+                        f"iteration {self.lockstep.k}: every agent is absent; each iteration "
+                        f"now takes {timeout:g} s with all held until one is heard again",
+                        {"iteration": str(self.lockstep.k), "event": "all_absent"})
+        self.advance()
 
     def maybe_start(self, now: float) -> None:
         """Start iteration 0 once every node and the hub's own endpoints are ready; until

@@ -1,0 +1,117 @@
+"""Zombie Fast DDS shared-memory ports, and the launcher's clean-up of those its run uses.
+
+Fast DDS's shared-memory (SHM) transport gives every participant's listening port a file
+``/dev/shm/fastrtps_port<P>``, a lock file ``…_el`` (or ``…_sl``) that the listening
+process holds with ``flock`` while it lives, and a named semaphore
+``/dev/shm/sem.fastrtps_port<P>_mutex``. A process that ends cleanly removes them. One
+killed (SIGKILL, OOM, a crash) leaves them behind, and a later participant that gets the
+same port number opens the old file again. Measured here (2026-12-15): domain 180 of this
+machine held eight such files from killed test runs, and every run on it had one node that
+matched all its peers and then received nothing at all, for the whole run (3 of 3 runs;
+0 of 2 once the files were gone). Nothing in DDS reports it; the hub only sees an agent that
+never answers. The wheels' ``fastdds shm clean`` does not help: it only looks at ports that
+still have a lock file, and these had none.
+
+So before its nodes start, the launcher removes the zombie ports its run can meet
+(:func:`clean`): a port is a zombie when no process holds its lock file (or the lock file
+is gone), and every file of it is older than :data:`MIN_AGE` (a port being created right
+now, whose lock is not yet taken, is left alone). It looks only at the port numbers of its
+own domain, whose id it holds (:class:`zo_field.launch.launcher.DomainLock`), and at the
+host-wide range below the first domain's (:data:`HOST_PORTS`), where each participant of
+the LOCALHOST discovery range also listens (observed: UDP and SHM port 7000 + its index).
+The test suite does the same for the domains its tests use, once per session
+(``test/conftest.py``).
+
+Pure standard library.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import os
+import re
+import time
+from collections.abc import Iterable
+from pathlib import Path
+
+#: Where Fast DDS keeps its SHM files on Linux.
+SHM_DIR = Path("/dev/shm")
+#: RTPS port numbers (RTPS 2.2 §9.6.1.1 as Fast DDS sets them): domain d owns
+#: PORT_BASE + DOMAIN_GAIN·d … + DOMAIN_GAIN − 1.
+PORT_BASE = 7400
+DOMAIN_GAIN = 250
+#: Ports below the first domain's that participants of the LOCALHOST range listen on too.
+HOST_PORTS = range(7000, PORT_BASE)
+#: Seconds since every file of a port last changed before it may be taken for a zombie:
+#: longer than a listener takes from creating its port to locking it (well under 1 ms).
+MIN_AGE = 2.0
+
+_PORT_FILE = re.compile(r"fastrtps_port(\d+)")
+_LOCKS = ("_el", "_sl")
+
+
+def domain_ports(domain: int) -> range:
+    """The port numbers of ROS_DOMAIN_ID ``domain``."""
+    if domain < 0:
+        raise ValueError(f"domain id must be ≥ 0, got {domain}")
+    base = PORT_BASE + DOMAIN_GAIN * domain
+    return range(base, base + DOMAIN_GAIN)
+
+
+def port_files(shm_dir: Path, port: int) -> list[Path]:
+    """Every file of SHM port ``port`` that exists: segment, lock files, semaphore."""
+    names = [f"fastrtps_port{port}", *(f"fastrtps_port{port}{s}" for s in _LOCKS),
+             f"sem.fastrtps_port{port}_mutex"]
+    return [p for p in (shm_dir / n for n in names) if p.exists()]
+
+
+def _locked(path: Path) -> bool:
+    """Whether a live process holds ``path``'s flock (as ``fastdds shm clean`` tests it)."""
+    try:
+        with open(path, "rb") as f:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except FileNotFoundError:
+        return False
+    except OSError:
+        return True
+    return False
+
+
+def zombie_ports(ranges: Iterable[range], shm_dir: Path = SHM_DIR, min_age: float = MIN_AGE,
+                 now: float | None = None) -> list[int]:
+    """The ports of ``ranges`` that have a segment file, no held lock and no file younger
+    than ``min_age`` seconds, in increasing order."""
+    now = time.time() if now is None else now
+    wanted = [r for r in ranges if len(r)]
+    try:
+        names = os.listdir(shm_dir)
+    except FileNotFoundError:
+        return []
+    out = []
+    for name in names:
+        m = _PORT_FILE.fullmatch(name)
+        if m is None or not any(int(m.group(1)) in r for r in wanted):
+            continue
+        port = int(m.group(1))
+        files = port_files(shm_dir, port)
+        try:
+            young = any(now - p.stat().st_mtime < min_age for p in files)
+        except FileNotFoundError:  # its owner removed it meanwhile: not a zombie
+            continue
+        if young or any(_locked(shm_dir / f"{name}{s}") for s in _LOCKS):
+            continue
+        out.append(port)
+    return sorted(out)
+
+
+def clean(ranges: Iterable[range], shm_dir: Path = SHM_DIR, min_age: float = MIN_AGE,
+          now: float | None = None) -> list[int]:
+    """Remove every file of the zombie ports of ``ranges``; returns those ports."""
+    ports = zombie_ports(ranges, shm_dir, min_age, now)
+    for port in ports:
+        for p in port_files(shm_dir, port):
+            try:
+                p.unlink()
+            except FileNotFoundError:
+                pass
+    return ports

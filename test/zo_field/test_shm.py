@@ -1,0 +1,64 @@
+"""Zombie Fast DDS shared-memory ports: which ones are found and removed, which are kept."""
+
+from __future__ import annotations
+
+import fcntl
+import os
+import time
+from pathlib import Path
+
+import pytest
+
+from zo_field.launch import shm
+
+
+def _port(d: Path, port: int, lock: str | None = "_el", age: float = 3600.0) -> list[Path]:
+    """The files Fast DDS makes for one port (segment, lock file, semaphore), ``age`` s old."""
+    names = [f"fastrtps_port{port}", f"sem.fastrtps_port{port}_mutex"]
+    if lock:
+        names.append(f"fastrtps_port{port}{lock}")
+    files = [d / n for n in names]
+    t = time.time() - age
+    for f in files:
+        f.write_bytes(b"\0" * 64)
+        os.utime(f, (t, t))
+    return files
+
+
+def test_domain_ports_follow_the_rtps_port_formula() -> None:
+    assert shm.domain_ports(0) == range(7400, 7650)
+    assert shm.domain_ports(180)[11] == 52411  # user unicast port of participant 0
+    with pytest.raises(ValueError, match="-1"):
+        shm.domain_ports(-1)
+
+
+def test_an_unlocked_or_lockless_port_is_a_zombie_and_every_file_of_it_goes(tmp_path: Path
+                                                                            ) -> None:
+    unlocked = _port(tmp_path, 52411)
+    lockless = _port(tmp_path, 52413, lock=None)  # what killed runs left on domain 180
+    shared = _port(tmp_path, 7003, lock="_sl")
+    assert shm.zombie_ports([shm.domain_ports(180), shm.HOST_PORTS], tmp_path) == [
+        7003, 52411, 52413]
+    assert shm.clean([shm.domain_ports(180), shm.HOST_PORTS], tmp_path) == [7003, 52411, 52413]
+    assert not any(f.exists() for f in unlocked + lockless + shared)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_held_port_a_young_port_and_other_domains_are_kept(tmp_path: Path) -> None:
+    held = _port(tmp_path, 52415)
+    young = _port(tmp_path, 52417, age=0.0)  # maybe being created: its lock may come
+    other = _port(tmp_path, 52661)  # domain 181
+    segment = tmp_path / "fastrtps_0123456789abcdef"  # not a port: never touched
+    segment.write_bytes(b"x")
+    with open(held[-1], "rb") as f:  # a live listener holds its exclusive lock
+        fcntl.flock(f, fcntl.LOCK_EX)
+        assert shm.clean([shm.domain_ports(180)], tmp_path) == []
+    assert all(p.exists() for p in [*held, *young, *other, segment])
+    # Once the holder is gone (the kernel drops its flock), the port is a zombie.
+    assert shm.clean([shm.domain_ports(180)], tmp_path, now=time.time()) == [52415]
+    assert shm.clean([shm.domain_ports(180)], tmp_path, now=time.time() + 10.0) == [52417]
+    assert all(p.exists() for p in [*other, segment])
+
+
+def test_a_missing_directory_has_no_zombies(tmp_path: Path) -> None:
+    assert shm.clean([shm.domain_ports(1)], tmp_path / "absent") == []
