@@ -8,8 +8,14 @@ default, liveliness automatic.
 
 * :data:`LOCKSTEP`: poses, measurements, range readings, commands, telemetry and ground
   truth. Reliable, because the lockstep waits for every message of an iteration; volatile,
-  because a late joiner must not act on old iterations; depth 16, enough for the few
-  iterations that can be in flight (a node never runs more than one iteration ahead).
+  because a late joiner must not act on old iterations. Depth 64: a node never runs more
+  than one iteration ahead, but a reader keeps the newest ``depth`` messages of all the
+  topic's writers together, and a burst of junk from another publisher arriving before the
+  node takes the real message pushes it out for good (KEEP_LAST). Measured: one real
+  message and 20 of another publisher's, taken after both: depth 16 keeps 16 of the junk
+  and loses the real one, depth 64 keeps all 21. With depth 16 the hostile test's flood
+  (7 messages per topic per iteration) cost an agent an input in both CI runs of
+  2026-12-15. A flood of more than 64 within the time a node takes one message still can.
 * :data:`CLOCK`: reliable, depth 1; compatible with rclpy's own best-effort /clock
   subscription (use_sim_time).
 * :data:`MARKERS`: reliable, depth 4, for Foxglove and RViz.
@@ -97,7 +103,7 @@ class Qos:
         return f"{self.reliability}, {self.durability}, keep_last({self.depth})"
 
 
-LOCKSTEP = Qos(16)
+LOCKSTEP = Qos(64)
 CLOCK = Qos(1)
 MARKERS = Qos(4)
 DIAGNOSTICS = Qos(64)

@@ -26,7 +26,7 @@ from zo_field.bag.reader import load_run
 from zo_field.world import scenario
 from zo_msgs_py import convert, qos, topics
 
-from .conftest import wait_for
+from .conftest import LaunchedRun, wait_for
 
 DEFAULT = scenario.load(scenario.builtin("default"))
 DT_NS = convert.dt_nanoseconds(DEFAULT.dt)
@@ -110,17 +110,19 @@ class Intruder:
         rclpy.try_shutdown(context=self.ctx)
 
 
-def test_hostile_messages_are_refused_counted_and_change_nothing(launched) -> None:
-    # Under the flood a real sample can come more than 2 s late (with 2 busy loops on the 2
-    # cores, 2 of 4 runs diverged: an agent acted without a neighbour after the default 2 s;
-    # 0 of 4 with 10 s). What is checked is that nothing hostile is taken, not how late DDS
-    # may be, so the run waits longer than a slow delivery takes.
-    run = launched("--iterations", str(ITERATIONS), "--neighbour-timeout", "10",
-                   "--command-timeout", "20", name="hostile")
-    intruder = Intruder(run.domain)
+def test_hostile_messages_are_refused_counted_and_change_nothing(tmp_path: Path,
+                                                                 domain: int) -> None:
+    # The intruder joins the domain first, so that it hears the run from its start (a run
+    # of 150 iterations takes under 2 s, about what discovery may take).
+    intruder = Intruder(domain)
     try:
-        wait_for(lambda: intruder.sent > 0, 90, "the intruder to hear the run")
-        assert run.wait(timeout=300) == 0, run.output
+        run = LaunchedRun(tmp_path / "runs", "hostile", domain,
+                          ["--iterations", str(ITERATIONS)])
+        try:
+            wait_for(lambda: intruder.sent > 0, 90, "the intruder to hear the run")
+            assert run.wait(timeout=300) == 0, run.output
+        finally:
+            run.kill()
     finally:
         intruder.close()
     # /clock has depth 1: a busy intruder skips iterations (on a loaded machine most of

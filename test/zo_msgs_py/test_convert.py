@@ -118,5 +118,5 @@ def test_topic_names_and_types() -> None:
 
 def test_qos_profiles() -> None:
     assert qos.LOCKSTEP.profile.reliability == ReliabilityPolicy.RELIABLE
-    assert qos.LOCKSTEP.describe() == "reliable, volatile, keep_last(16)"
+    assert qos.LOCKSTEP.describe() == "reliable, volatile, keep_last(64)"
     assert qos.CLOCK.profile.depth == 1
