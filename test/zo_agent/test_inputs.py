@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from zo_agent.ros.inputs import InputBuffer, Refused
 
@@ -40,6 +42,34 @@ def test_an_iteration_is_ready_once_every_input_is_heard() -> None:
     assert got.y_nb.tolist() == [0.0, 2.0, 6.0]  # neighbour slots in the given order
     assert got.x_self is not None and got.x_self.tolist() == [0.0, 0.0]
     assert buf.last_done == 0 and not buf.pending
+
+
+#: Every input agent ME needs for one iteration: (kind, source).
+INPUTS = [("pose", ME), ("measurement", ME), ("proximity", ME),
+          *((kind, j) for j in NB for kind in ("pose", "measurement"))]
+
+
+@given(order=st.permutations(INPUTS), repeats=st.lists(st.sampled_from(INPUTS), max_size=8),
+       at=st.integers(0, len(INPUTS)))
+def test_complete_exactly_when_the_last_distinct_input_comes(
+        order: list[tuple[str, int]], repeats: list[tuple[str, int]], at: int) -> None:
+    """In any order, with duplicates of inputs already heard mixed in, the iteration is
+    reported once, by the offer of its last missing input, and not before."""
+    heard = order[:at]
+    sequence = heard + [r for r in repeats if r in heard] + order[at:]
+    buf = InputBuffer(ME, NB, 2)
+    seen: set[tuple[str, int]] = set()
+    for kind, j in sequence:
+        if kind == "proximity":
+            got = buf.proximity(0, np.zeros((0, 2)))
+        elif kind == "pose":
+            got = buf.pose(j, 0, np.array([float(j), 0.0]))
+        else:
+            got = buf.measurement(j, 0, float(j))
+        new = (kind, j) not in seen
+        seen.add((kind, j))
+        assert got == (0 if new and len(seen) == len(INPUTS) else None)
+        assert buf.pending[0].complete() == (len(seen) == len(INPUTS))
 
 
 def test_first_wins_and_finished_iterations_are_ignored() -> None:

@@ -88,6 +88,26 @@ def test_decoders_refuse_bad_bytes_and_stamps() -> None:
         convert.decode_scalar(between, NS)
 
 
+@given(x=st.lists(st.floats(width=64), min_size=0, max_size=12))
+def test_check_position_refuses_exactly_what_is_not_finite_or_too_far(x: list[float]) -> None:
+    arr = np.array(x, dtype=np.float64).reshape(-1, 2) if len(x) % 2 == 0 else np.array(x)
+    finite_ = bool(np.all(np.isfinite(arr)))
+    near = finite_ and (arr.size == 0 or float(np.max(np.abs(arr))) <= convert.MAX_COORDINATE)
+    if near:
+        convert.check_position(arr, "pose")
+        return
+    reason = "is not finite" if not finite_ else "has a coordinate of"
+    with pytest.raises(convert.ConversionError, match=f"^pose {reason}"):
+        convert.check_position(arr, "pose")
+
+
+def test_check_position_names_the_coordinate() -> None:
+    convert.check_position(np.array([convert.MAX_COORDINATE, -convert.MAX_COORDINATE]), "p")
+    with pytest.raises(convert.ConversionError,
+                       match=r"range reading has a coordinate of 2e\+09, beyond 1e\+09"):
+        convert.check_position(np.array([[1.0, -2e9], [3.0, 4.0]]), "range reading")
+
+
 def test_telemetry_is_named_and_plottable() -> None:
     values = {name: float(i) for i, name in enumerate(topics.TELEMETRY_SCALARS)}
     msg = deserialize_message(convert.encode_telemetry(values, [1.0, 2.0], [3.0, 4.0], 2,
