@@ -33,6 +33,7 @@ from rclpy.node import Node
 from rclpy.publisher import Publisher
 from rclpy.signals import SignalHandlerOptions
 from rclpy.subscription import Subscription
+from rclpy.task import Future
 from rclpy.timer import Timer
 
 #: Raised by rcl calls made on an invalidated context (publishing after SIGTERM).
@@ -55,11 +56,19 @@ def make_executor(kind: str | None = None) -> Executor:
 
 
 def spin(executor: Executor, done: Callable[[], bool] = lambda: False) -> None:
-    """Spin with a finite timeout until shutdown or ``done()``."""
+    """Spin until shutdown or ``done()``, checked every :data:`SPIN_TIMEOUT` seconds.
+
+    Each turn hands the executor :data:`SPIN_TIMEOUT` seconds at once
+    (``spin_until_future_complete`` on a future that never completes) rather than one event
+    (``spin_once``): the events executor then takes every message of those seconds in
+    C++, without a return to this loop per message. Measured on one subscriber taking
+    bursts of 15 messages: 23.5 against 28.5 µs of CPU per message (``bench/spin.py``).
+    """
+    never = Future()
     try:
         while rclpy.ok(context=executor.context) and not done():
             try:
-                executor.spin_once(timeout_sec=SPIN_TIMEOUT)
+                executor.spin_until_future_complete(never, timeout_sec=SPIN_TIMEOUT)
             except RCLError:
                 # A callback published after SIGINT/SIGTERM invalidated the context.
                 if rclpy.ok(context=executor.context):
