@@ -7,6 +7,13 @@ ways: ``spin_once`` per event (the loop :func:`zo_msgs_py.runtime.spin` had) or
 ``spin_until_future_complete`` on a future that never completes, with the same timeout
 (the loop it has). It prints the subscriber's CPU per message (all its threads), both ways
 alternately ROUNDS times (default 2), and the ratio of the medians.
+
+It then measures what an idle node process costs (one node with 15 raw subscriptions and no
+traffic, all threads, 4 s each): spinning with a timeout of 0.05 s (the loop's old
+:data:`~zo_msgs_py.runtime.SPIN_TIMEOUT`) and 0.25 s (its new one), and with a timer of
+20 Hz (the agent's old watchdog) or 4 Hz besides. Every return of the spin and every
+timer callback costs a few hundred microseconds of the events executor's own work, so an
+idle process's CPU is set by how often it wakes.
 """
 
 from __future__ import annotations
@@ -80,6 +87,44 @@ def _node(role: str, way: str) -> int:
         rclpy.try_shutdown()
 
 
+IDLE_CASES = ((0.05, None), (0.25, None), (0.25, 20.0), (0.25, 4.0))
+
+
+def idle(seconds: float = 4.0) -> list[tuple[float, float | None, float]]:
+    """(spin timeout s, timer Hz or None, CPU ms per second) of an idle node process."""
+    import rclpy
+    from geometry_msgs.msg import PointStamped
+    from rclpy.node import Node
+    from rclpy.task import Future
+
+    from zo_msgs_py import qos, runtime
+
+    rclpy.init()
+    executor = runtime.make_executor("events")
+    node = Node("bench_spin_idle")
+    executor.add_node(node)
+    out = []
+    try:
+        for i in range(TOPICS):
+            node.create_subscription(PointStamped, f"/bench_spin_idle/t{i}", lambda _r: None,
+                                     qos.LOCKSTEP.profile, raw=True)
+        never = Future()
+        for timeout, hz in IDLE_CASES:
+            timer = runtime.steady_timer(node, 1.0 / hz, lambda: None) if hz else None
+            cpu0, t0 = time.process_time(), time.monotonic()
+            while time.monotonic() - t0 < seconds:
+                executor.spin_until_future_complete(never, timeout_sec=timeout)
+            out.append((timeout, hz, (time.process_time() - cpu0)
+                        / (time.monotonic() - t0) * 1e3))
+            if timer is not None:
+                node.destroy_timer(timer)
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return out
+
+
 def measure(way: str, env: dict[str, str]) -> float:
     """CPU µs per message of the subscriber spinning ``way``."""
     cmd = [sys.executable, "-m", "bench.spin", "--role"]
@@ -97,6 +142,19 @@ def measure(way: str, env: dict[str, str]) -> float:
     raise RuntimeError(f"bench_spin: the subscriber printed no result: {out!r}")
 
 
+def idle_process(env: dict[str, str]) -> list[tuple[float, float | None, float]]:
+    """:func:`idle` in a process of its own (rclpy is initialised once per process)."""
+    out = subprocess.run([sys.executable, "-m", "bench.spin", "--idle"], env=env,
+                         capture_output=True, text=True, timeout=120, check=True).stdout
+    rows = []
+    for line in out.splitlines():
+        if line.startswith("IDLE "):
+            f = dict(kv.split("=") for kv in line[5:].split())
+            rows.append((float(f["timeout"]), float(f["timer_hz"]) or None,
+                         float(f["ms_per_s"])))
+    return rows
+
+
 def compare(rounds: int = 2, env: dict[str, str] | None = None) -> dict[str, float]:
     """Median CPU µs per message each way, alternating ``rounds`` times."""
     env = env or dict(os.environ)
@@ -110,12 +168,19 @@ def compare(rounds: int = 2, env: dict[str, str] | None = None) -> dict[str, flo
 def main(argv: list[str]) -> int:
     if len(argv) > 1 and argv[1] == "--role":
         return _node(argv[2], argv[3])
+    if len(argv) > 1 and argv[1] == "--idle":
+        for timeout, hz, ms in idle():
+            print(f"IDLE timeout={timeout} timer_hz={hz or 0} ms_per_s={ms:.2f}")
+        return 0
     from bench.suite import _env
 
     res = compare(int(argv[1]) if len(argv) > 1 else 2, _env())
     for way, us in res.items():
         print(f"{way}: {us:.1f} µs of CPU per message")
     print(f"until_timeout/spin_once: {res['until_timeout'] / res['spin_once']:.2f}")
+    for timeout, hz, ms in idle_process(_env()):
+        timer = f" and a {hz:g} Hz timer" if hz else ""
+        print(f"idle node, spin timeout {timeout:g} s{timer}: {ms:.2f} ms of CPU per second")
     return 0
 
 

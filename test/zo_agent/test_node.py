@@ -233,6 +233,17 @@ def test_bad_neighbour_timeout_is_refused(world: World) -> None:
     assert not res.successful and "neighbour_timeout" in res.reason and "-1.0" in res.reason
 
 
+def test_the_watchdog_looks_every_eighth_of_the_timeout_at_most_every_quarter_second(
+        world: World) -> None:
+    from zo_agent.ros.node import WATCHDOG_PERIOD
+
+    assert world.agent.watchdog.timer_period_ns == 50_000_000  # 0.4 s / 8
+    assert world.agent.set_parameters([Parameter("neighbour_timeout", value=10.0)])[0].successful
+    assert world.agent.watchdog.timer_period_ns == round(WATCHDOG_PERIOD * 1e9) == 250_000_000
+    assert world.agent.set_parameters([Parameter("neighbour_timeout", value=0.8)])[0].successful
+    assert world.agent.watchdog.timer_period_ns == 100_000_000
+
+
 def test_parameters_are_declared_from_the_table_with_their_ranges(world: World) -> None:
     from zo_agent.core.params import PARAMETERS
 

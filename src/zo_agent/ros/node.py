@@ -20,7 +20,8 @@ Parameters (from the launcher's parameters file):
     :data:`zo_agent.core.params.PARAMETERS`, declared with their range and documentation
     (``ros2 param describe``); those the hub depends on too are read-only, the others can
     be changed at run time, and a bad value is refused with a reason naming it;
-    ``neighbour_timeout`` (double, s): how long to wait for a silent neighbour.
+    ``neighbour_timeout`` (double, s): how long to wait for a silent neighbour (looked for
+    every eighth of it, at most every :data:`WATCHDOG_PERIOD` seconds).
 
 Faults: what is heard is kept by :class:`zo_agent.ros.inputs.InputBuffer` (first valid
 message per iteration and source wins; duplicates and messages for finished iterations are
@@ -60,6 +61,11 @@ from zo_agent.core.params import CONSTANT_LIMIT, PARAMETERS, ParameterSpec
 from zo_agent.core.step import AgentParams, StepResult, agent_step
 from zo_agent.ros.inputs import InputBuffer, Refused
 from zo_msgs_py import convert, qos, runtime, topics
+
+#: Longest period of the watchdog that looks for silent neighbours. Each timer callback
+#: wakes the process (about 0.2 ms of CPU): the 20 Hz it had cost an idle agent 4.6 ms of
+#: CPU per second, 4 Hz costs 0.9 ms (``python -m bench.spin``).
+WATCHDOG_PERIOD = 0.25
 
 
 def descriptor(p: ParameterSpec) -> ParameterDescriptor:
@@ -104,7 +110,7 @@ class AgentNode(Node):
         self._create_endpoints()
         self.heartbeat = runtime.Heartbeat(self, self.ready, self.diag_pub, self.has_stepped,
                                            detail=lambda: {"inputs": self.buffer.lacking()})
-        self.watchdog = runtime.steady_timer(self, 0.05, self.on_watchdog)
+        self.watchdog = runtime.steady_timer(self, self._watchdog_period(), self.on_watchdog)
         #: The input topics, each of which must have its one publisher (hub's or field's).
         self.inputs = [topics.pose(agent_id), topics.measurement(agent_id),
                        topics.proximity(agent_id)]
@@ -113,6 +119,13 @@ class AgentNode(Node):
         self.watch = runtime.PublisherWatch(self, self.inputs)
         self.graph_check = runtime.steady_timer(self, 1.0, self.on_graph_check)
         self.add_on_set_parameters_callback(self.on_set_parameters)
+
+    def _watchdog_period(self, timeout: float | None = None) -> float:
+        """How often to look for silent neighbours: an eighth of ``neighbour_timeout``, at
+        most :data:`WATCHDOG_PERIOD` (an agent acts at most that much after the timeout)."""
+        if timeout is None:
+            timeout = float(self.get_parameter("neighbour_timeout").value)
+        return min(WATCHDOG_PERIOD, max(timeout / 8.0, 0.01))
 
     def _declare_parameters(self, agent_id: int) -> None:
         ro = ParameterDescriptor(read_only=True)
@@ -201,6 +214,9 @@ class AgentNode(Node):
         except (ValueError, TypeError) as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         self.params = new
+        for p in changes:
+            if p.name == "neighbour_timeout":
+                self.watchdog.timer_period_ns = round(self._watchdog_period(p.value) * 1e9)
         return SetParametersResult(successful=True)
 
     # -- inputs ---------------------------------------------------------------------------

@@ -67,6 +67,7 @@ class RealtimeAgent(AgentNode):
         self.k_final = int(self.get_parameter("iterations").value) or 2**62
         self.steps = 0
         self.step_timer = runtime.steady_timer(self, self._period(), self.on_step_timer)
+        self.watchdog.cancel()  # nothing waits for a neighbour (on_watchdog)
 
     def make_params(self, values: dict[str, object]) -> AgentParams:
         return realtime_params(AgentParams.from_values(values))
@@ -95,7 +96,8 @@ class RealtimeAgent(AgentNode):
         return self.steps > 0
 
     def on_watchdog(self) -> None:
-        """Real time never waits for a neighbour: a stale one is left out of the step."""
+        """Real time never waits for a neighbour: a stale one is left out of the step (the
+        timer is cancelled at start; nothing to do)."""
 
     def on_step_timer(self) -> None:
         if self.jitter > 0:

@@ -76,6 +76,9 @@ from zo_msgs_py import convert, qos, runtime, topics
 from zo_msgs_py.qos import Qos
 from zo_msgs_py.status import StatusWriter
 
+#: The hub's timer (start, command timeouts, the end of the drain, progress): each callback
+#: costs about 0.2 ms of CPU, so 10 Hz rather than the 50 Hz it had (timeouts are seconds).
+TIMER_PERIOD = 0.1
 #: Longest wait, after the last iteration, for messages still in flight.
 DRAIN_TIMEOUT = 2.0
 #: How often, before iteration 0, the hub logs whom it still waits for.
@@ -132,7 +135,7 @@ class HubNode(Node):
                                    f"ws://127.0.0.1:{self.view.port}")
         self.ready = runtime.Readiness()
         self._create_endpoints()
-        self.timer = self.create_timer(0.02, self.on_timer)
+        self.timer = self.create_timer(TIMER_PERIOD, self.on_timer)
         self.watch = runtime.PublisherWatch(self, [topics.command(i) for i in range(self.n)])
         self.graph_timer = self.create_timer(1.0, self.on_graph_check)
 
