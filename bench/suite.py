@@ -280,7 +280,7 @@ def expected_messages(sc: scenario.Scenario, k: int) -> int:
 
 
 PROFILE_CATEGORIES = (
-    ("rclpy executor in C++: wait, take, deserialise (inside spin_once)", "spin_once"),
+    ("rclpy executor in C++: wait, take, deserialise (inside its spin)", "spin_"),
     ("DDS write (publish)", "publish"),
     ("CDR serialisation (rclpy, markers)", "rclpy_serialize"),
     ("CDR deserialisation (rclpy, diagnostics)", "rclpy_deserialize"),

@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from zo_field.ros.lockstep import Lockstep, Refused
 
@@ -86,3 +88,26 @@ def test_the_run_is_final_after_the_last_iteration(step: Lockstep) -> None:
     assert step.final and step.k == 3
     assert not step.offer(0, 3, np.array([0.1, 0.0])).complete
     assert step.overdue(0.0) is None
+
+
+@given(events=st.lists(st.tuples(st.sampled_from(["cmd", "old", "timeout", "advance"]),
+                                 st.integers(0, 5)), max_size=60))
+def test_complete_is_every_agent_heard_or_absent(events: list[tuple[str, int]]) -> None:
+    """Whatever the mix of commands, stale commands, timeouts and advances, the offer that
+    hears an agent anew says complete exactly when every agent is now heard in this
+    iteration or absent (and no other offer says it)."""
+    clock = Clock()
+    n = 6
+    s = Lockstep(np.zeros((n, 2)), iterations=10**6, max_step=1.0, clock=clock)
+    s.begin(0)
+    for kind, i in events:
+        if kind == "timeout":
+            clock.t += 10.0
+            s.overdue(1.0)
+        elif kind == "advance":
+            s.begin(s.advance())
+        else:
+            k = s.k if kind == "cmd" else s.k - 1
+            new = kind == "cmd" and not s.have[i]
+            got = s.offer(i, k, np.zeros(2))
+            assert got.complete == (new and all(s.have[j] or j in s.absent for j in range(n)))

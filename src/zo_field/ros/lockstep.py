@@ -58,6 +58,8 @@ class Lockstep:
         self.k = -1
         self.u = np.zeros((self.n, self.d))
         self.have = np.zeros(self.n, bool)
+        #: Agents heard in this iteration (the True entries of ``have``).
+        self.heard = 0
         self.absent: set[int] = set()
         #: Agent-iterations held in place so far.
         self.held = 0
@@ -73,6 +75,7 @@ class Lockstep:
         self.k = k
         self.u[:] = 0.0
         self.have[:] = False
+        self.heard = 0
         self.sent_at = self.clock()
 
     def offer(self, i: int, k: int, u: FloatArray) -> Offered:
@@ -91,7 +94,11 @@ class Lockstep:
             return Offered(rejoined)
         self.u[i] = u
         self.have[i] = True
-        return Offered(rejoined, all(self.have[j] or j in self.absent for j in range(self.n)))
+        self.heard += 1
+        # Complete when every agent is heard or absent: the two never overlap (only an
+        # agent not heard becomes absent, and any command of it ends that), so a count
+        # does, where a scan of all n per command made an iteration O(n²).
+        return Offered(rejoined, self.heard + len(self.absent) == self.n)
 
     def overdue(self, timeout: float) -> list[int] | None:
         """The agents silent for ``timeout`` seconds in this iteration, now absent; None while
