@@ -142,9 +142,10 @@ def measure(way: str, env: dict[str, str]) -> float:
     raise RuntimeError(f"bench_spin: the subscriber printed no result: {out!r}")
 
 
-def idle_process(env: dict[str, str]) -> list[tuple[float, float | None, float]]:
+def idle_process(env: dict[str, str],
+                 seconds: float = 4.0) -> list[tuple[float, float | None, float]]:
     """:func:`idle` in a process of its own (rclpy is initialised once per process)."""
-    out = subprocess.run([sys.executable, "-m", "bench.spin", "--idle"], env=env,
+    out = subprocess.run([sys.executable, "-m", "bench.spin", "--idle", str(seconds)], env=env,
                          capture_output=True, text=True, timeout=120, check=True).stdout
     rows = []
     for line in out.splitlines():
@@ -169,7 +170,7 @@ def main(argv: list[str]) -> int:
     if len(argv) > 1 and argv[1] == "--role":
         return _node(argv[2], argv[3])
     if len(argv) > 1 and argv[1] == "--idle":
-        for timeout, hz, ms in idle():
+        for timeout, hz, ms in idle(float(argv[2]) if len(argv) > 2 else 4.0):
             print(f"IDLE timeout={timeout} timer_hz={hz or 0} ms_per_s={ms:.2f}")
         return 0
     from bench.suite import _env

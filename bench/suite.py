@@ -805,6 +805,32 @@ def run(quick: bool) -> str:
               for name, rows in per_process.items() for func, tt, ct in rows]
     lines += [""]
 
+    # The spin loop and what an idle process costs (bench.spin).
+    log("spin loop and idle wake-ups")
+    from bench import spin
+
+    per_message = spin.compare(2, _env())
+    idle_rows = spin.idle_process(_env())
+    lines += ["### The spin loop and idle wake-ups", "",
+              "`python -m bench.spin`: one subscriber process takes bursts of 15 messages on "
+              "15 topics, 4 ms apart (about an agent's inputs of one iteration), with callbacks "
+              "that only count, spinning the events executor one event per `spin_once` (the "
+              "loop `zo_msgs_py.runtime.spin` had) or `spin_until_future_complete` on a future "
+              "that never completes, with a timeout (the loop it has); alternating, median of "
+              "2 each. CPU of all the subscriber's threads per message:", "",
+              "| spin | CPU µs per message |", "|---|---|"]
+    lines += [f"| {way} | {us:.1f} |" for way, us in per_message.items()]
+    lines += ["", f"until_timeout/spin_once: "
+              f"{per_message['until_timeout'] / per_message['spin_once']:.2f}.", "",
+              "An idle node process (15 raw subscriptions, no traffic) wakes for each return "
+              "of the spin and each timer callback, and each wake costs the executor's own "
+              "work: the spin timeout was 0.05 s and is 0.25 s; the agent's watchdog was a "
+              "20 Hz timer and is at most 4 Hz.", "",
+              "| spin timeout s | timer | CPU ms per second |", "|---|---|---|"]
+    lines += [f"| {t:g} | {f'{hz:g} Hz' if hz else 'none'} | {ms:.2f} |"
+              for t, hz, ms in idle_rows]
+    lines += [""]
+
     # 3: scale
     log("scale")
     lines += scale_section(quick)

@@ -106,3 +106,24 @@ def test_the_agent_step_benchmark_times_both_paths() -> None:
     assert [(d, m) for d, m, _, _ in rows] == [(2, 3), (2, 6), (3, 3), (3, 6)]
     assert all(fast > 0.0 and ref > 0.0 for _, _, fast, ref in rows)
     assert bench.python_loop_ns() > 0.0
+
+
+@pytest.mark.parametrize("way", ["spin_once", "until_timeout"])
+def test_the_spin_benchmark_takes_every_message_either_way(monkeypatch: pytest.MonkeyPatch,
+                                                           domain: int, way: str) -> None:
+    from bench import spin
+
+    monkeypatch.setattr(bench, "DOMAIN", domain)
+    # measure() raises unless the subscriber took all 15 × 200 messages.
+    us = spin.measure(way, bench._env())
+    assert 0.0 < us < 10_000.0  # µs per message: some CPU, and not absurd
+
+
+def test_the_idle_benchmark_measures_every_case(monkeypatch: pytest.MonkeyPatch,
+                                                domain: int) -> None:
+    from bench import spin
+
+    monkeypatch.setattr(bench, "DOMAIN", domain)
+    rows = spin.idle_process(bench._env(), seconds=1.0)
+    assert [(t, hz) for t, hz, _ in rows] == list(spin.IDLE_CASES)
+    assert all(ms > 0.0 for _, _, ms in rows)
