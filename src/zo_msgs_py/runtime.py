@@ -42,7 +42,7 @@ READY = "ready"
 #: Spin timeout: how often the loop re-checks shutdown and the stop condition (a SIGINT
 #: or the hub's end is seen within it). Each return costs the events executor about 0.2 ms
 #: of CPU, so an idle node spinning with 0.05 s took 5.6 ms of CPU per second, with 0.25 s
-#: 1.4 ms (``python -m bench.spin``): 61 agents as 61 processes had spent a sixth of the
+#: 1.4 ms (``python -m bench.spin``): 63 processes (61 agents) had spent a seventh of the
 #: two cores on it.
 SPIN_TIMEOUT = 0.25
 EXECUTORS = ("events", "single")
