@@ -66,7 +66,8 @@ def spin(executor: Executor, done: Callable[[], bool] = lambda: False) -> None:
     (``spin_until_future_complete`` on a future that never completes) rather than one event
     (``spin_once``): the events executor then takes every message of those seconds in
     C++, without a return to this loop per message. Measured on one subscriber taking
-    bursts of 15 messages: 23.5 against 28.5 µs of CPU per message (``bench/spin.py``).
+    bursts of 15 messages: about 24 against 30 µs of CPU per message (``python -m
+    bench.spin``, docs/benchmarks.md).
     """
     never = Future()
     try:
@@ -137,12 +138,11 @@ class PublisherWatch:
         for topic in self.watched:
             # The count first: 9 µs a topic against 39 µs for the endpoints' details, which
             # are fetched only for a topic with too many publishers.
-            if self.node.count_publishers(topic) <= self.expected:
+            infos = (self.node.get_publishers_info_by_topic(topic)
+                     if self.node.count_publishers(topic) > self.expected else [])
+            if len(infos) <= self.expected:
                 self.flagged.discard(topic)
                 self.unknown_since.pop(topic, None)
-                continue
-            infos = self.node.get_publishers_info_by_topic(topic)
-            if len(infos) <= self.expected:
                 continue
             if topic in self.flagged:
                 continue

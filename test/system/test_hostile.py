@@ -30,7 +30,9 @@ from .conftest import LaunchedRun, wait_for
 
 DEFAULT = scenario.load(scenario.builtin("default"))
 DT_NS = convert.dt_nanoseconds(DEFAULT.dt)
-ITERATIONS = 150
+#: Long enough that the intruder hears the run even when it discovers the hub late: 150
+#: iterations (1–2 s) were over before the intruder matched /clock in 2 of 13 runs.
+ITERATIONS = 600
 TARGETS = (0, 3, 5)
 FAR = 10**9  # an iteration far beyond the run
 
@@ -112,8 +114,8 @@ class Intruder:
 
 def test_hostile_messages_are_refused_counted_and_change_nothing(tmp_path: Path,
                                                                  domain: int) -> None:
-    # The intruder joins the domain first, so that it hears the run from its start (a run
-    # of 150 iterations takes under 2 s, about what discovery may take).
+    # The intruder joins the domain first, so that it hears the run as early as discovery
+    # allows (up to about 3 s here, while the run is ITERATIONS long).
     intruder = Intruder(domain)
     try:
         run = LaunchedRun(tmp_path / "runs", "hostile", domain,

@@ -53,7 +53,7 @@ class Inputs:
         self.y_nb = np.full(self.m, np.nan)
         # Plain lists and a count: the buffer is asked after every message whether the
         # iteration is complete, and a numpy reduction per question cost more than the
-        # rest of the bookkeeping (an iteration of 6 neighbours: 17.6 → 7 µs).
+        # rest of the bookkeeping (an iteration of 6 neighbours: 17.6 → 13.5 µs).
         self.have_x = [False] * self.m
         self.have_y = [False] * self.m
         self.missing = 3 + 2 * self.m
