@@ -19,6 +19,7 @@ $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet -e '.[test]'
+	$(BIN)/python -c 'from zo_agent.core import scalar; scalar.warm_up()'  # numba compiles the agent's step once
 	@touch $@
 
 run: $(VENV)/.installed

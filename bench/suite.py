@@ -638,18 +638,18 @@ def agent_step_cost(repeat: int = 5, number: int = 300) -> list[tuple[int, int, 
     return out
 
 
-def python_loop_ns() -> float:
-    """Nanoseconds per iteration of ``for i in range(N): x += i * 1.5``: this machine's
-    plain-Python speed, to scale the float path's figures to another machine."""
-    import timeit
-
-    def loop() -> float:
-        x = 0.0
-        for i in range(10_000):
-            x += i * 1.5
-        return x
-
-    return min(timeit.repeat(loop, number=20, repeat=5)) / 20 / 10_000 * 1e9
+def step_compile_cost() -> tuple[float, float, float]:
+    """Seconds of a new process: importing numba, compiling the float path with an empty
+    cache, and loading it from that cache (``NUMBA_CACHE_DIR``, a fresh folder)."""
+    code = ("import time; t = time.perf_counter(); import numba; t1 = time.perf_counter(); "
+            "from zo_agent.core import scalar; t2 = time.perf_counter(); scalar.warm_up(); "
+            "print(t1 - t, time.perf_counter() - t2)")
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+        runs = [[float(x) for x in subprocess.run(
+            [sys.executable, "-c", code], env=env, check=True, capture_output=True,
+            text=True).stdout.split()] for _ in range(2)]
+    return runs[1][0], runs[0][1], runs[1][1]
 
 
 def run(quick: bool) -> str:
@@ -860,19 +860,24 @@ def run(quick: bool) -> str:
         n, rate = simulator_rate(rings, 40 if quick else 100)
         _, fast = simulator_rate(rings, 100 if quick else 300, "batch")
         lines.append(f"| {n} | {rate:.0f} | {fast:.0f} | {fast / rate:.1f} |")
-    loop_ns = python_loop_ns()
+    import_s, compile_s, load_s = step_compile_cost()
     lines += ["", "### One agent's step", "",
-              "`agent_step` (the float path of `zo_agent.core.scalar`, which every node and the "
-              "per-agent engine call) against the numpy reference it falls back to "
+              "`agent_step` (the float path of `zo_agent.core.scalar`, compiled by numba, which "
+              "every node and the per-agent engine call) against the numpy reference it falls "
+              "back to "
               "(`reference_step`), both with the slab certificate, for a formed neighbourhood "
               "with 12 sensed agents, µs per call (best of 5 × 300):", "",
               "| d | neighbours | agent_step | numpy reference | reference / agent_step |",
               "|---|---|---|---|---|"]
     lines += [f"| {d} | {m} | {fast_us:.1f} | {ref_us:.1f} | {ref_us / fast_us:.1f} |"
               for d, m, fast_us, ref_us in agent_step_cost()]
-    lines += ["", f"Plain Python on this machine: {loop_ns:.0f} ns per iteration of "
-              "`x += i * 1.5` (`bench.suite.python_loop_ns`); the float path's time scales "
-              "with it, the reference's mostly with numpy's per-call overhead."]
+    lines += ["", f"What the compiled path costs a process (`bench.suite.step_compile_cost`): "
+              f"importing numba {import_s:.2f} s; compiling the step with an empty cache "
+              f"{compile_s:.1f} s, once per machine and source (`make` does it at install, "
+              f"`zo-launch` and the tests before they start nodes); loading it from the cache "
+              f"{load_s:.2f} s, which every agent process does while discovery runs (a forked "
+              "one has it from the fork server). Processes that never step (hub, field, tools) "
+              "do not import numba."]
     t = time.perf_counter()
     sim.simulate(sc, iterations=k_lock)
     t_sim = time.perf_counter() - t

@@ -6,6 +6,7 @@ from __future__ import annotations
 import pytest
 from hypothesis import HealthCheck, settings
 
+from zo_agent.core import scalar
 from zo_field.launch import shm
 
 #: Every ROS_DOMAIN_ID a test may take (the launcher's own ids are cleaned by the launcher).
@@ -17,6 +18,9 @@ def pytest_sessionstart(session: pytest.Session) -> None:
     data of whichever node opens them again (:mod:`zo_field.launch.shm`); the in-process
     node tests do not go through the launcher, so clean every test domain once here."""
     shm.clean([*(shm.domain_ports(d) for d in TEST_DOMAINS), shm.HOST_PORTS])
+    # Compile the agent's step once (numba caches it) before any test starts node processes,
+    # which would otherwise each compile it at the same time on a fresh clone.
+    scalar.warm_up()
 
 settings.register_profile(
     "default", deadline=None, suppress_health_check=[HealthCheck.too_slow], derandomize=True

@@ -66,9 +66,9 @@ def test_the_profile_names_the_products_own_functions(tmp_path) -> None:
 
     prof = cProfile.Profile(time.process_time)
     nb = np.array([[4.0, 0.0], [0.0, 4.0]])
+    params = AgentParams(lipschitz=12.0, lipschitz_phi=8.0)
     prof.runcall(lambda: [agent_step(np.zeros(2), 1.0, nb, np.ones(2), -nb, np.zeros((0, 2)),
-                                     AgentParams(lipschitz=12.0, lipschitz_phi=8.0))
-                          for _ in range(50)])
+                                     params) for _ in range(50)])
     prof.dump_stats(str(tmp_path / "123.prof"))
     rows = bench.product_functions(tmp_path, 123)
     assert rows and rows[0][0] == "zo_agent/core/step:agent_step"
@@ -105,7 +105,12 @@ def test_the_agent_step_benchmark_times_both_paths() -> None:
     rows = bench.agent_step_cost(repeat=1, number=3)
     assert [(d, m) for d, m, _, _ in rows] == [(2, 3), (2, 6), (3, 3), (3, 6)]
     assert all(fast > 0.0 and ref > 0.0 for _, _, fast, ref in rows)
-    assert bench.python_loop_ns() > 0.0
+
+
+def test_the_compile_benchmark_compiles_then_loads() -> None:
+    """An empty cache compiles (seconds), the same cache then only loads."""
+    import_s, compile_s, load_s = bench.step_compile_cost()
+    assert 0.0 < import_s and 0.0 < load_s < compile_s
 
 
 @pytest.mark.parametrize("way", ["spin_once", "until_timeout"])

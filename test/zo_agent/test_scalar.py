@@ -121,8 +121,9 @@ def test_clipped_polytope_equals_the_enumeration(d: int, m: int, seed: int, symm
     ‖x − c‖² (L = 2), with neighbours in general position or nearly opposite (parallel
     slabs). With L = 3 P has an interior and they agree to 1e-12. With L = 2 exactly every
     slab is tight at ∇f and P is that point: both then return ‖∇f − Λ‖ to the rounding of
-    vertices solved from near-parallel pairs (the enumeration's own noise, up to about
-    1e-16 / |det| ≥ 1e-8 relative)."""
+    vertices solved from near-parallel pairs: the enumeration's own noise, about
+    1e-16 · |q| / |det| with |det| ≥ 1e-8, up to 1e-6 of a small δ (seed 870 at d = 2,
+    m = 6: 1.5e-7 relative, the same with the plain-Python clippers of 1085dda)."""
     if m < d:
         return
     rng = np.random.default_rng(seed)
@@ -135,11 +136,12 @@ def test_clipped_polytope_equals_the_enumeration(d: int, m: int, seed: int, symm
     y_i = float(np.sum((x_i - centre) ** 2))
     y_nb = np.sum((x_nb - centre) ** 2, axis=1)
     pad = [0.0] * (3 - d)
-    grad, _, vs, qs, ds = scalar.gradient(d, [*x_i, *pad], y_i, [[*r, *pad] for r in x_nb],
-                                             list(y_nb), 1e-6, 1e4)
-    if grad is None:
+    ok, grad, _, vs, qs, ds = scalar.gradient(d, np.array([*x_i, *pad]), y_i,
+                                              np.array([[*r, *pad] for r in x_nb]), y_nb,
+                                              1e-6, 1e4)
+    if not ok:
         return
-    lipschitz, rel = (2.0, 1e-7) if tight else (3.0, 1e-12)
+    lipschitz, rel = (2.0, 1e-6) if tight else (3.0, 1e-12)
     want = slab_bound(x_i, y_i, x_nb, y_nb, lipschitz, np.asarray(grad[:d])).bound
     for name in ("general", "2d") if d == 2 else ("general",):
         try:

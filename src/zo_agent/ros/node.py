@@ -57,6 +57,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState, Temperature
 
+from zo_agent.core import scalar
 from zo_agent.core.params import CONSTANT_LIMIT, PARAMETERS, ParameterSpec
 from zo_agent.core.step import AgentParams, StepResult, agent_step
 from zo_agent.ros.inputs import InputBuffer, Refused
@@ -119,6 +120,7 @@ class AgentNode(Node):
         self.watch = runtime.PublisherWatch(self, self.inputs)
         self.graph_check = runtime.steady_timer(self, 1.0, self.on_graph_check)
         self.add_on_set_parameters_callback(self.on_set_parameters)
+        scalar.warm_up()  # load the compiled step (numba's cache) while discovery runs
 
     def _watchdog_period(self, timeout: float | None = None) -> float:
         """How often to look for silent neighbours: an eighth of ``neighbour_timeout``, at

@@ -32,6 +32,8 @@ import time
 from pathlib import Path
 from typing import IO, Any
 
+from zo_agent.core import scalar
+
 #: What the server imports before any fork: every node's module.
 NODE_MODULES = ("zo_agent.ros.node", "zo_agent.ros.realtime", "zo_field.ros.field_node",
                 "zo_field.ros.hub", "zo_field.ros.realtime_hub")
@@ -184,6 +186,7 @@ def serve(stdin: IO[str], stdout: IO[str]) -> int:
     """The server's loop (see the module docstring)."""
     for module in NODE_MODULES:
         importlib.import_module(module)
+    scalar.warm_up()  # every agent forked from here has the compiled step already
     children: set[int] = set()
     buffer = ""
     open_input = True

@@ -57,6 +57,7 @@ from typing import IO, Any
 
 import yaml
 
+from zo_agent.core import scalar
 from zo_field.analysis import paper
 from zo_field.analysis.report import write_report
 from zo_field.bag.reader import load_run
@@ -562,6 +563,10 @@ def _run(args: argparse.Namespace, sc: Scenario, src: Path | dict[str, Any], ite
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     _announce(args, sc, launch, folder, env, iterations, domain)
     t0 = time.monotonic()
+    scalar.warm_up()  # on a fresh clone numba compiles the step here, once, not in every agent
+    if time.monotonic() - t0 > 2.0:
+        print(f"zo-launch: compiled the agents' step in {time.monotonic() - t0:.1f} s "
+              "(numba caches it for later runs)", flush=True)
     server = ForkServer(env) if args.fork_server else None
     try:
         for c in launch.children:
