@@ -120,7 +120,6 @@ class AgentNode(Node):
         self.watch = runtime.PublisherWatch(self, self.inputs)
         self.graph_check = runtime.steady_timer(self, 1.0, self.on_graph_check)
         self.add_on_set_parameters_callback(self.on_set_parameters)
-        scalar.warm_up()  # load the compiled step (numba's cache) while discovery runs
 
     def _watchdog_period(self, timeout: float | None = None) -> float:
         """How often to look for silent neighbours: an eighth of ``neighbour_timeout``, at
@@ -348,6 +347,7 @@ def main(args: list[str] | None = None, node_class: type[AgentNode] = AgentNode,
     except ValueError:
         print(f"{prog}: --ids must be integers, got {opts.ids!r}", file=sys.stderr)
         return 2
+    scalar.warm_up()  # the compiled step (numba's cache), before the process joins DDS
     return runtime.run(prog, argv, lambda: (node_class(i) for i in ids))
 
 
