@@ -37,6 +37,20 @@ def test_core_modules_do_not_import_rclpy() -> None:
     assert out.stdout.strip() == ""
 
 
+def test_numba_is_loaded_by_the_first_step_only() -> None:
+    """Importing numba costs a process 0.35 s: the hub, the field and the tools, which never
+    step, do not load it; the first step (or warm_up) does."""
+    code = ("import sys\n"
+            "import zo_agent, zo_field.ros.hub, zo_field.ros.field_node, zo_field.bag.tools\n"
+            "import zo_field.analysis.report, zo_field.launch.launcher\n"
+            "print('numba' in sys.modules)\n"
+            "from zo_agent.core import scalar\n"
+            "scalar.warm_up()\n"
+            "print('numba' in sys.modules)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["False", "True"]
+
+
 def _layer(module: str) -> int:
     if module in ("zo_agent", "zo_agent.__init__"):
         return LAYERS.index("zo_agent.core")  # the package exports its core's API

@@ -265,3 +265,16 @@ def test_parameters_are_declared_from_the_table_with_their_ranges(world: World) 
         assert not res[0].successful and "read-only" in res[0].reason
     res = world.agent.set_parameters([Parameter("c", value=50.0)])
     assert res[0].successful and world.agent.params.c == 50.0
+
+
+def test_an_agent_process_loads_the_compiled_step_before_it_joins_dds(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """Loaded inside the node, after its participant had joined, numba's 0.65 s of CPU left
+    1–3 of 61 cold agent processes undiscovered (3 of 3 starts); main loads it first."""
+    from zo_agent.ros import node
+
+    calls: list[str] = []
+    monkeypatch.setattr(node.scalar, "warm_up", lambda: calls.append("warm_up"))
+    monkeypatch.setattr(node.runtime, "run", lambda *a, **k: calls.append("run") or 0)
+    assert node.main(["zo-agent", "--ids", "0"]) == 0
+    assert calls == ["warm_up", "run"]

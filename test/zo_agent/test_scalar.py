@@ -83,7 +83,7 @@ def test_a_run_takes_the_float_path() -> None:
 
 
 @pytest.mark.parametrize("case", ["nan_reading", "lost_pose", "escape", "exponential",
-                                  "empty_polytope", "huge", "d4"])
+                                  "empty_polytope", "huge", "d4", "many_neighbours"])
 def test_unusual_inputs_take_the_reference(case: str) -> None:
     form = SHAPES["centre"]()
     rng = np.random.default_rng(5)
@@ -106,6 +106,12 @@ def test_unusual_inputs_take_the_reference(case: str) -> None:
     if case == "d4":
         args = (np.zeros(4), 0.0, rng.normal(size=(5, 4)), rng.normal(size=5),
                 rng.normal(size=(5, 4)), np.zeros((0, 4)))
+    elif case == "many_neighbours":  # more than MAX_SLABS: planes no longer fit an int64
+        m = scalar.MAX_SLABS + 1
+        angle = np.linspace(0.0, 2.0 * np.pi, m, endpoint=False)
+        x_nb = 4.0 * np.stack([np.cos(angle), np.sin(angle)], axis=1)
+        args = (np.zeros(2), 800.0, x_nb, np.sum((x_nb - 20.0) ** 2, axis=1), -x_nb,
+                np.zeros((0, 2)))
     certify = case != "d4"  # the slab certificate itself is for d = 2 and 3
     assert scalar.step(*args, params, certify) is None
     _equal(reference_step(*args, params, certify=certify),
@@ -150,3 +156,30 @@ def test_clipped_polytope_equals_the_enumeration(d: int, m: int, seed: int, symm
         except scalar.Fallback:
             continue  # the reference takes it (the step tests cover that path)
         assert got == pytest.approx(want, rel=rel), (name, got, want)
+
+
+def test_one_compiled_kernel_takes_every_input_layout() -> None:
+    """Lists, read-only arrays (decoded messages) and strided views, 2-D and 3-D, give the
+    reference's result through the one compiled kernel: a new array type would compile
+    another (20 s) in the middle of a run."""
+    params = AgentParams(lipschitz=4.0, lipschitz_phi=12.0)
+    for name in ("centre", "octahedron"):
+        form = SHAPES[name]()
+        rng = np.random.default_rng(7)
+        x = np.asarray(form.positions, dtype=np.float64) + rng.normal(0.0, 0.1, (form.n,
+                                                                              form.dimension))
+        y = np.sum((x - 20.0) ** 2, axis=1)
+        args = _inputs(form, x, y, 0, params.sensing_radius)
+        want = reference_step(*args, params)
+        frozen = []
+        for a in args:
+            b = np.array(a)
+            b.flags.writeable = False
+            frozen.append(b)
+        wide = np.zeros((len(args[2]), 2 * form.dimension))
+        wide[:, ::2] = args[2]
+        strided = (args[0], args[1], wide[:, ::2], *args[3:])
+        listed = tuple(np.asarray(a).tolist() for a in args)
+        for variant in (args, tuple(frozen), strided, listed):
+            _equal(want, agent_step(*variant, params))  # type: ignore[arg-type]
+    assert len(scalar._kernel.signatures) == 1  # type: ignore[attr-defined]
