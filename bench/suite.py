@@ -875,7 +875,7 @@ def run(quick: bool) -> str:
               f"importing numba {import_s:.2f} s; compiling the step with an empty cache "
               f"{compile_s:.1f} s, once per machine and source (`make` does it at install, "
               f"`zo-launch` and the tests before they start nodes); loading it from the cache "
-              f"{load_s:.2f} s, which every agent process does while discovery runs (a forked "
+              f"{load_s:.2f} s, which every agent process does before it joins DDS (a forked "
               "one has it from the fork server). Processes that never step (hub, field, tools) "
               "do not import numba."]
     t = time.perf_counter()
