@@ -599,7 +599,7 @@ def scale_section(quick: bool) -> list[str]:
     lines += ["", "Simple discovery has every participant announce itself and every endpoint "
               "to every other, so its traffic grows with the square of the processes; with a "
               "server each node learns only the endpoints it matches. Forking saves each node "
-              "its imports (about half a second of CPU).", ""]
+              "its imports and an agent its compiled step (about a second of CPU).", ""]
     return lines
 
 

@@ -1,9 +1,10 @@
 """A fork server: node processes forked from one interpreter that has imported them already.
 
 A cold node process spends about half a second of CPU importing rclpy, numpy and the
-project before it creates its node; 63 of them on 2 cores spend half a minute on that
-alone. ``zo-launch --fork-server`` starts this module once, with the run's environment; it
-imports the node modules (never initialising rclpy or DDS) and then, for every request,
+project before it creates its node, and an agent half a second more loading numba and its
+compiled step; 63 of them on 2 cores spend half a minute on that alone. ``zo-launch
+--fork-server`` starts this module once, with the run's environment; it imports the node
+modules and loads the step (never initialising rclpy or DDS) and then, for every request,
 forks a child that redirects its output to its log, starts its own session and runs the
 node's ``main``. Each node is still its own OS process with its own DDS participant, and
 ``/proc/PID/environ`` shows the run's environment (the server was started with it).
