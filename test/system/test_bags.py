@@ -158,6 +158,7 @@ def test_report_makes_every_figure_and_agrees_with_the_simulator(recorded: Path,
     # Provenance: the run's (stored in the bag by the hub) and the report's own.
     assert "| run: git_commit |" in md and "| run: rmw | rmw_fastrtps_cpp |" in md
     assert "| run: executor | events |" in md and "| report: version.numpy |" in md
+    assert "| run: scheduling | batch |" in md
     assert "| scenario, seed | default, 0 |" in md
     page = (tmp_path / "rep" / "report.html").read_text()
     assert page.count("data:image/png;base64,") == len(report.FIGURES)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import signal
@@ -160,6 +161,15 @@ def test_the_field_killed_ends_the_run_naming_it_with_a_valid_bag(launched) -> N
         assert make_reader(f).get_summary() is not None
 
 
+def _policies(pid: int) -> set[int]:
+    """The CPU scheduling policies of the threads of process ``pid``."""
+    out = set()
+    for task in os.listdir(f"/proc/{pid}/task"):
+        with contextlib.suppress(ProcessLookupError):  # a thread that ended meanwhile
+            out.add(os.sched_getscheduler(int(task)))
+    return out
+
+
 def test_children_run_isolated_on_localhost_with_the_runs_domain(launched) -> None:
     run = launched("--iterations", "1000000", name="env")
     wait_for(lambda: run.iteration() >= 0, 60, "the run to start")
@@ -169,6 +179,7 @@ def test_children_run_isolated_on_localhost_with_the_runs_domain(launched) -> No
         assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST", name
         assert env["ROS_DOMAIN_ID"] == str(run.domain), name
         assert "ROS_STATIC_PEERS" not in env
+        assert _policies(pid) == {os.SCHED_BATCH}, name  # every thread, DDS's too
     # ros_env.sh gives a shell the very same settings, to attach the ros2 CLI in one step.
     attach = run.folder / "ros_env.sh"
     shell = subprocess.run(["bash", "-c", f"ROS_STATIC_PEERS=x; source {attach} && env"],
@@ -277,9 +288,11 @@ def test_fork_server_children_carry_the_runs_environment_and_respawn(launched) -
                    Path(f"/proc/{pid}/environ").read_text().split("\0") if "=" in kv)
         assert env["ROS_DOMAIN_ID"] == str(run.domain), name
         assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST", name
+        assert _policies(pid) == {os.SCHED_BATCH}, name  # the fork server's, inherited
     os.kill(before["agent_2"], signal.SIGKILL)  # forked again by the server, and rejoins
     wait_for(lambda: "agent 2 is back" in _hub_log(run.folder), 90, "agent 2 to rejoin")
     assert run.pids()["agent_2"] != before["agent_2"]
+    assert _policies(run.pids()["agent_2"]) == {os.SCHED_BATCH}
     run.proc.send_signal(signal.SIGINT)
     assert run.wait(timeout=60) == 130, run.output
     assert not any(alive(p) for p in run.pids().values())

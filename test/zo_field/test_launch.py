@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import functools
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
-from zo_field.launch import discovery
+from zo_field.launch import children, discovery
 from zo_field.launch.launcher import DOMAIN_IDS, DomainLock, ros_env, run_folder, write_ros_env
 from zo_field.launch.launcher import main as launch_main
 
@@ -86,3 +90,30 @@ def test_the_discovery_server_starts_and_stops(tmp_path: Path) -> None:
     finally:
         server.stop()
     assert server.proc.poll() is not None
+
+
+def test_a_node_process_and_its_threads_get_the_runs_scheduling_policy() -> None:
+    """The policy is set between fork and exec, so the threads a node creates later (DDS's)
+    inherit it; ``normal`` undoes a batch parent's."""
+    code = ("import os, threading\n"
+            "t = threading.Thread(target=lambda: print(os.sched_getscheduler(0)))\n"
+            "t.start(); t.join(); print(os.sched_getscheduler(0))\n")
+    run = functools.partial(subprocess.run, [sys.executable, "-c", code], capture_output=True,
+                            text=True, check=True)
+    assert run(preexec_fn=children.setup("batch")).stdout.split() == [str(os.SCHED_BATCH)] * 2
+    children.set_policy("batch")  # this test's process, as a fork server under batch is
+    try:
+        out = run(preexec_fn=children.setup("normal")).stdout.split()
+    finally:
+        children.set_policy("normal")
+    assert out == [str(os.SCHED_OTHER)] * 2
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER
+
+
+def test_an_unknown_scheduling_policy_is_refused_naming_it(tmp_path: Path, capsys) -> None:
+    with pytest.raises(ValueError, match="'fifo'"):
+        children.setup("fifo")
+    with pytest.raises(SystemExit) as exc:
+        launch_main(["--scheduling", "fifo", "--check", "--runs-dir", str(tmp_path / "runs")])
+    assert exc.value.code == 2 and "'fifo'" in capsys.readouterr().err
+    assert not (tmp_path / "runs").exists()

@@ -46,11 +46,21 @@ def machine() -> str:
             f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()})")
 
 
+def scheduling() -> str:
+    """This process's CPU scheduling policy: ``batch`` (SCHED_BATCH, ``zo-launch``'s
+    default), ``normal`` (SCHED_OTHER), or the number of another."""
+    if not hasattr(os, "sched_getscheduler"):
+        return "unknown"
+    number = os.sched_getscheduler(0)
+    return {os.SCHED_BATCH: "batch", os.SCHED_OTHER: "normal"}.get(number, str(number))
+
+
 def run_provenance() -> dict[str, str]:
     """What a running node knows of how the run is made (flat strings, for custom_data)."""
     out = {"provenance.git_commit": git_commit(), "provenance.machine": machine(),
            "provenance.rmw": os.environ.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp"),
            "provenance.executor": os.environ.get("ZO_EXECUTOR", "events"),
+           "provenance.scheduling": scheduling(),
            "provenance.ros_domain_id": os.environ.get("ROS_DOMAIN_ID", "0"),
            "provenance.python": sys.version.split()[0]}
     out.update({f"provenance.version.{k}": v for k, v in versions().items()})

@@ -20,7 +20,6 @@ its children.
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import importlib
 import json
 import os
@@ -34,16 +33,11 @@ from pathlib import Path
 from typing import IO, Any
 
 from zo_agent.core import scalar
+from zo_field.launch import children
 
 #: What the server imports before any fork: every node's module.
 NODE_MODULES = ("zo_agent.ros.node", "zo_agent.ros.realtime", "zo_field.ros.field_node",
                 "zo_field.ros.hub", "zo_field.ros.realtime_hub")
-_PR_SET_PDEATHSIG = 1
-
-
-def _die_with_parent() -> None:
-    with contextlib.suppress(OSError):
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
 
 
 # -- the launcher's side ---------------------------------------------------------------------
@@ -83,14 +77,17 @@ class ForkServer:
     Args:
         env: The run's environment (the server and every node get it).
         timeout: Seconds to wait for the server to fork a child.
+        policy: The scheduling policy of the server, which every node forked from it
+            inherits (:mod:`zo_field.launch.children`).
     """
 
-    def __init__(self, env: dict[str, str], timeout: float = 30.0) -> None:
+    def __init__(self, env: dict[str, str], timeout: float = 30.0,
+                 policy: str = children.DEFAULT_POLICY) -> None:
         self.timeout = timeout
         self.proc = subprocess.Popen([sys.executable, "-m", "zo_field.launch.forkserver"],
                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                      env=env, text=True, bufsize=1,
-                                     preexec_fn=_die_with_parent)
+                                     preexec_fn=children.setup(policy))
         self.exits: dict[int, int] = {}
         self._pids: dict[int, int] = {}
         self._next = 0
@@ -147,7 +144,7 @@ def _child(request: dict[str, Any], keep: list[int]) -> None:
     code = 1
     try:
         os.setsid()
-        _die_with_parent()
+        children.die_with_parent()
         # Open first, then dup2 over 0–2 (the server's pipes are 0 and 1), then close the
         # rest: a close first would hand the pipes' numbers to these very files.
         log = os.open(request["log"], os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)

@@ -23,6 +23,8 @@
 * ``--agents-per-process K`` hosts K agent nodes per process (one executor), same topics.
 * ``--fork-server`` forks every node from one interpreter that has imported the nodes
   (:mod:`zo_field.launch.forkserver`) instead of starting a cold one per node.
+* ``--scheduling batch|normal``: every node process runs under Linux ``SCHED_BATCH`` (the
+  default) or ``SCHED_OTHER`` (:mod:`zo_field.launch.children`).
 * ``--mode realtime`` (lockstep is the default): no node waits for another. The hub
   integrates ẋ = v on the wall clock, each agent steps on its own timer (``--rate HZ``,
   per-agent rates and jitter in the scenario's ``realtime:`` section,
@@ -40,7 +42,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import ctypes
 import fcntl
 import json
 import os
@@ -62,8 +63,8 @@ from zo_field.analysis import paper
 from zo_field.analysis.report import write_report
 from zo_field.bag.reader import load_run
 from zo_field.bag.recorder import EXIT_BAG_WRITE
+from zo_field.launch import children, shm
 from zo_field.launch import discovery as discovery_server
-from zo_field.launch import shm
 from zo_field.launch.forkserver import ForkedProcess, ForkServer
 from zo_field.world.scenario import (
     Scenario,
@@ -82,7 +83,6 @@ from zo_msgs_py.status import STATUS_FILE, StatusReader
 #: foxglove-sdk into the launcher).
 LIVE_VIEW_PORT = 8765
 DEFAULT_GRACE = 5.0
-_PR_SET_PDEATHSIG = 1
 
 
 #: Domain ids the launcher picks from: 1–101 (0 is every ROS shell's default, and ids
@@ -239,14 +239,6 @@ def write_ros_env(folder: Path, env: dict[str, str]) -> Path:
     return path
 
 
-def _die_with_parent() -> None:  # runs in the child between fork and exec
-    try:
-        libc = ctypes.CDLL("libc.so.6", use_errno=True)
-        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
-    except OSError:
-        pass
-
-
 @dataclass
 class Child:
     """One node process."""
@@ -257,6 +249,9 @@ class Child:
     proc: subprocess.Popen[bytes] | ForkedProcess | None = None
     log: IO[bytes] | None = None
     respawns: int = 0
+    #: Its CPU scheduling policy (:mod:`zo_field.launch.children`); a forked node has the
+    #: fork server's.
+    policy: str = children.DEFAULT_POLICY
 
     def start(self, env: dict[str, str], server: ForkServer | None = None) -> None:
         """Start (or restart) the node: a new interpreter, or forked by ``server``."""
@@ -268,7 +263,7 @@ class Child:
         self.log = open(self.log_path, "ab")  # appends across respawns
         self.proc = subprocess.Popen(self.argv, stdout=self.log, stderr=subprocess.STDOUT,
                                      stdin=subprocess.DEVNULL, env=env, start_new_session=True,
-                                     preexec_fn=_die_with_parent)
+                                     preexec_fn=children.setup(self.policy))
 
     def alive(self) -> bool:
         return self.proc is not None and self.proc.poll() is None
@@ -382,6 +377,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--peers", default=None, help="ROS_STATIC_PEERS for a multi-host run")
     p.add_argument("--agents-per-process", type=int, default=1)
     p.add_argument("--executor", choices=["events", "single"], default="events")
+    p.add_argument("--scheduling", choices=list(children.POLICIES),
+                   default=children.DEFAULT_POLICY,
+                   help="CPU scheduling policy of every node process: batch (SCHED_BATCH, no "
+                        "preemption on wake-up: fewer wake-ups, more iterations per second) "
+                        "or normal (SCHED_OTHER); default %(default)s")
     p.add_argument("--fork-server", action="store_true",
                    help="fork every node from one interpreter that has imported them (each "
                         "stays its own process and DDS participant; starts many agents faster)")
@@ -545,6 +545,8 @@ def _run(args: argparse.Namespace, sc: Scenario, src: Path | dict[str, Any], ite
     is the scenario file, or the document with the ``--set`` overrides applied."""
     folder, params = _prepare(args, sc, src, iterations)
     launch = Launch(build_children(sc, folder, params, args.agents_per_process))
+    for c in launch.children:
+        c.policy = args.scheduling
     env = ros_env(domain, args.discovery, args.peers, args.executor)
     env["ROS_LOG_DIR"] = str((folder / "logs" / "ros").resolve())  # rcl's own log files
     ds = None
@@ -567,7 +569,7 @@ def _run(args: argparse.Namespace, sc: Scenario, src: Path | dict[str, Any], ite
     if time.monotonic() - t0 > 2.0:
         print(f"zo-launch: compiled the agents' step in {time.monotonic() - t0:.1f} s "
               "(numba caches it for later runs)", flush=True)
-    server = ForkServer(env) if args.fork_server else None
+    server = ForkServer(env, policy=args.scheduling) if args.fork_server else None
     try:
         for c in launch.children:
             c.start(env, server)

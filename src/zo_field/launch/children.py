@@ -1,0 +1,73 @@
+"""How every node process the launcher starts is set up before it runs: it dies with its
+parent, and it runs under the run's CPU scheduling policy.
+
+Both are set between fork and exec (``subprocess.Popen(preexec_fn=...)``), before the
+process has any thread, so every thread it creates later (rclpy's, Fast DDS's) inherits
+them; a node forked by the fork server inherits the server's.
+
+Scheduling: ``batch`` (the default, Linux ``SCHED_BATCH``, as ``chrt --batch 0`` sets it)
+or ``normal`` (``SCHED_OTHER``). Under ``normal`` a thread woken by a message preempts the
+thread that is running, so every publish of a burst (the hub's n poses, the field's n
+measurements) hands the core to a reader that wakes for that one message, and the
+publisher resumes later. A ``SCHED_BATCH`` thread does not preempt on wake-up: the
+publisher finishes its burst, and the readers then find several messages at once. The
+lockstep's work is the same; its processes wake about half as often and spend a quarter
+less CPU per iteration (docs/benchmarks.md, "Scheduling"). Batch keeps the nice value and
+the fair share of CPU; it asks for no privilege.
+
+Pure standard library.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import os
+import signal
+from collections.abc import Callable
+
+#: The policies ``zo-launch --scheduling`` offers, and their Linux constants.
+POLICIES = {"batch": getattr(os, "SCHED_BATCH", 3), "normal": getattr(os, "SCHED_OTHER", 0)}
+DEFAULT_POLICY = "batch"
+_PR_SET_PDEATHSIG = 1
+
+
+def _check(policy: str) -> None:
+    if policy not in POLICIES:
+        raise ValueError(f"scheduling policy must be one of {', '.join(POLICIES)}, "
+                         f"got {policy!r}")
+
+
+def die_with_parent() -> None:
+    """Ask the kernel to SIGKILL this process when its parent dies (Linux
+    ``PR_SET_PDEATHSIG``), so that no node outlives a killed launcher."""
+    with contextlib.suppress(OSError):
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
+
+
+def set_policy(policy: str, pid: int = 0) -> None:
+    """Put process (thread) ``pid`` (0: the caller) under scheduling ``policy``.
+
+    Raises:
+        ValueError: If ``policy`` is not one of :data:`POLICIES`.
+        OSError: If the system refuses (it does not for these two policies on Linux).
+    """
+    _check(policy)
+    if hasattr(os, "sched_setscheduler"):  # Linux; elsewhere the system's default stays
+        os.sched_setscheduler(pid, POLICIES[policy], os.sched_param(0))
+
+
+def setup(policy: str) -> Callable[[], None]:
+    """The ``preexec_fn`` of a node process: :func:`die_with_parent` and ``policy``.
+
+    Raises:
+        ValueError: If ``policy`` is not one of :data:`POLICIES` (here, in the parent,
+            not in the child).
+    """
+    _check(policy)
+
+    def preexec() -> None:  # runs in the child between fork and exec
+        die_with_parent()
+        set_policy(policy)
+
+    return preexec
