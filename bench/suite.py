@@ -34,6 +34,7 @@ import yaml
 
 from zo_field import sim
 from zo_field.analysis import paper
+from zo_field.launch import children
 from zo_field.world import scenario
 from zo_msgs_py.status import STATUS_FILE, StatusReader
 
@@ -74,15 +75,19 @@ def machine() -> str:
 def ring(n_roles: int, executor: str, seconds: float = 3.0, fan: int = 1) -> tuple[float, float]:
     """Rounds per second of a closed ring of ``n_roles`` processes passing bursts of ``fan``
     messages, and the CPU seconds one process spends per delivery (take, callback,
-    publish; :mod:`bench.ring`)."""
+    publish; :mod:`bench.ring`). The processes run under the launcher's default
+    scheduling policy, as a run's nodes do."""
     env = _env(ZO_EXECUTOR=executor)
     cmd = [sys.executable, "-m", "bench.ring"]
+    setup = children.setup(children.DEFAULT_POLICY)
     others = [subprocess.Popen([*cmd, str(r), str(n_roles), "1000", str(fan)], env=env,
-                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                               preexec_fn=setup)
               for r in range(1, n_roles)]
     try:
         out = subprocess.run([*cmd, "0", str(n_roles), str(seconds), str(fan)], env=env,
-                             capture_output=True, text=True, timeout=120).stdout
+                             capture_output=True, text=True, timeout=120,
+                             preexec_fn=setup).stdout
     finally:
         for p in others:
             p.send_signal(2)
@@ -106,23 +111,26 @@ def deliveries_per_iteration(n: int, edges: int, clock: bool = False) -> int:
     return 7 * n + 4 * edges + 2 + (n + 1 if clock else 0)
 
 
-def skeleton(executor: str, iterations: int = 2000,
-             clock_subscribers: bool = False) -> tuple[float, float]:
+def skeleton(executor: str, iterations: int = 2000, clock_subscribers: bool = False,
+             scheduling: str = children.DEFAULT_POLICY) -> tuple[float, float]:
     """Iterations per second of the lockstep's graph with callbacks that only count
     (:mod:`bench.skeleton`), and its CPU milliseconds per iteration over all nine
     processes; ``clock_subscribers``: the graph as it was, with the field and the agents
-    subscribed to /clock."""
+    subscribed to /clock; ``scheduling``: the processes' policy, as ``zo-launch
+    --scheduling`` sets it."""
     env = _env(ZO_EXECUTOR=executor)
     cmd = [sys.executable, "-m", "bench.skeleton", *(["--clock-subscribers"]
                                                       if clock_subscribers else [])]
     n = scenario.parse(DEFAULT_DOC).n
+    setup = children.setup(scheduling)
     others = [subprocess.Popen([*cmd, role, str(iterations)], env=env, text=True,
-                               stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
+                               stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                               preexec_fn=setup)
               for role in ("field", *(f"agent_{i}" for i in range(n)))]
     outs = []
     try:
         res = subprocess.run([*cmd, "hub", str(iterations)], env=env, capture_output=True,
-                             text=True, timeout=300)
+                             text=True, timeout=300, preexec_fn=setup)
     finally:
         for p in others:
             p.send_signal(2)
@@ -160,7 +168,8 @@ def _process_cpu(pid: int) -> float | None:
 def launch(doc: dict[str, Any], iterations: int, *, executor: str = "events",
            per_process: int = 1, profile: Path | None = None,
            sample_rss: bool = False, fork: bool = False, discovery: str = "localhost",
-           quality: bool = False, startup_timeout: float = 180.0) -> dict[str, Any]:
+           quality: bool = False, startup_timeout: float = 180.0,
+           scheduling: str = children.DEFAULT_POLICY) -> dict[str, Any]:
     """One distributed run; returns its figures. Everything is measured from outside: the
     status channel (start, iterations, seconds), /proc (the hub's and every node's CPU from
     iteration 0 to the end, RSS), the bag; with ``profile`` every node runs under
@@ -180,7 +189,7 @@ def launch(doc: dict[str, Any], iterations: int, *, executor: str = "events",
             [sys.executable, "-m", "zo_field.launch", str(src), "--runs-dir", tmp, "--name", "b",
              "--iterations", str(iterations), "--executor", executor, "--agents-per-process",
              str(per_process), "--no-report", "--domain-id", str(DOMAIN), "--discovery",
-             discovery, "--startup-timeout", str(startup_timeout),
+             discovery, "--startup-timeout", str(startup_timeout), "--scheduling", scheduling,
              *(["--fork-server"] if fork else [])],
             env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
         folder = Path(tmp) / "b"
@@ -373,8 +382,9 @@ def _threads(pid: int) -> tuple[float, float, int]:
     return total, dds, switches
 
 
-def cpu_per_iteration(doc: dict[str, Any],
-                      seconds: float = 8.0) -> tuple[dict[str, dict[str, float]], float]:
+def cpu_per_iteration(doc: dict[str, Any], seconds: float = 8.0,
+                      scheduling: str = children.DEFAULT_POLICY
+                      ) -> tuple[dict[str, dict[str, float]], float]:
     """Per process and iteration of a running run, from /proc (no profiler), over
     ``seconds``: ``cpu_ms`` (all threads), ``dds_ms`` (Fast DDS's threads) and ``wakeups``
     (voluntary context switches, all threads); and the run's iterations per second over
@@ -384,7 +394,8 @@ def cpu_per_iteration(doc: dict[str, Any],
         src.write_text(yaml.safe_dump(doc))
         proc = subprocess.Popen(
             [sys.executable, "-m", "zo_field.launch", str(src), "--runs-dir", tmp, "--name", "c",
-             "--iterations", "1000000", "--no-report", "--domain-id", str(DOMAIN)],
+             "--iterations", "1000000", "--no-report", "--domain-id", str(DOMAIN),
+             "--scheduling", scheduling],
             env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         folder = Path(tmp) / "c"
         status = StatusReader(folder / STATUS_FILE)
@@ -539,7 +550,7 @@ def _scale_row(label: str, r: dict[str, Any], k: int) -> str:
 
 def scale_section(quick: bool) -> list[str]:
     """Section 3: the scale table (one process per agent and grouped) and 61 agents as 63
-    processes started three ways."""
+    processes started four ways."""
     k = 120 if quick else SCALE_ITERATIONS
     lines = ["## 3. Scale", "",
              f"The shipped `lattice` scenario (hexagonal lattices, additive barrier, λ by the "
@@ -579,21 +590,25 @@ def scale_section(quick: bool) -> list[str]:
               "neighbours and the recorder; range reading, command and telemetry once; ground "
               "truth twice (no node but tools subscribes /clock). They grow linearly in n "
               "(|E| ≤ 3n on a lattice).", ""]
-    lines += ["### 61 agents as 63 processes, started three ways", "",
+    lines += ["### 61 agents as 63 processes, started four ways", "",
               "`zo-launch` of the 61-agent lattice above with `--agents-per-process 1`: each "
               "node a cold interpreter or forked from one that has imported them "
               "(`--fork-server`), and discovery between every pair of participants (simple "
               "discovery, `--discovery localhost`) or through one Fast DDS discovery server "
-              "(`--discovery server`):", "",
-              "| nodes started as | discovery | start-up + discovery s | it/s | median RSS / "
-              "process MiB | CPU µs / agent-iteration |", "|---|---|---|---|---|---|"]
+              "(`--discovery server`); the last row with the nodes under `SCHED_OTHER` "
+              "(`--scheduling normal`, section 1–2) instead of the default batch:", "",
+              "| nodes started as | discovery | scheduling | start-up + discovery s | it/s | "
+              "median RSS / process MiB | CPU µs / agent-iteration |",
+              "|---|---|---|---|---|---|---|"]
     if quick:
         return [*lines, "(not in --quick)", ""]
     doc = scale_doc(4, 40)
-    for fork, how in ((False, "localhost"), (True, "localhost"), (True, "server")):
-        r = launch(doc, 40, per_process=1, sample_rss=True, fork=fork, discovery=how)
+    for fork, how, policy in ((False, "localhost", "batch"), (True, "localhost", "batch"),
+                              (True, "server", "batch"), (True, "server", "normal")):
+        r = launch(doc, 40, per_process=1, sample_rss=True, fork=fork, discovery=how,
+                   scheduling=policy)
         mem = statistics.median(r["rss_mib"].values()) if r["rss_mib"] else math.nan
-        lines.append(f"| {'forked' if fork else 'cold interpreters'} | {how} | "
+        lines.append(f"| {'forked' if fork else 'cold interpreters'} | {how} | {policy} | "
                      f"{r['startup_s']:.1f} | {r['ips']:.1f} | {mem:.0f} | "
                      f"{r['run_cpu_s'] / (r['n'] * 40) * 1e6:.0f} |")
     lines += ["", "Simple discovery has every participant announce itself and every endpoint "
@@ -685,6 +700,9 @@ def run(quick: bool) -> str:
     costs: dict[str, tuple[float, float]] = {}
     bare: list[tuple[float, float]] = []  # the graph alone: (it/s, CPU ms per iteration)
     before: list[tuple[float, float]] = []  # the graph with /clock subscribers, as it was
+    # The graph and the run with the nodes under SCHED_OTHER, as they ran before batch.
+    bare_normal: list[tuple[float, float]] = []
+    lock_normal: list[dict[str, Any]] = []
     for ex in ("events", "single"):
         log(f"ring, {ex}")
         two, _ = ring(2, ex)
@@ -701,6 +719,9 @@ def run(quick: bool) -> str:
                 log("skeleton")
                 bare.append(skeleton(ex))
                 before.append(skeleton(ex, clock_subscribers=True))
+                log("skeleton and lockstep, normal scheduling")
+                bare_normal.append(skeleton(ex, scheduling="normal"))
+                lock_normal.append(launch(DEFAULT_DOC, k_lock, scheduling="normal"))
         three = statistics.median(threes)
         ring_rate[ex], costs[ex] = three, (alone, batched)
         med = statistics.median(r["ips"] for r in lock[ex])
@@ -719,6 +740,7 @@ def run(quick: bool) -> str:
 
     log("cpu per iteration")
     cpu, cpu_ips = cpu_per_iteration(DEFAULT_DOC)
+    cpu_normal, _ = cpu_per_iteration(DEFAULT_DOC, scheduling="normal")
     total_ms = sum(v["cpu_ms"] for v in cpu.values())
     dds_ms = sum(v["dds_ms"] for v in cpu.values())
     wakeups = sum(v["wakeups"] for v in cpu.values())
@@ -766,6 +788,36 @@ def run(quick: bool) -> str:
               f"{batched / need:.0%} of the goal's budget; the graph alone takes {bare_ms:.1f} "
               f"ms, and the other {total_ms - bare_ms:.1f} ms come with the system's own work "
               f"(the steps, the integration, recording, checks).", ""]
+
+    def sched_row(name: str, graph: list[tuple[float, float]], runs: list[dict[str, Any]],
+                  per: dict[str, dict[str, float]]) -> str:
+        g = statistics.median(b[0] for b in graph)
+        rates = [x["ips"] for x in runs]
+        r = statistics.median(rates)
+        return (f"| {name} | {g:.0f} ({', '.join(f'{b[0]:.0f}' for b in graph)}) | {r:.1f} "
+                f"({', '.join(f'{x:.1f}' for x in rates)}) | {r / g:.2f} | "
+                f"{sum(v['cpu_ms'] for v in per.values()):.1f} | "
+                f"{sum(v['wakeups'] for v in per.values()):.0f} |")
+
+    normal_ips = statistics.median(r["ips"] for r in lock_normal)
+    lines += ["### Scheduling", "",
+              "`zo-launch` runs every node process under Linux `SCHED_BATCH` (`--scheduling "
+              "batch`, the default; `zo_field.launch.children`), the graph above too. Under "
+              "`SCHED_OTHER` (`--scheduling normal`) a thread woken by a message preempts the "
+              "one running, so each publish of the hub's and the field's bursts handed the "
+              "core to a reader woken for that one message; a batch thread does not preempt "
+              "on wake-up, the burst completes, and the readers find several messages at "
+              "once. Both, alternating in the runs above (it/s: median and runs; CPU and "
+              "wake-ups per iteration over all nine processes, from `/proc` in a run of each "
+              "of its own):", "",
+              "| nodes' scheduling | graph alone it/s | lockstep it/s | lockstep/skeleton | "
+              "CPU ms / iteration | wake-ups / iteration |", "|---|---|---|---|---|---|",
+              sched_row("batch (default)", bare, lock["events"], cpu),
+              sched_row("normal", bare_normal, lock_normal, cpu_normal), "",
+              f"Batch over normal: the lockstep {lock_ips / normal_ips:.2f}×, the graph alone "
+              f"{bare_ips / statistics.median(b[0] for b in bare_normal):.2f}×. The graph "
+              "gains more, so the ratio of the two falls, while the lockstep itself goes "
+              "faster.", ""]
 
     # profile
     log("profile")
