@@ -605,10 +605,16 @@ def scale_section(quick: bool) -> list[str]:
     doc = scale_doc(4, 40)
     for fork, how, policy in ((False, "localhost", "batch"), (True, "localhost", "batch"),
                               (True, "server", "batch"), (True, "server", "normal")):
-        r = launch(doc, 40, per_process=1, sample_rss=True, fork=fork, discovery=how,
-                   scheduling=policy)
+        started = "forked" if fork else "cold interpreters"
+        try:
+            r = launch(doc, 40, per_process=1, sample_rss=True, fork=fork, discovery=how,
+                       scheduling=policy, startup_timeout=SCALE_STARTUP)
+        except RunFailed as exc:  # said in the table, not hidden
+            lines.append(f"| {started} | {how} | {policy} | did not start: {exc.ready} of 61 "
+                         f"agents matched every endpoint within {SCALE_STARTUP:.0f} s | | | |")
+            continue
         mem = statistics.median(r["rss_mib"].values()) if r["rss_mib"] else math.nan
-        lines.append(f"| {'forked' if fork else 'cold interpreters'} | {how} | {policy} | "
+        lines.append(f"| {started} | {how} | {policy} | "
                      f"{r['startup_s']:.1f} | {r['ips']:.1f} | {mem:.0f} | "
                      f"{r['run_cpu_s'] / (r['n'] * 40) * 1e6:.0f} |")
     lines += ["", "Simple discovery has every participant announce itself and every endpoint "
