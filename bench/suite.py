@@ -806,6 +806,11 @@ def run(quick: bool) -> str:
                 f"{sum(v['wakeups'] for v in per.values()):.0f} |")
 
     normal_ips = statistics.median(r["ips"] for r in lock_normal)
+    bare_normal_ips = statistics.median(b[0] for b in bare_normal)
+    r_batch, r_normal = lock_ips / bare_ips, normal_ips / bare_normal_ips
+    gap = ("leaves the ratio of the two about where it was" if abs(r_batch - r_normal) < 0.03
+           else "the lockstep gains more, so the ratio of the two rises" if r_batch > r_normal
+           else "the graph gains more, so the ratio of the two falls")
     lines += ["### Scheduling", "",
               "`zo-launch` runs every node process under Linux `SCHED_BATCH` (`--scheduling "
               "batch`, the default; `zo_field.launch.children`), the graph above too. Under "
@@ -821,9 +826,8 @@ def run(quick: bool) -> str:
               sched_row("batch (default)", bare, lock["events"], cpu),
               sched_row("normal", bare_normal, lock_normal, cpu_normal), "",
               f"Batch over normal: the lockstep {lock_ips / normal_ips:.2f}×, the graph alone "
-              f"{bare_ips / statistics.median(b[0] for b in bare_normal):.2f}×. The graph "
-              "gains more, so the ratio of the two falls, while the lockstep itself goes "
-              "faster.", ""]
+              f"{bare_ips / bare_normal_ips:.2f}×; batch {gap} ({r_batch:.2f} against "
+              f"{r_normal:.2f}).", ""]
 
     # profile
     log("profile")

@@ -75,6 +75,9 @@ def test_a_killed_agent_is_held_and_the_run_goes_on(launched, death: str) -> Non
                    "--on-agent-death", death, "--no-report", name=f"rt{death}")
     wait_for(lambda: run.iteration() >= 0, 60, "the run to start")
     pids = run.pids()
+    # Real time keeps wake-up preemption (lockstep's nodes run under SCHED_BATCH).
+    assert {n: os.sched_getscheduler(p) for n, p in pids.items()} == dict.fromkeys(
+        pids, os.SCHED_OTHER)
     wait_for(lambda: run.iteration() >= 60, 60, "tick 60")
     os.kill(pids[f"agent_{victim}"], signal.SIGKILL)
     assert run.wait(timeout=120) == 0, run.output

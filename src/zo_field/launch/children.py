@@ -5,15 +5,16 @@ Both are set between fork and exec (``subprocess.Popen(preexec_fn=...)``), befor
 process has any thread, so every thread it creates later (rclpy's, Fast DDS's) inherits
 them; a node forked by the fork server inherits the server's.
 
-Scheduling: ``batch`` (the default, Linux ``SCHED_BATCH``, as ``chrt --batch 0`` sets it)
-or ``normal`` (``SCHED_OTHER``). Under ``normal`` a thread woken by a message preempts the
-thread that is running, so every publish of a burst (the hub's n poses, the field's n
-measurements) hands the core to a reader that wakes for that one message, and the
-publisher resumes later. A ``SCHED_BATCH`` thread does not preempt on wake-up: the
-publisher finishes its burst, and the readers then find several messages at once. The
-lockstep's work is the same; its processes wake about half as often and spend a quarter
-less CPU per iteration (docs/benchmarks.md, "Scheduling"). Batch keeps the nice value and
-the fair share of CPU; it asks for no privilege.
+Scheduling: ``batch`` (Linux ``SCHED_BATCH``, as ``chrt --batch 0`` sets it; the
+lockstep's default) or ``normal`` (``SCHED_OTHER``; real time's default). Under
+``normal`` a thread woken by a message preempts the thread that is running, so every
+publish of a burst (the hub's n poses, the field's n measurements) hands the core to a
+reader that wakes for that one message, and the publisher resumes later. A
+``SCHED_BATCH`` thread does not preempt on wake-up: the publisher finishes its burst, and
+the readers then find several messages at once. The lockstep's work is the same; its
+processes wake about half as often, and the default run goes about a third faster
+(docs/benchmarks.md, "Scheduling"). Batch keeps the nice value and the fair share of CPU;
+it asks for no privilege.
 
 Pure standard library.
 """
@@ -28,7 +29,11 @@ from collections.abc import Callable
 
 #: The policies ``zo-launch --scheduling`` offers, and their Linux constants.
 POLICIES = {"batch": getattr(os, "SCHED_BATCH", 3), "normal": getattr(os, "SCHED_OTHER", 0)}
+#: The default policy per mode: throughput for the lockstep, whose iterations are bursts of
+#: messages; wake-up latency for real time, whose agents step on their own timers (at 5 Hz
+#: the group reached the path 1–3 s later under batch, 2 runs of each, docs/realtime.md).
 DEFAULT_POLICY = "batch"
+DEFAULT_POLICIES = {"lockstep": DEFAULT_POLICY, "realtime": "normal"}
 _PR_SET_PDEATHSIG = 1
 
 

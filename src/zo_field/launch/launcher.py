@@ -24,7 +24,7 @@
 * ``--fork-server`` forks every node from one interpreter that has imported the nodes
   (:mod:`zo_field.launch.forkserver`) instead of starting a cold one per node.
 * ``--scheduling batch|normal``: every node process runs under Linux ``SCHED_BATCH`` (the
-  default) or ``SCHED_OTHER`` (:mod:`zo_field.launch.children`).
+  lockstep's default) or ``SCHED_OTHER`` (real time's) (:mod:`zo_field.launch.children`).
 * ``--mode realtime`` (lockstep is the default): no node waits for another. The hub
   integrates ẋ = v on the wall clock, each agent steps on its own timer (``--rate HZ``,
   per-agent rates and jitter in the scenario's ``realtime:`` section,
@@ -377,11 +377,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--peers", default=None, help="ROS_STATIC_PEERS for a multi-host run")
     p.add_argument("--agents-per-process", type=int, default=1)
     p.add_argument("--executor", choices=["events", "single"], default="events")
-    p.add_argument("--scheduling", choices=list(children.POLICIES),
-                   default=children.DEFAULT_POLICY,
+    p.add_argument("--scheduling", choices=list(children.POLICIES), default=None,
                    help="CPU scheduling policy of every node process: batch (SCHED_BATCH, no "
                         "preemption on wake-up: fewer wake-ups, more iterations per second) "
-                        "or normal (SCHED_OTHER); default %(default)s")
+                        "or normal (SCHED_OTHER); default: batch in lockstep, normal in "
+                        "real time")
     p.add_argument("--fork-server", action="store_true",
                    help="fork every node from one interpreter that has imported them (each "
                         "stays its own process and DDS participant; starts many agents faster)")
@@ -445,6 +445,7 @@ def main(argv: list[str] | None = None) -> int:
         return bad(problem)
     if args.respawn:
         args.on_agent_death = "respawn"
+    args.scheduling = args.scheduling or children.DEFAULT_POLICIES[args.mode]
     src = locate(args.scenario)
     try:
         doc = apply_overrides(read_document(src), args.set)
