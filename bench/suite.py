@@ -812,8 +812,9 @@ def run(quick: bool) -> str:
            else "the lockstep gains more, so the ratio of the two rises" if r_batch > r_normal
            else "the graph gains more, so the ratio of the two falls")
     lines += ["### Scheduling", "",
-              "`zo-launch` runs every node process under Linux `SCHED_BATCH` (`--scheduling "
-              "batch`, the default; `zo_field.launch.children`), the graph above too. Under "
+              "In lockstep `zo-launch` runs every node process under Linux `SCHED_BATCH` "
+              "(`--scheduling batch`, the default; `zo_field.launch.children`), the graph above "
+              "too. Under "
               "`SCHED_OTHER` (`--scheduling normal`) a thread woken by a message preempts the "
               "one running, so each publish of the hub's and the field's bursts handed the "
               "core to a reader woken for that one message; a batch thread does not preempt "
