@@ -353,15 +353,17 @@ def test_replay_takes_ros2_bag_play_flags(recorded: Path) -> None:
         start = r.start_time
         con = [c for c in r.connections if c.topic == topics.pose(0)]
         poses = [t for _, t, _ in r.messages(connections=con)]
-    offset = (poses[0] - start) / 1e9 + 0.2  # the bag starts before the run: skip to it
-    window = (start + offset * 1e9, start + (offset + 1.0) * 1e9)
+    offset = (poses[0] - start) / 1e9 + 0.1  # the bag starts before the run: skip to it
+    # Up to 1 s of the run's K iterations, which take 0.6 s at 200 it/s.
+    duration = round(min(1.0, (poses[-1] - poses[0]) / 1e9 - 0.2), 3)
+    window = (start + offset * 1e9, start + (offset + duration) * 1e9)
     rep = probe.replay(recorded, "-r", "1", "--start-offset", str(offset),
-                       "--playback-duration", "1.0", "--topics", topics.pose(0), topics.pose(1),
-                       "--exclude-topics", topics.pose(1), "--clock", "20")
+                       "--playback-duration", str(duration), "--topics", topics.pose(0),
+                       topics.pose(1), "--exclude-topics", topics.pose(1), "--clock", "20")
     assert set(rep["sent"]) == {topics.pose(0), topics.CLOCK}
     in_window = sum(1 for t in poses if window[0] <= t <= window[1])
     assert in_window > 10 and abs(rep["sent"][topics.pose(0)] - in_window) <= 1
-    assert 10 <= rep["sent"][topics.CLOCK] <= 25
+    assert 0.5 * 20 * duration <= rep["sent"][topics.CLOCK] <= 1.25 * 20 * duration + 1
     # The generated clock carries the playback time: the recorded receive times, in order.
     assert clocks and clocks == sorted(clocks)
     assert window[0] - 1e8 <= clocks[0] and clocks[-1] <= window[1] + 1e8

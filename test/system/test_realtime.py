@@ -81,6 +81,7 @@ def test_a_killed_agent_is_held_and_the_run_goes_on(launched, death: str) -> Non
     wait_for(lambda: run.iteration() >= 60, 60, "tick 60")
     os.kill(pids[f"agent_{victim}"], signal.SIGKILL)
     assert run.wait(timeout=120) == 0, run.output
+    assert "(scheduling normal)" in run.output
     assert ("going on without it" in run.output) == (death == "continue")
     assert ("restarting it" in run.output) == (death == "respawn")
     assert not any(alive(p) for p in run.pids().values())

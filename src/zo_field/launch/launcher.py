@@ -533,7 +533,8 @@ def _announce(args: argparse.Namespace, sc: Scenario, launch: Launch, folder: Pa
               f"{environment.describe(foreign)}", file=sys.stderr, flush=True)
     attach = write_ros_env(folder, env)
     print(f"zo-launch: {sc.name}: {sc.n} agents, {iterations} iterations, "
-          f"{len(launch.children)} processes, ROS_DOMAIN_ID={domain}, output {folder}",
+          f"{len(launch.children)} processes (scheduling {args.scheduling}), "
+          f"ROS_DOMAIN_ID={domain}, output {folder}",
           flush=True)
     print(f"zo-launch: attach the ros2 CLI with: source {attach}", flush=True)
     if args.foxglove:
