@@ -28,6 +28,7 @@ from collections.abc import Callable
 import numpy as np
 import rclpy
 from geometry_msgs.msg import PointStamped, PoseArray, TwistStamped
+from rclpy.context import Context
 from rclpy.executors import Executor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -45,8 +46,9 @@ READY = "/skeleton/ready"
 class _Skeleton(Node):
     """Plumbing of every role: raw lockstep endpoints, counted by a Readiness."""
 
-    def __init__(self, role: str, sc: scenario.Scenario, sim_time: bool = False) -> None:
-        super().__init__(f"skeleton_{role}",
+    def __init__(self, role: str, sc: scenario.Scenario, sim_time: bool = False,
+                 context: Context | None = None) -> None:
+        super().__init__(f"skeleton_{role}", context=context,
                          parameter_overrides=[Parameter("use_sim_time", value=sim_time)])
         self.role, self.sc = role, sc
         self.d, self.dt_ns = sc.dimension, convert.dt_nanoseconds(sc.dt)
@@ -66,8 +68,9 @@ class _Skeleton(Node):
 class _Hub(_Skeleton):
     """Publishes iteration k; starts k + 1 once it has every command of k."""
 
-    def __init__(self, sc: scenario.Scenario, iterations: int) -> None:
-        super().__init__("hub", sc)
+    def __init__(self, sc: scenario.Scenario, iterations: int,
+                 context: Context | None = None) -> None:
+        super().__init__("hub", sc, context=context)
         n, nbs = sc.n, sc.formation.neighbours
         self.iterations = iterations
         self.poses = [self.pub(PointStamped, topics.pose(i), 2 + len(nbs[i])) for i in range(n)]
@@ -137,8 +140,9 @@ class _Answerer(_Skeleton):
     """The field or an agent: says ``ready`` until its first input, and counts its CPU
     from the first input to the last answer."""
 
-    def __init__(self, role: str, sc: scenario.Scenario, sim_time: bool = False) -> None:
-        super().__init__(role, sc, sim_time)
+    def __init__(self, role: str, sc: scenario.Scenario, sim_time: bool = False,
+                 context: Context | None = None) -> None:
+        super().__init__(role, sc, sim_time, context)
         self.announce = self.create_publisher(String, READY, 64)
         self.started = False
         self.cpu_first = self.cpu_last = 0.0
@@ -169,8 +173,9 @@ class _Answerer(_Skeleton):
 class _Field(_Answerer):
     """Answers each pose with its measurement, and the ground truth once per iteration."""
 
-    def __init__(self, sc: scenario.Scenario, sim_time: bool = False) -> None:
-        super().__init__("field", sc, sim_time)
+    def __init__(self, sc: scenario.Scenario, sim_time: bool = False,
+                 context: Context | None = None) -> None:
+        super().__init__("field", sc, sim_time, context)
         nbs = sc.formation.neighbours
         self.meas = [self.pub(Temperature, topics.measurement(i), 2 + len(nbs[i]))
                      for i in range(sc.n)]
@@ -194,8 +199,9 @@ class _Field(_Answerer):
 class _Agent(_Answerer):
     """Sends telemetry and command of k once it has all its inputs of k."""
 
-    def __init__(self, sc: scenario.Scenario, i: int, sim_time: bool = False) -> None:
-        super().__init__(f"agent_{i}", sc, sim_time)
+    def __init__(self, sc: scenario.Scenario, i: int, sim_time: bool = False,
+                 context: Context | None = None) -> None:
+        super().__init__(f"agent_{i}", sc, sim_time, context)
         self.i = i
         self.cmd = self.pub(TwistStamped, topics.command(i), 1)
         self.tel = self.pub(JointState, topics.telemetry(i), 1)

@@ -11,6 +11,7 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 from bench import suite as bench
 
@@ -48,6 +49,26 @@ def test_skeleton_runs_the_lockstep_graph(monkeypatch: pytest.MonkeyPatch, domai
     rate, cpu_ms = bench.skeleton("events", iterations=50, clock_subscribers=clock_subscribers)
     assert rate > 0.0
     assert cpu_ms > 0.0
+
+
+def test_the_in_process_graphs_are_the_lockstep(domain: int,
+                                               monkeypatch: pytest.MonkeyPatch) -> None:
+    """The product's nodes wired by direct calls run the real lockstep: the positions
+    they reach are the simulator's, bit for bit; the skeleton completes too."""
+    from bench import inprocess
+
+    from zo_field import sim
+    from zo_field.world import scenario
+
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    us, k, x = inprocess.measure("product", 20)
+    assert set(us) == {"hub", "field", "agents"} and all(v > 0.0 for v in us.values())
+    sc = scenario.load(scenario.builtin("default"))
+    assert k == inprocess.WARM_UP + 20
+    assert np.array_equal(x, sim.simulate(sc, iterations=k).x[k])
+    us, k, x = inprocess.measure("skeleton", 20)
+    assert all(v > 0.0 for v in us.values()) and x is None
 
 
 def test_deliveries_per_iteration_of_the_default_scenario() -> None:
