@@ -18,6 +18,7 @@ one, or for bytes that are not the message they should be.
 from __future__ import annotations
 
 import math
+import struct
 from typing import Any, Protocol
 
 import numpy as np
@@ -297,3 +298,106 @@ def encode_telemetry(values: dict[str, float], grad_est: npt.ArrayLike,
 def telemetry_values(msg: Any) -> dict[str, float]:
     """Telemetry as name → value, from a decoded JointState (rclpy's or rosbags')."""
     return dict(zip(msg.name, (float(v) for v in msg.position), strict=True))
+
+
+# -- /markers: visualization_msgs/msg/MarkerArray ------------------------------------------
+
+#: The hub's markers: (namespace, id, Marker type, scale, RGBA) of the agents (a sphere
+#: list), the formation's edges (a line list) and, once it is known, the minimiser.
+_MARKER_STYLE = {
+    "agents": ("agents", 0, 7, 0.6, (0.1, 0.4, 0.9, 1.0)),      # SPHERE_LIST
+    "edges": ("edges", 1, 5, 0.08, (0.3, 0.3, 0.3, 1.0)),       # LINE_LIST
+    "minimiser": ("minimiser", 2, 2, 0.8, (1.0, 0.8, 0.0, 1.0)),  # SPHERE
+}
+
+
+class MarkerEncoder:
+    """The hub's ``/markers`` of iteration k as CDR: every agent (a sphere list), the
+    formation's edges (a line list between their agents) and the minimiser x*_k (a sphere,
+    once the field has said it), in frame ``world``.
+
+    Only the stamps and coordinates change from one iteration to the next, so each of the
+    two layouts (with and without the minimiser) is serialised once, by rosbags, and an
+    iteration writes its stamps and points into a copy: about 10 µs against 200 µs for
+    building rclpy's messages and ``serialize_message`` (``python -m bench``). The tests
+    check the bytes against rclpy's.
+
+    Args:
+        n: Agents.
+        edges: The formation's edges (i, j).
+        dimension: d (2: z = 0).
+        dt_ns: dt in nanoseconds.
+    """
+
+    def __init__(self, n: int, edges: list[tuple[int, int]], dimension: int,
+                 dt_ns: int) -> None:
+        if dimension not in (2, 3):
+            raise ConversionError(f"only d = 2 or 3 fit a marker, got d = {dimension}")
+        self.n, self.d, self.dt_ns = n, dimension, dt_ns
+        #: The agent at each point of the edges' line list.
+        self.ends = np.array([a for e in edges for a in e], dtype=np.intp)
+        self._layouts = {star: self._layout(star) for star in (False, True)}
+
+    def _layout(self, star: bool) -> tuple[bytearray, list[int], int, int, int]:
+        """The CDR of the layout with sentinel stamps and points, and where they sit."""
+        # Distinct sentinels: each found exactly once in the bytes gives its offset.
+        count = self.n + len(self.ends) + 1
+        sentinel = [float(np.ldexp(1.0 + p / 4096, -1000)) for p in range(count * 3)]
+
+        def pt(p: int) -> Any:
+            return _Point(x=sentinel[3 * p], y=sentinel[3 * p + 1], z=sentinel[3 * p + 2])
+
+        markers = []
+        names = ["agents", "edges", *(["minimiser"] if star else [])]
+        for m, name in enumerate(names):
+            ns, mid, kind, scale, rgba = _MARKER_STYLE[name]
+            first = 0 if m == 0 else self.n if m == 1 else self.n + len(self.ends)
+            size = self.n if m == 0 else len(self.ends) if m == 1 else 0
+            pose = _Pose(position=pt(first) if name == "minimiser" else _Point(x=0.0, y=0.0, z=0.0),
+                         orientation=_IDENTITY)
+            markers.append(_T["visualization_msgs/msg/Marker"](
+                header=_Header(stamp=_Time(sec=0x5A5A0000 + m, nanosec=0x5A5A0100 + m),
+                               frame_id=topics.WORLD_FRAME),
+                ns=ns, id=mid, type=kind, action=0, pose=pose,
+                scale=_Vector3(x=scale, y=scale, z=scale),
+                color=_T["std_msgs/msg/ColorRGBA"](r=rgba[0], g=rgba[1], b=rgba[2], a=rgba[3]),
+                lifetime=_T["builtin_interfaces/msg/Duration"](sec=0, nanosec=0),
+                frame_locked=False, points=[pt(first + p) for p in range(size)], colors=[],
+                texture_resource="", texture=_T["sensor_msgs/msg/CompressedImage"](
+                    header=_Header(stamp=_Time(sec=0, nanosec=0), frame_id=""), format="",
+                    data=np.zeros(0, np.uint8)),
+                uv_coordinates=[], text="", mesh_resource="",
+                mesh_file=_T["visualization_msgs/msg/MeshFile"](filename="",
+                                                                data=np.zeros(0, np.uint8)),
+                mesh_use_embedded_materials=False))
+        raw = bytearray(_encode(_T[topics.MARKERS_TYPE](markers=markers), topics.MARKERS_TYPE))
+
+        def find(blob: bytes) -> int:
+            at = raw.find(blob)
+            if at < 0 or raw.find(blob, at + 1) >= 0:
+                raise RuntimeError("marker template: a sentinel is missing or repeated")
+            return at
+
+        stamps = [find(struct.pack("<iI", 0x5A5A0000 + m, 0x5A5A0100 + m))
+                  for m in range(len(names))]
+        # Where the first point of each group sits (-1: the group is empty).
+        firsts = ((0, self.n), (self.n, len(self.ends)), (self.n + len(self.ends), int(star)))
+        at = [find(struct.pack("<d", sentinel[3 * p])) if size else -1 for p, size in firsts]
+        return raw, stamps, at[0], at[1], at[2]
+
+    def encode(self, k: int, x: FloatArray, x_star: FloatArray | None = None) -> bytes:
+        """The MarkerArray of iteration k: positions x (n, d), minimiser x_star (d,) or None."""
+        raw, stamps, agents_at, edges_at, star_at = self._layouts[x_star is not None]
+        out = bytearray(raw)
+        sec, nanosec = _stamp_parts(k, self.dt_ns)
+        for at in stamps:
+            struct.pack_into("<iI", out, at, sec, nanosec)
+        xyz = np.zeros((self.n, 3), dtype="<f8")  # CDR little-endian, as the template
+        xyz[:, :self.d] = x
+        if agents_at >= 0:
+            out[agents_at:agents_at + 24 * self.n] = xyz.tobytes()
+        if edges_at >= 0:
+            out[edges_at:edges_at + 24 * len(self.ends)] = xyz[self.ends].tobytes()
+        if x_star is not None:
+            struct.pack_into("<3d", out, star_at, *_xyz(np.asarray(x_star, dtype=np.float64)))
+        return bytes(out)

@@ -8,13 +8,15 @@ from typing import Any
 import numpy as np
 import pytest
 import yaml
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from zo_agent.core.step import agent_step
 from zo_field import sim
 from zo_field.analysis import paper
 from zo_field.world import scenario
 from zo_field.world.scenario import ScenarioError, parse
-from zo_field.world.sensing import sensed_relative
+from zo_field.world.sensing import sensed_all, sensed_relative
 from zo_msgs_py.units import displacement, velocity_command
 
 DEFAULT: dict[str, Any] = yaml.safe_load(scenario.builtin("default").read_text())
@@ -59,6 +61,20 @@ def test_sensed_relative_is_radius_limited_and_ordered() -> None:
     x = np.array([[0.0, 0.0], [1.0, 0.0], [5.0, 0.0], [0.0, -2.0]])
     rel = sensed_relative(x, 0, 4.0)
     np.testing.assert_array_equal(rel, [[1.0, 0.0], [0.0, -2.0]])
+
+
+@settings(max_examples=200)
+@given(n=st.integers(1, 9), d=st.integers(2, 3), seed=st.integers(0, 2**32 - 1),
+       radius=st.floats(0.0, 30.0))
+def test_the_hubs_range_readings_are_the_simulators(n: int, d: int, seed: int,
+                                                     radius: float) -> None:
+    """sensed_all (the hub, all agents at once) equals sensed_relative (the simulator, one
+    agent at a time) bit for bit, coincident agents and the radius's edge included."""
+    rng = np.random.default_rng(seed)
+    x = np.round(rng.normal(size=(n, d)) * 5, int(rng.integers(0, 3)))  # ties and coincidences
+    for i, got in enumerate(sensed_all(x, radius)):
+        want = sensed_relative(x, i, radius)
+        assert got.shape == want.shape and got.tobytes() == want.tobytes()
 
 
 def test_paper_method_stays_under_its_recursive_bound_and_apart() -> None:

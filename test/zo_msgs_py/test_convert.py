@@ -6,14 +6,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from builtin_interfaces.msg import Time
-from geometry_msgs.msg import PointStamped, PoseArray, TwistStamped
+from geometry_msgs.msg import Point, PointStamped, PoseArray, TwistStamped
 from hypothesis import given
 from hypothesis import strategies as st
 from rclpy.qos import ReliabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState, Temperature
-from std_msgs.msg import Header
+from std_msgs.msg import ColorRGBA, Header
+from visualization_msgs.msg import Marker, MarkerArray
 
 from zo_msgs_py import convert, qos, topics
 
@@ -140,3 +141,55 @@ def test_qos_profiles() -> None:
     assert qos.LOCKSTEP.profile.reliability == ReliabilityPolicy.RELIABLE
     assert qos.LOCKSTEP.describe() == "reliable, volatile, keep_last(64)"
     assert qos.CLOCK.profile.depth == 1
+
+
+def _reference_markers(k: int, x: np.ndarray, edges: list[tuple[int, int]],
+                       x_star: np.ndarray | None) -> MarkerArray:
+    """The hub's markers built from rclpy's message classes, field by field, as the hub
+    built them before :class:`convert.MarkerEncoder`."""
+    def point(p: np.ndarray) -> Point:
+        return Point(x=float(p[0]), y=float(p[1]), z=float(p[2]) if len(p) == 3 else 0.0)
+
+    def marker(mid: int, ns: str, kind: int, scale: float, rgba: tuple[float, ...]) -> Marker:
+        m = Marker()
+        m.header.stamp = convert.stamp_of(k, NS)
+        m.header.frame_id = topics.WORLD_FRAME
+        m.ns, m.id, m.type, m.action = ns, mid, kind, Marker.ADD
+        m.pose.orientation.w = 1.0
+        m.scale.x = m.scale.y = m.scale.z = scale
+        m.color = ColorRGBA(r=rgba[0], g=rgba[1], b=rgba[2], a=rgba[3])
+        return m
+
+    pts = [point(p) for p in x]
+    agents = marker(0, "agents", Marker.SPHERE_LIST, 0.6, (0.1, 0.4, 0.9, 1.0))
+    agents.points = pts
+    lines = marker(1, "edges", Marker.LINE_LIST, 0.08, (0.3, 0.3, 0.3, 1.0))
+    lines.points = [pts[a] for e in edges for a in e]
+    out = MarkerArray(markers=[agents, lines])
+    if x_star is not None:
+        star = marker(2, "minimiser", Marker.SPHERE, 0.8, (1.0, 0.8, 0.0, 1.0))
+        star.pose.position = point(x_star)
+        out.markers.append(star)
+    return out
+
+
+@pytest.mark.parametrize("d", [2, 3])
+@given(k=st.integers(0, 10**7), seed=st.integers(0, 2**32 - 1), star=st.booleans())
+def test_markers_cdr_matches_rclpy(d: int, k: int, seed: int, star: bool) -> None:
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(0, 9))
+    pairs = rng.integers(0, max(n, 1), size=(int(rng.integers(0, 12)) if n else 0, 2))
+    edges = [(int(a), int(b)) for a, b in pairs]
+    x = rng.normal(size=(n, d)) * 100
+    x_star = rng.normal(size=d) if star else None
+    got = convert.MarkerEncoder(n, edges, d, NS).encode(k, x, x_star)
+    # Compared as rclpy reads them (rclpy leaves its padding bytes unset, and keeps the
+    # colours as doubles until they are serialised as float32).
+    want = deserialize_message(serialize_message(_reference_markers(k, x, edges, x_star)),
+                               MarkerArray)
+    assert deserialize_message(got, MarkerArray) == want
+
+
+def test_markers_need_two_or_three_dimensions() -> None:
+    with pytest.raises(convert.ConversionError, match="d = 4"):
+        convert.MarkerEncoder(3, [], 4, NS)

@@ -49,15 +49,14 @@ from pathlib import Path
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from geometry_msgs.msg import Point, PointStamped, PoseArray, TwistStamped
+from geometry_msgs.msg import PointStamped, PoseArray, TwistStamped
 from rcl_interfaces.msg import Log, ParameterDescriptor, ParameterEvent, SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.serialization import deserialize_message, serialize_message
+from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState, Temperature
-from std_msgs.msg import ColorRGBA
-from visualization_msgs.msg import Marker, MarkerArray
+from visualization_msgs.msg import MarkerArray
 
 from zo_agent.core.step import accepted_step
 from zo_field.bag.provenance import run_provenance
@@ -71,7 +70,7 @@ from zo_field.ros.live_view import LiveView
 from zo_field.ros.lockstep import Lockstep
 from zo_field.ros.lockstep import Refused as LockstepRefused
 from zo_field.world.scenario import Scenario, ScenarioError, load
-from zo_field.world.sensing import sensed_relative
+from zo_field.world.sensing import sensed_all
 from zo_msgs_py import convert, qos, runtime, topics
 from zo_msgs_py.qos import Qos
 from zo_msgs_py.status import StatusWriter
@@ -122,6 +121,11 @@ class HubNode(Node):
         self.t_start = 0.0
         self.last_progress = 0.0
         self.status = StatusWriter(self.get_parameter("status_file").value)
+        #: ``marker_every``, kept up to date by :meth:`on_set_parameters` (read once per
+        #: iteration, where get_parameter cost about 5 µs).
+        self.marker_every = int(self.get_parameter("marker_every").value)
+        self.marker_codec = convert.MarkerEncoder(sc.n, list(sc.formation.edges()), sc.dimension,
+                                                  self.dt_ns)
 
         #: How the run is made (stored in the bag's metadata at close).
         self.provenance = run_provenance()
@@ -134,6 +138,9 @@ class HubNode(Node):
             self.get_logger().info(f"live view: foxglove websocket on "
                                    f"ws://127.0.0.1:{self.view.port}")
         self.ready = runtime.Readiness()
+        self.pub_topics: dict[object, str] = {}
+        #: Recorded messages not yet written to the bag: (topic, CDR bytes, receive ns).
+        self.unwritten: list[tuple[str, bytes, int]] = []
         self._create_endpoints()
         self.timer = self.create_timer(TIMER_PERIOD, self.on_timer)
         self.watch = runtime.PublisherWatch(self, [topics.command(i) for i in range(self.n)])
@@ -184,6 +191,7 @@ class HubNode(Node):
 
     def _pub(self, msg_type: type, topic: str, profile: Qos, expect: int):  # type: ignore[no-untyped-def]
         pub = self.create_publisher(msg_type, topic, profile.profile)
+        self.pub_topics[pub] = topic
         self._register(topic, _type_name(msg_type), profile)
         if expect:
             self.ready.expect_subscribers(pub, expect)
@@ -211,18 +219,36 @@ class HubNode(Node):
     def _send(self, pub, data: bytes) -> None:  # type: ignore[no-untyped-def]
         """Publish CDR bytes and record the same bytes."""
         pub.publish(data)
-        self._record(pub.topic_name, data)
+        # The topic by publisher, not pub.topic_name: that asks rcl each time (about 1 µs).
+        self._record(self.pub_topics[pub], data)
 
     def _record(self, topic: str, data: bytes, now: int | None = None) -> None:
+        """Record a message (received at ``now``, default: now): it joins
+        :attr:`unwritten`, which :meth:`write_recorded` writes to the bag."""
         if self.finished:
             return
         now = time.time_ns() if now is None else now
-        try:
-            self.recorder.write(topic, data, now)
-        except BagWriteError as exc:
-            self.stop_recording(exc)
+        self.unwritten.append((topic, data, now))
         if self.view is not None:
             self.view.log(topic, data, now)
+
+    def write_recorded(self) -> None:
+        """Write the recorded messages to the bag. Called once an iteration is published
+        (its messages are on their way, and those received since the last call wait
+        here), on every timer tick and before the bag is read or closed; the bag's own
+        flush interval then bounds what a crash loses, as before."""
+        if not self.unwritten or self.finished:
+            return
+        messages, self.unwritten = self.unwritten, []
+        try:
+            self.recorder.write_many(messages)
+        except BagWriteError as exc:
+            self.stop_recording(exc)
+
+    def recorded(self) -> dict[str, int]:
+        """Messages in the bag per topic, everything recorded so far included."""
+        self.write_recorded()
+        return self.recorder.counts()
 
     def stop_recording(self, exc: BagWriteError) -> None:
         """The bag cannot be written: end the run (exit status EXIT_BAG_WRITE); what was
@@ -244,6 +270,9 @@ class HubNode(Node):
             if p.name == "marker_every" and (not isinstance(p.value, int) or p.value < 1):
                 reason = f"marker_every must be an integer ≥ 1, got {p.value!r}"
                 return SetParametersResult(successful=False, reason=reason)
+        for p in params:
+            if p.name == "marker_every":
+                self.marker_every = p.value
         return SetParametersResult(successful=True)
 
     # -- callbacks -----------------------------------------------------------------------
@@ -313,6 +342,7 @@ class HubNode(Node):
     def on_timer(self) -> None:
         if self.finished:
             return
+        self.write_recorded()
         now = time.monotonic()
         if self.draining_since is not None:
             if self.drained() or now - self.draining_since > DRAIN_TIMEOUT:
@@ -384,42 +414,14 @@ class HubNode(Node):
         for i in range(self.n):
             self._send(self.pose_pubs[i], convert.encode_point(x[i], k, self.dt_ns))
         if not final:
-            radius = self.scenario.agent.sensing_radius
+            sensed = sensed_all(x, self.scenario.agent.sensing_radius)
             for i in range(self.n):
-                self._send(self.prox_pubs[i], convert.encode_proximity(
-                    sensed_relative(x, i, radius), k, self.dt_ns, i))
+                self._send(self.prox_pubs[i], convert.encode_proximity(sensed[i], k,
+                                                                       self.dt_ns, i))
         self._send(self.clock_pub, convert.encode_clock(k, self.dt_ns))
-        if final or k % int(self.get_parameter("marker_every").value) == 0:
-            self._send(self.marker_pub, serialize_message(self.markers(k, x)))
-
-    def markers(self, k: int, x: np.ndarray) -> MarkerArray:
-        stamp = convert.stamp_of(k, self.dt_ns)
-        pts = [Point(x=float(p[0]), y=float(p[1]), z=float(p[2]) if self.d == 3 else 0.0)
-               for p in x]
-
-        def marker(mid: int, ns: str, kind: int, scale: float, rgba: tuple[float, ...]) -> Marker:
-            m = Marker()
-            m.header.stamp = stamp
-            m.header.frame_id = topics.WORLD_FRAME
-            m.ns, m.id, m.type, m.action = ns, mid, kind, Marker.ADD
-            m.pose.orientation.w = 1.0
-            m.scale.x = m.scale.y = m.scale.z = scale
-            m.color = ColorRGBA(r=rgba[0], g=rgba[1], b=rgba[2], a=rgba[3])
-            return m
-
-        agents = marker(0, "agents", Marker.SPHERE_LIST, 0.6, (0.1, 0.4, 0.9, 1.0))
-        agents.points = pts
-        edges = marker(1, "edges", Marker.LINE_LIST, 0.08, (0.3, 0.3, 0.3, 1.0))
-        edges.points = [pts[a] for e in self.scenario.formation.edges() for a in e]
-        out = MarkerArray()
-        out.markers = [agents, edges]
-        if self.x_star is not None:
-            star = marker(2, "minimiser", Marker.SPHERE, 0.8, (1.0, 0.8, 0.0, 1.0))
-            xs = self.x_star
-            star.pose.position = Point(x=float(xs[0]), y=float(xs[1]),
-                                       z=float(xs[2]) if self.d == 3 else 0.0)
-            out.markers.append(star)
-        return out
+        if final or k % self.marker_every == 0:
+            self._send(self.marker_pub, self.marker_codec.encode(k, x, self.x_star))
+        self.write_recorded()
 
     def report(self, level: bytes, message: str, values: dict[str, str],
                log: bool = True) -> None:
@@ -442,7 +444,7 @@ class HubNode(Node):
     def drained(self) -> bool:
         """Whether the bag holds every agent's telemetry of the last iteration and the
         field's answer to the final poses."""
-        counts = self.recorder.counts()
+        counts = self.recorded()
         final = self.iterations + 1
         return (all(counts[topics.telemetry(i)] >= self.iterations for i in range(self.n))
                 and all(counts[topics.measurement(i)] >= final for i in range(self.n))
@@ -451,6 +453,9 @@ class HubNode(Node):
 
     def finish(self) -> None:
         self.progress(time.monotonic())
+        self.write_recorded()
+        if self.finished:  # the bag could not take them
+            return
         elapsed = time.monotonic() - self.t_start
         try:
             self.recorder.close(self.bag_facts(self.iterations, seconds=f"{elapsed:.3f}"))
@@ -486,6 +491,7 @@ class HubNode(Node):
         if self.view is not None:
             self.view.close()
             self.view = None
+        self.write_recorded()
         if not self.finished:
             self.finished = True
             try:

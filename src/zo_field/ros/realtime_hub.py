@@ -118,7 +118,7 @@ class RealtimeHub(HubNode):
 
     def drained(self) -> bool:
         """Whether the bag holds the field's answer to every tick's poses."""
-        counts = self.recorder.counts()
+        counts = self.recorded()
         final = self.iterations + 1
         return (all(counts[topics.measurement(i)] >= final for i in range(self.n))
                 and counts[topics.FIELD_MINIMISER] >= final)
