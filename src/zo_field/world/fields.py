@@ -192,10 +192,16 @@ class QuadraticField:
         self.dimension = qm.shape[0]
         self.lipschitz = float(2.0 * eig[-1])
         self.pl_constant: float | None = float(2.0 * eig[0])
+        self._zeta: tuple[float, FloatArray] | None = None
 
     def zeta(self, k: float) -> FloatArray:
-        """The linear term ζ_k."""
-        return np.asarray(-2.0 * self.q @ self.path.at(k), dtype=np.float64)
+        """The linear term ζ_k (read-only: the last k's is kept, because the field node
+        evaluates f_k once per agent and this was about 40 % of each evaluation)."""
+        if self._zeta is None or self._zeta[0] != k:
+            z = np.asarray(-2.0 * self.q @ self.path.at(k), dtype=np.float64)
+            z.flags.writeable = False
+            self._zeta = (k, z)
+        return self._zeta[1]
 
     def value(self, x: npt.ArrayLike, k: float) -> FloatArray:
         p = _points(x, self.dimension)
