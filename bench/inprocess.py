@@ -7,11 +7,13 @@ hand each message straight to the subscription callbacks of its topic instead of
 So a run is the lockstep's callbacks, message for message in the order of a quiet machine,
 with no delivery, no executor, no other process and no scheduling: what is left is what
 Python does per iteration, per node, measured with ``time.thread_time`` around each
-callback. The difference between the two graphs is the product's own work (recording,
-checks, the estimate, the formation term, the markers); the lockstep over DDS pays it
-several times over, because there it runs between other processes, with cold caches.
+callback. The difference between the product's graph and the skeleton's is the product's
+own work (recording, checks, the estimate, the formation term, the markers); a third
+graph, the skeleton with ``--essential`` (:mod:`bench.skeleton`), does only the part of it
+no implementation can leave out. Over DDS the lockstep pays the same work several times
+over, because there each callback runs between other processes, with cold caches.
 
-It prints one line per graph and round (the two alternate, ROUNDS times, default 2):
+It prints one line per graph and round (the three alternate, ROUNDS times, default 2):
 ``INPROCESS graph=product hub_us=… field_us=… agents_us=… total_us=…``, CPU microseconds
 per iteration over ITERATIONS (default 2000) after 200 of warm-up. Nothing leaves the
 process: the nodes join a DDS domain of their own, and no endpoint ever matches.
@@ -29,6 +31,8 @@ from collections.abc import Callable
 from pathlib import Path
 
 WARM_UP = 200
+#: The product's nodes, the skeleton's, and the skeleton's doing the product's essential work.
+GRAPHS = ("product", "skeleton", "essential")
 
 
 def _wire(nodes: dict[str, list]) -> tuple[deque, Callable[[], None], dict[str, float]]:  # type: ignore[type-arg]
@@ -99,9 +103,11 @@ def measure(graph: str, iterations: int) -> tuple[dict[str, float], int, object]
         else:
             from bench import skeleton
 
-            skel = skeleton._Hub(sc, total + 1, context=ctx)
-            nodes = {"hub": [skel], "field": [skeleton._Field(sc, context=ctx)],
-                     "agents": [skeleton._Agent(sc, i, context=ctx) for i in range(sc.n)]}
+            work = graph == "essential"
+            skel = skeleton._Hub(sc, total + 1, context=ctx, essential=work)
+            nodes = {"hub": [skel], "field": [skeleton._Field(sc, context=ctx, essential=work)],
+                     "agents": [skeleton._Agent(sc, i, context=ctx, essential=work)
+                                for i in range(sc.n)]}
 
             def k() -> int:
                 return skel.k
@@ -142,7 +148,7 @@ def main(argv: list[str] | None = None) -> int:
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                ROS_DOMAIN_ID=os.environ.get("ROS_DOMAIN_ID", "197"))
     for _ in range(rounds):
-        for graph in ("product", "skeleton"):
+        for graph in GRAPHS:
             res = subprocess.run([sys.executable, "-m", "bench.inprocess", "--graph", graph,
                                   str(iterations)], env=env, capture_output=True, text=True,
                                  timeout=600)

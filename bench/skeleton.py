@@ -1,12 +1,19 @@
 """The lockstep's graph with nothing but the messages: an upper bound on its rate.
 
-``python -m bench.skeleton ROLE ITERATIONS [--clock-subscribers]`` with ROLE ``hub``,
+``python -m bench.skeleton ROLE ITERATIONS [--clock-subscribers] [--essential]`` with ROLE
+``hub``,
 ``field`` or ``agent_I``: nine processes (for the default scenario) with the system's
 topics, message types, QoS, executor and raw codecs (:mod:`zo_msgs_py.convert`), so exactly
 the deliveries of a real iteration, 7n + 4|E| + 2, but callbacks that only count: no
 estimate, no formation term, no integration, no recording, no checks
 (``--clock-subscribers``: the field and the agents also subscribe ``/clock`` through
-``use_sim_time``, as the system did before, 8n + 4|E| + 3). The hub publishes every pose,
+``use_sim_time``, as the system did before, 8n + 4|E| + 3; ``--essential``: the nodes do
+the part of the product's work that no implementation of this design can leave out, and
+nothing else: the hub records every message of the run in a bag with the product's
+recorder, the field evaluates f_k through the scenario's sensors at each pose, and each
+agent computes its step (``agent_step``, with certification) on the inputs of the
+scenario's first iteration; so its rate bounds what the real lockstep can reach). The hub
+publishes every pose,
 range reading and ``/clock`` of iteration k, the field answers each pose with its
 measurement (and the ground truth once per iteration), each agent sends its telemetry and
 command once it has all its inputs of k, and the hub starts k + 1 when it has every
@@ -21,9 +28,11 @@ from __future__ import annotations
 
 import functools
 import sys
+import tempfile
 import time
 from collections import defaultdict
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 import rclpy
@@ -37,7 +46,11 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState, Temperature
 from std_msgs.msg import String
 
+from zo_agent.core import scalar
+from zo_agent.core.step import AgentParams, agent_step
+from zo_field.bag.recorder import Recorder
 from zo_field.world import scenario
+from zo_field.world.sensing import Sensors, sensed_relative
 from zo_msgs_py import convert, qos, runtime, topics
 
 READY = "/skeleton/ready"
@@ -47,10 +60,10 @@ class _Skeleton(Node):
     """Plumbing of every role: raw lockstep endpoints, counted by a Readiness."""
 
     def __init__(self, role: str, sc: scenario.Scenario, sim_time: bool = False,
-                 context: Context | None = None) -> None:
+                 context: Context | None = None, essential: bool = False) -> None:
         super().__init__(f"skeleton_{role}", context=context,
                          parameter_overrides=[Parameter("use_sim_time", value=sim_time)])
-        self.role, self.sc = role, sc
+        self.role, self.sc, self.essential = role, sc, essential
         self.d, self.dt_ns = sc.dimension, convert.dt_nanoseconds(sc.dt)
         self.x = np.zeros(sc.dimension)  # every position and vector sent: no computation
         self.ready = runtime.Readiness()
@@ -69,13 +82,26 @@ class _Hub(_Skeleton):
     """Publishes iteration k; starts k + 1 once it has every command of k."""
 
     def __init__(self, sc: scenario.Scenario, iterations: int,
-                 context: Context | None = None) -> None:
-        super().__init__("hub", sc, context=context)
+                 context: Context | None = None, essential: bool = False) -> None:
+        #: With ``essential``: the bag every message goes to, and those not written yet.
+        self.bag: tempfile.TemporaryDirectory[str] | None = None
+        self.recorder: Recorder | None = None
+        self.unwritten: list[tuple[str, bytes, int]] = []
+        if essential:
+            self.bag = tempfile.TemporaryDirectory(prefix="bench_skeleton_")
+            self.recorder = Recorder(Path(self.bag.name) / "bag")
+        super().__init__("hub", sc, context=context, essential=essential)
         n, nbs = sc.n, sc.formation.neighbours
         self.iterations = iterations
         self.poses = [self.pub(PointStamped, topics.pose(i), 2 + len(nbs[i])) for i in range(n)]
         self.proxs = [self.pub(PoseArray, topics.proximity(i), 1) for i in range(n)]
         self.clock = self.create_publisher(Clock, topics.CLOCK, qos.CLOCK.profile)
+        if self.recorder is not None:
+            for p in self.poses:
+                self.recorder.add_topic(p.topic_name, topics.POSE_TYPE, qos.LOCKSTEP)
+            for p in self.proxs:
+                self.recorder.add_topic(p.topic_name, topics.PROXIMITY_TYPE, qos.LOCKSTEP)
+            self.recorder.add_topic(topics.CLOCK, topics.CLOCK_TYPE, qos.CLOCK)
         self.rel = np.zeros((len(nbs[0]), self.d))  # a range reading of the centre's size
         self.have = [False] * n
         self.k = -1
@@ -99,11 +125,28 @@ class _Hub(_Skeleton):
     def publish(self, k: int) -> None:
         self.k = k
         self.have = [False] * len(self.have)
-        for p in self.poses:
-            p.publish(convert.encode_point(self.x, k, self.dt_ns))
-        for i, p in enumerate(self.proxs):
-            p.publish(convert.encode_proximity(self.rel, k, self.dt_ns, i))
-        self.clock.publish(convert.encode_clock(k, self.dt_ns))
+        sent = [(p, convert.encode_point(self.x, k, self.dt_ns)) for p in self.poses]
+        sent += [(p, convert.encode_proximity(self.rel, k, self.dt_ns, i))
+                 for i, p in enumerate(self.proxs)]
+        sent.append((self.clock, convert.encode_clock(k, self.dt_ns)))
+        for p, data in sent:
+            p.publish(data)
+        if self.recorder is not None:  # as the hub: its own messages, then one write
+            self.unwritten += [(p.topic_name, data, time.time_ns()) for p, data in sent]
+            self.recorder.write_many(self.unwritten)
+            self.unwritten = []
+
+    def sub(self, msg_type: type, topic: str, callback: Callable[[bytes], None]) -> None:
+        if self.recorder is None:
+            return super().sub(msg_type, topic, callback)
+        self.recorder.add_topic(topic, f"{msg_type.__module__.split('.')[0]}/msg/"
+                                       f"{msg_type.__name__}", qos.LOCKSTEP)
+
+        def recorded(raw: bytes) -> None:
+            self.unwritten.append((topic, raw, time.time_ns()))
+            callback(raw)
+
+        return super().sub(msg_type, topic, recorded)
 
     def on_command(self, i: int, raw: bytes) -> None:
         k, _ = convert.decode_command(raw, self.d, self.sc.dt, self.dt_ns)
@@ -118,6 +161,9 @@ class _Hub(_Skeleton):
         self.done = True
         self.seconds = time.monotonic() - self.t0
         self.cpu = time.process_time() - self.cpu0
+        if self.recorder is not None and self.bag is not None:
+            self.recorder.close()
+            self.bag.cleanup()
 
     def run(self, executor: Executor) -> int:
         others = {"field", *(f"agent_{i}" for i in range(self.sc.n))}
@@ -141,8 +187,8 @@ class _Answerer(_Skeleton):
     from the first input to the last answer."""
 
     def __init__(self, role: str, sc: scenario.Scenario, sim_time: bool = False,
-                 context: Context | None = None) -> None:
-        super().__init__(role, sc, sim_time, context)
+                 context: Context | None = None, essential: bool = False) -> None:
+        super().__init__(role, sc, sim_time, context, essential)
         self.announce = self.create_publisher(String, READY, 64)
         self.started = False
         self.cpu_first = self.cpu_last = 0.0
@@ -174,8 +220,10 @@ class _Field(_Answerer):
     """Answers each pose with its measurement, and the ground truth once per iteration."""
 
     def __init__(self, sc: scenario.Scenario, sim_time: bool = False,
-                 context: Context | None = None) -> None:
-        super().__init__("field", sc, sim_time, context)
+                 context: Context | None = None, essential: bool = False) -> None:
+        super().__init__("field", sc, sim_time, context, essential)
+        self.sensors = Sensors(sc.sensors, sc.seed, sc.n)
+        self.x0 = np.array(sc.initial, dtype=np.float64)
         nbs = sc.formation.neighbours
         self.meas = [self.pub(Temperature, topics.measurement(i), 2 + len(nbs[i]))
                      for i in range(sc.n)]
@@ -188,7 +236,10 @@ class _Field(_Answerer):
     def on_pose(self, i: int, raw: bytes) -> None:
         self.heard()
         k, _ = convert.decode_point(raw, self.d, self.dt_ns)
-        self.meas[i].publish(convert.encode_scalar(0.0, k, self.dt_ns))
+        y = 0.0
+        if self.essential:  # f_k at agent i's first position: the same work as anywhere
+            y = self.sensors.read(i, k, float(self.sc.field.value(self.x0[i], k)[0]))
+        self.meas[i].publish(convert.encode_scalar(y, k, self.dt_ns))
         if k > self.announced:
             self.announced = k
             self.minimiser.publish(convert.encode_point(self.x, k, self.dt_ns))
@@ -200,9 +251,18 @@ class _Agent(_Answerer):
     """Sends telemetry and command of k once it has all its inputs of k."""
 
     def __init__(self, sc: scenario.Scenario, i: int, sim_time: bool = False,
-                 context: Context | None = None) -> None:
-        super().__init__(f"agent_{i}", sc, sim_time, context)
+                 context: Context | None = None, essential: bool = False) -> None:
+        super().__init__(f"agent_{i}", sc, sim_time, context, essential)
         self.i = i
+        if essential:  # the inputs of iteration 0, for the step
+            scalar.warm_up()
+            x0 = np.array(sc.initial, dtype=np.float64)
+            y0 = sc.field.value(x0, 0)
+            nb = list(sc.formation.neighbours[i])
+            self.step_inputs = (x0[i], float(y0[i]), x0[nb], y0[nb],
+                                sc.formation.displacements(i),
+                                sensed_relative(x0, i, sc.agent.sensing_radius),
+                                AgentParams.from_values(sc.agent.values()))
         self.cmd = self.pub(TwistStamped, topics.command(i), 1)
         self.tel = self.pub(JointState, topics.telemetry(i), 1)
         nbs = sc.formation.neighbours[i]
@@ -229,6 +289,8 @@ class _Agent(_Answerer):
         if self.count[k] < self.need:
             return
         del self.count[k]
+        if self.essential:
+            agent_step(*self.step_inputs)
         self.tel.publish(convert.encode_telemetry(self.values, self.x, self.x, k, self.dt_ns,
                                                   self.i))
         self.cmd.publish(convert.encode_command(self.x, k, self.sc.dt, self.dt_ns))
@@ -238,7 +300,8 @@ class _Agent(_Answerer):
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv if argv is None else argv
     clock_subscribers = "--clock-subscribers" in argv
-    argv = [a for a in argv if a != "--clock-subscribers"]
+    essential = "--essential" in argv
+    argv = [a for a in argv if a not in ("--clock-subscribers", "--essential")]
     role, iterations = argv[1], int(argv[2])
     sc = scenario.load(scenario.builtin("default"))
     agent = role[6:] if role.startswith("agent_") else ""
@@ -248,9 +311,10 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     rclpy.init(args=argv)
     executor = runtime.make_executor()
-    node: _Hub | _Answerer = (_Hub(sc, iterations) if role == "hub" else
-                              _Field(sc, clock_subscribers) if role == "field" else
-                              _Agent(sc, int(agent), clock_subscribers))
+    node: _Hub | _Answerer = (
+        _Hub(sc, iterations, essential=essential) if role == "hub" else
+        _Field(sc, clock_subscribers, essential=essential) if role == "field" else
+        _Agent(sc, int(agent), clock_subscribers, essential=essential))
     executor.add_node(node)
     try:
         return node.run(executor)

@@ -11,6 +11,7 @@ the benchmark's own.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import copy
 import functools
 import json
@@ -112,26 +113,43 @@ def deliveries_per_iteration(n: int, edges: int, clock: bool = False) -> int:
 
 
 def skeleton(executor: str, iterations: int = 2000, clock_subscribers: bool = False,
-             scheduling: str = children.DEFAULT_POLICY) -> tuple[float, float]:
+             scheduling: str = children.DEFAULT_POLICY, essential: bool = False,
+             per_process: dict[str, dict[str, float]] | None = None) -> tuple[float, float]:
     """Iterations per second of the lockstep's graph with callbacks that only count
     (:mod:`bench.skeleton`), and its CPU milliseconds per iteration over all nine
     processes; ``clock_subscribers``: the graph as it was, with the field and the agents
     subscribed to /clock; ``scheduling``: the processes' policy, as ``zo-launch
-    --scheduling`` sets it."""
+    --scheduling`` sets it; ``essential``: the callbacks do the product's essential work
+    (recording, f_k, the step) as well. ``per_process``, if given, is filled with each
+    process's :func:`_threads` figures per iteration, as :func:`cpu_per_iteration` gives
+    them for the real run, over the middle of the run (from 1 s after the hub started to
+    1 s before the rate says it ends)."""
     env = _env(ZO_EXECUTOR=executor)
-    cmd = [sys.executable, "-m", "bench.skeleton", *(["--clock-subscribers"]
-                                                      if clock_subscribers else [])]
+    cmd = [sys.executable, "-m", "bench.skeleton",
+           *(["--clock-subscribers"] if clock_subscribers else []),
+           *(["--essential"] if essential else [])]
     n = scenario.parse(DEFAULT_DOC).n
     setup = children.setup(scheduling)
+    roles = ("field", *(f"agent_{i}" for i in range(n)))
     others = [subprocess.Popen([*cmd, role, str(iterations)], env=env, text=True,
                                stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
                                preexec_fn=setup)
-              for role in ("field", *(f"agent_{i}" for i in range(n)))]
+              for role in roles]
     outs = []
+    hub = subprocess.Popen([*cmd, "hub", str(iterations)], env=env, stdout=subprocess.PIPE,
+                           stderr=subprocess.PIPE, text=True, preexec_fn=setup)
+    pids = {"hub": hub.pid, **{r: p.pid for r, p in zip(roles, others, strict=True)}}
+    sampled: list[tuple[float, dict[str, tuple[float, float, int, int]]]] = []
     try:
-        res = subprocess.run([*cmd, "hub", str(iterations)], env=env, capture_output=True,
-                             text=True, timeout=300, preexec_fn=setup)
+        if per_process is not None:  # a sample every 0.5 s while the hub runs
+            while hub.poll() is None:
+                sampled.append((time.monotonic(), {r: _threads(p) for r, p in pids.items()}))
+                time.sleep(0.5)
+        out, err = hub.communicate(timeout=300)
+        t_end = time.monotonic()
     finally:
+        if hub.poll() is None:
+            hub.kill()
         for p in others:
             p.send_signal(2)
         for p in others:
@@ -140,16 +158,23 @@ def skeleton(executor: str, iterations: int = 2000, clock_subscribers: bool = Fa
             except subprocess.TimeoutExpired:
                 p.kill()
                 outs.append(p.communicate()[0])
-    m = re.search(r"SKELETON iterations=(\d+) seconds=([\d.]+) cpu_s=([\d.]+)", res.stdout)
+    m = re.search(r"SKELETON iterations=(\d+) seconds=([\d.]+) cpu_s=([\d.]+)", out)
     if not m:
-        raise RuntimeError(f"skeleton hub (exit {res.returncode}) printed no result: "
-                           f"{res.stdout!r} {res.stderr[-1000:]!r}")
+        raise RuntimeError(f"skeleton hub (exit {hub.returncode}) printed no result: "
+                           f"{out!r} {err[-1000:]!r}")
     k, seconds, cpu = int(m.group(1)), float(m.group(2)), float(m.group(3))
-    for out in outs:
-        mo = re.search(r"SKELETON iterations=(\d+) cpu_s=([\d.]+)", out)
+    for o in outs:
+        mo = re.search(r"SKELETON iterations=(\d+) cpu_s=([\d.]+)", o)
         if not mo or int(mo.group(1)) < k:
-            raise RuntimeError(f"a skeleton node answered too few iterations: {out!r}")
+            raise RuntimeError(f"a skeleton node answered too few iterations: {o!r}")
         cpu += float(mo.group(2))
+    if per_process is not None:
+        # The iterations ran in the last ``seconds`` before the hub ended.
+        start = t_end - seconds
+        window = [x for x in sampled if start + 1.0 <= x[0] <= t_end - 1.0]
+        if len(window) >= 2:
+            (ta, a), (tb, b) = window[0], window[-1]
+            per_process.update(_per_iteration(a, b, (tb - ta) * k / seconds))
     return k / seconds, cpu / k * 1e3
 
 
@@ -252,6 +277,34 @@ def launch(doc: dict[str, Any], iterations: int, *, executor: str = "events",
                 "bag_bytes_per_iteration": bag_bytes / max(k, 1), "rss_mib": rss,
                 "processes": len(pids), "pids": pids, "run_cpu_s": run_cpu,
                 "tracking": tracking}
+
+
+def _pp_row(name: str, *groups: list[dict[str, float] | None]) -> str:
+    """A row of the per-process table: CPU, wake-ups and times scheduled per iteration of
+    each group (mean over its processes; — where a figure is missing)."""
+    cells = []
+    for key, fmt in (("cpu_ms", ".2f"), ("wakeups", ".1f"), ("slices", ".1f")):
+        for group in groups:
+            vals = [g[key] for g in group if g]
+            cells.append(format(statistics.mean(vals), fmt) if vals else "—")
+    return f"| {name} | " + " | ".join(cells) + " |"
+
+
+def inprocess_costs(iterations: int = 1000) -> dict[str, dict[str, float]]:
+    """``python -m bench.inprocess``'s figures, one round: graph → role → µs per
+    iteration."""
+    res = subprocess.run([sys.executable, "-m", "bench.inprocess", str(iterations), "1"],
+                         env=_env(), capture_output=True, text=True, timeout=600)
+    out: dict[str, dict[str, float]] = {}
+    for line in res.stdout.splitlines():
+        m = re.match(r"INPROCESS graph=(\w+) (.*)", line)
+        if m:
+            out[m.group(1)] = {k: float(v) for k, v in
+                               (kv.split("=") for kv in m.group(2).split())}
+    if set(out) != {"product", "skeleton", "essential"}:
+        raise RuntimeError(f"bench.inprocess failed (exit {res.returncode}): "
+                           f"{res.stderr[-1000:]}")
+    return out
 
 
 def compression_ratio(mcap_path: Path) -> float:
@@ -359,11 +412,13 @@ def profile_split(folder: Path, pids: list[int] | None = None) -> dict[str, floa
     return cats
 
 
-def _threads(pid: int) -> tuple[float, float, int]:
-    """(CPU s of all threads, CPU s of Fast DDS's own threads, voluntary context switches)
-    of a process, from /proc. Fast DDS names its threads ``dds.*``."""
+def _threads(pid: int) -> tuple[float, float, int, int]:
+    """(CPU s of all threads, CPU s of Fast DDS's own threads, voluntary context switches,
+    times scheduled in) of a process, from /proc. Fast DDS names its threads ``dds.*``;
+    the last figure counts every time a thread got a core (``schedstat``), so it counts
+    the preemptions of a running thread as well as the wake-ups."""
     total = dds = 0.0
-    switches = 0
+    switches = slices = 0
     tick = os.sysconf("SC_CLK_TCK")
     for task in Path(f"/proc/{pid}/task").iterdir():
         try:
@@ -379,7 +434,9 @@ def _threads(pid: int) -> tuple[float, float, int]:
             dds += cpu
         m = re.search(r"^voluntary_ctxt_switches:\s+(\d+)", status, re.M)
         switches += int(m.group(1)) if m else 0
-    return total, dds, switches
+        with contextlib.suppress(OSError, IndexError, ValueError):
+            slices += int((task / "schedstat").read_text().split()[2])
+    return total, dds, switches, slices
 
 
 def cpu_per_iteration(doc: dict[str, Any], seconds: float = 8.0,
@@ -414,9 +471,18 @@ def cpu_per_iteration(doc: dict[str, Any], seconds: float = 8.0,
             proc.send_signal(2)
             proc.wait(timeout=60)
     it = max(k1 - k0, 1)
+    return _per_iteration(c0, c1, it), it / (t1 - t0)
+
+
+def _per_iteration(c0: dict[str, tuple[float, float, int, int]],
+                   c1: dict[str, tuple[float, float, int, int]],
+                   it: float) -> dict[str, dict[str, float]]:
+    """Per process, the :func:`_threads` figures between two samples over ``it``
+    iterations."""
     return {n: {"cpu_ms": (c1[n][0] - c0[n][0]) / it * 1e3,
                 "dds_ms": (c1[n][1] - c0[n][1]) / it * 1e3,
-                "wakeups": (c1[n][2] - c0[n][2]) / it} for n in pids}, it / (t1 - t0)
+                "wakeups": (c1[n][2] - c0[n][2]) / it,
+                "slices": (c1[n][3] - c0[n][3]) / it} for n in c1 if n in c0}
 
 
 # --------------------------------------------------------------------- 5. the simulator
@@ -705,6 +771,9 @@ def run(quick: bool) -> str:
     ring_rate: dict[str, float] = {}
     costs: dict[str, tuple[float, float]] = {}
     bare: list[tuple[float, float]] = []  # the graph alone: (it/s, CPU ms per iteration)
+    essential: list[tuple[float, float]] = []  # the graph with the essential work
+    bare_pp: dict[str, dict[str, float]] = {}  # per process, from the first run of each
+    essential_pp: dict[str, dict[str, float]] = {}
     before: list[tuple[float, float]] = []  # the graph with /clock subscribers, as it was
     # The graph and the run with the nodes under SCHED_OTHER, as they ran before batch.
     bare_normal: list[tuple[float, float]] = []
@@ -722,8 +791,10 @@ def run(quick: bool) -> str:
             lock[ex].append(launch(DEFAULT_DOC, k_lock if ex == "events" else 300,
                                    executor=ex))
             if ex == "events":
-                log("skeleton")
-                bare.append(skeleton(ex))
+                log("skeleton, and with the essential work")
+                bare.append(skeleton(ex, per_process=None if bare else bare_pp))
+                essential.append(skeleton(ex, essential=True,
+                                          per_process=None if essential else essential_pp))
                 before.append(skeleton(ex, clock_subscribers=True))
                 log("skeleton and lockstep, normal scheduling")
                 bare_normal.append(skeleton(ex, scheduling="normal"))
@@ -774,6 +845,41 @@ def run(quick: bool) -> str:
               f"alternating with the runs above.", "",
               f"lockstep/skeleton: {lock_ips / bare_ips:.2f} (the default run's median "
               f"{lock_ips:.1f} it/s over the graph's {bare_ips:.0f}; goal 0.85).", ""]
+    ess_ips = statistics.median(b[0] for b in essential)
+    lines += [f"The same graph doing the product's essential work and nothing else "
+              f"(`bench.skeleton --essential`: the hub records every message with the "
+              f"product's recorder, the field evaluates f_k through the scenario's sensors, each "
+              f"agent computes `agent_step` with certification) runs at {ess_ips:.0f} it/s "
+              f"({', '.join(f'{b[0]:.0f}' for b in essential)}, alternating with the runs "
+              f"above), {ess_ips / bare_ips:.2f} of the graph alone: that is as high as "
+              f"lockstep/skeleton can go with this work, and the lockstep reaches "
+              f"{lock_ips / ess_ips:.2f} of it. Per process and iteration, the lockstep in "
+              f"a run of its own (below) against the first run of each graph (from `/proc`, "
+              f"over the middle of the run; *scheduled*: times a thread got a core, "
+              f"preemptions included):", "",
+              "| process | lockstep CPU ms | essential | skeleton | lockstep wake-ups | "
+              "essential | skeleton | lockstep scheduled | essential | skeleton |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
+    lines += [_pp_row("hub", [cpu.get("hub")], [essential_pp.get("hub")], [bare_pp.get("hub")]),
+              _pp_row("field", [cpu.get("field")], [essential_pp.get("field")],
+                      [bare_pp.get("field")]),
+              _pp_row("each agent (mean)", *[[d.get(r) for r in d if r.startswith("agent")]
+                                              for d in (cpu, essential_pp, bare_pp)]), ""]
+    log("in-process")
+    inproc = inprocess_costs()
+    lines += ["Python alone: the same three graphs in one process each, their callbacks "
+              "called directly, message for message, without DDS (`python -m "
+              "bench.inprocess`), CPU µs per iteration:", "",
+              "| graph | hub | field | 7 agents | total |", "|---|---|---|---|---|"]
+    lines += [f"| {g} | {v['hub_us']:.0f} | {v['field_us']:.0f} | {v['agents_us']:.0f} | "
+              f"{v['total_us']:.0f} |" for g, v in inproc.items()]
+    lines += ["", f"Here the product's work beyond the essential is "
+              f"{inproc['product']['total_us'] - inproc['essential']['total_us']:.0f} µs per "
+              f"iteration and the essential work "
+              f"{inproc['essential']['total_us'] - inproc['skeleton']['total_us']:.0f} µs; "
+              "over DDS the same work costs several times as much, and the product's "
+              "processes are scheduled several times as often per iteration (table above).",
+              ""]
     per_delivery = total_ms * 1e-3 / deliveries
     nearer = "lone" if abs(per_delivery - alone) < abs(per_delivery - batched) else "batched"
     lines += [f"Why: one lockstep iteration of the default scenario has {deliveries} "

@@ -35,10 +35,10 @@ def test_ring_refuses_bad_arguments(args: list[str]) -> None:
 
 
 def test_thread_accounting_of_this_process() -> None:
-    total, dds, switches = bench._threads(os.getpid())
+    total, dds, switches, slices = bench._threads(os.getpid())
     assert total > 0.0
     assert 0.0 <= dds <= total
-    assert switches >= 0
+    assert switches >= 0 and slices >= 1  # this thread is running now
 
 
 @pytest.mark.parametrize("clock_subscribers", [False, True])
@@ -49,6 +49,19 @@ def test_skeleton_runs_the_lockstep_graph(monkeypatch: pytest.MonkeyPatch, domai
     rate, cpu_ms = bench.skeleton("events", iterations=50, clock_subscribers=clock_subscribers)
     assert rate > 0.0
     assert cpu_ms > 0.0
+
+
+def test_skeleton_with_the_essential_work_records_and_reports_each_process(
+        monkeypatch: pytest.MonkeyPatch, domain: int) -> None:
+    monkeypatch.setattr(bench, "DOMAIN", domain)
+    per: dict[str, dict[str, float]] = {}
+    # Long enough for samples from 1 s after the start to 1 s before the end.
+    rate, cpu_ms = bench.skeleton("events", iterations=1000, essential=True, per_process=per)
+    assert rate > 0.0 and cpu_ms > 0.0
+    assert set(per) == {"hub", "field", *(f"agent_{i}" for i in range(7))}
+    for figures in per.values():
+        # Every switch out is followed by a switch in (up to one per thread at the edges).
+        assert figures["cpu_ms"] > 0.0 and figures["slices"] >= 0.9 * figures["wakeups"] > 0.0
 
 
 def test_the_in_process_graphs_are_the_lockstep(domain: int,
