@@ -951,14 +951,16 @@ def run(quick: bool) -> str:
     def row(name: str, vals: list[dict[str, float]]) -> str:
         return (f"| {name} | {statistics.mean(v['cpu_ms'] for v in vals):.2f} | "
                 f"{statistics.mean(v['dds_ms'] for v in vals):.2f} | "
-                f"{statistics.mean(v['wakeups'] for v in vals):.0f} |")
+                f"{statistics.mean(v['wakeups'] for v in vals):.0f} | "
+                f"{statistics.mean(v['slices'] for v in vals):.0f} |")
 
     lines += ["### Where the time goes", "",
               "Per iteration of each process, from `/proc` while the default run goes (no "
               "profiler): CPU of all threads, the part in Fast DDS's own threads (`dds.*`: "
-              "receive, events), and wake-ups (voluntary context switches):", "",
-              "| process | CPU ms / iteration | of which DDS threads | wake-ups / iteration |",
-              "|---|---|---|---|",
+              "receive, events), wake-ups (voluntary context switches) and times scheduled "
+              "(a thread got a core: wake-ups and the resumptions after a preemption):", "",
+              "| process | CPU ms / iteration | of which DDS threads | wake-ups / iteration | "
+              "scheduled / iteration |", "|---|---|---|---|---|",
               row("hub", [cpu["hub"]]), row("field", [cpu["field"]]),
               row(f"each agent (mean of {len(agents)})", agents),
               f"| **all** | **{total_ms:.2f}** | **{dds_ms:.2f}** | **{wakeups:.0f}** |", "",
