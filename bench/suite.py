@@ -290,17 +290,19 @@ def _pp_row(name: str, *groups: list[dict[str, float] | None]) -> str:
     return f"| {name} | " + " | ".join(cells) + " |"
 
 
-def inprocess_costs(iterations: int = 1000) -> dict[str, dict[str, float]]:
-    """``python -m bench.inprocess``'s figures, one round: graph → role → µs per
-    iteration."""
-    res = subprocess.run([sys.executable, "-m", "bench.inprocess", str(iterations), "1"],
-                         env=_env(), capture_output=True, text=True, timeout=600)
+def inprocess_costs(iterations: int = 1000, rounds: int = 2) -> dict[str, dict[str, float]]:
+    """``python -m bench.inprocess``'s figures: graph → role → µs per iteration, the least
+    of ``rounds`` alternating rounds (a cost, so the round least disturbed by the rest of
+    the machine is the truest)."""
+    res = subprocess.run([sys.executable, "-m", "bench.inprocess", str(iterations),
+                          str(rounds)], env=_env(), capture_output=True, text=True, timeout=900)
     out: dict[str, dict[str, float]] = {}
     for line in res.stdout.splitlines():
         m = re.match(r"INPROCESS graph=(\w+) (.*)", line)
         if m:
-            out[m.group(1)] = {k: float(v) for k, v in
-                               (kv.split("=") for kv in m.group(2).split())}
+            got = {k: float(v) for k, v in (kv.split("=") for kv in m.group(2).split())}
+            old = out.setdefault(m.group(1), got)
+            out[m.group(1)] = {k: min(v, old[k]) for k, v in got.items()}
     if set(out) != {"product", "skeleton", "essential"}:
         raise RuntimeError(f"bench.inprocess failed (exit {res.returncode}): "
                            f"{res.stderr[-1000:]}")
@@ -869,7 +871,8 @@ def run(quick: bool) -> str:
     inproc = inprocess_costs()
     lines += ["Python alone: the same three graphs in one process each, their callbacks "
               "called directly, message for message, without DDS (`python -m "
-              "bench.inprocess`), CPU µs per iteration:", "",
+              "bench.inprocess`), CPU µs per iteration (the least of two alternating rounds "
+              "of 1000 iterations):", "",
               "| graph | hub | field | 7 agents | total |", "|---|---|---|---|---|"]
     lines += [f"| {g} | {v['hub_us']:.0f} | {v['field_us']:.0f} | {v['agents_us']:.0f} | "
               f"{v['total_us']:.0f} |" for g, v in inproc.items()]
