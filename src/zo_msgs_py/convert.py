@@ -53,12 +53,13 @@ MAX_COORDINATE = 1e9
 MAX_READING = 1e30
 
 
-def check_position(x: FloatArray, what: str) -> None:
+def check_position(x: FloatArray, what: str, k: int | None = None) -> None:
     """Refuse a position (or relative positions) that is not finite or beyond
     :data:`MAX_COORDINATE`.
 
     Raises:
-        ConversionError: Naming ``what`` and the offending value.
+        ConversionError: Naming ``what`` (and the iteration ``k``, if given: the text is
+            put together only then, since this runs for every message) and the value.
     """
     # Plain floats: the positions are a few coordinates, and one numpy reduction costs
     # more than the whole loop (0.6 µs against 5.5 µs for a 2-D pose).
@@ -68,6 +69,8 @@ def check_position(x: FloatArray, what: str) -> None:
             break
     else:
         return
+    if k is not None:
+        what = f"{what} at iteration {k}"
     if not all(map(math.isfinite, coordinates)):
         raise ConversionError(f"{what} is not finite")
     raise ConversionError(f"{what} has a coordinate of {max(map(abs, coordinates)):.3g}, "

@@ -13,6 +13,7 @@ exhaust memory, and a run that jumps ahead after a link cut is still followed).
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -41,22 +42,40 @@ class Inputs:
     x_self: FloatArray | None = None
     y_self: float | None = None
     proximity: FloatArray | None = None
-    x_nb: FloatArray = field(init=False)
-    y_nb: FloatArray = field(init=False)
+    #: Each neighbour's position and reading as heard (None: not yet), in slot order.
+    xs: list[FloatArray | None] = field(init=False)
+    ys: list[float | None] = field(init=False)
     have_x: list[bool] = field(init=False)
     have_y: list[bool] = field(init=False)
     #: Inputs still to come: own pose, reading and range reading, each neighbour's two.
     missing: int = field(init=False)
 
     def __post_init__(self) -> None:
-        self.x_nb = np.full((self.m, self.d), np.nan)
-        self.y_nb = np.full(self.m, np.nan)
         # Plain lists and a count: the buffer is asked after every message whether the
         # iteration is complete, and a numpy reduction per question cost more than the
-        # rest of the bookkeeping (an iteration of 6 neighbours: 17.6 → 13.5 µs).
+        # rest of the bookkeeping (an iteration of 6 neighbours: 17.6 → 13.5 µs). The
+        # arrays the step takes are made once, when it takes them (x_nb, y_nb).
+        self.xs = [None] * self.m
+        self.ys = [None] * self.m
         self.have_x = [False] * self.m
         self.have_y = [False] * self.m
         self.missing = 3 + 2 * self.m
+
+    @property
+    def x_nb(self) -> FloatArray:
+        """The neighbours' positions, (m, d); NaN for one not heard."""
+        if all(self.have_x):
+            return np.array(self.xs, dtype=np.float64).reshape(self.m, self.d)
+        out = np.full((self.m, self.d), np.nan)
+        for s, x in enumerate(self.xs):
+            if x is not None:
+                out[s] = x
+        return out
+
+    @property
+    def y_nb(self) -> FloatArray:
+        """The neighbours' readings, (m,); NaN for one not heard."""
+        return np.array([math.nan if y is None else y for y in self.ys], dtype=np.float64)
 
     def own_complete(self) -> bool:
         return self.x_self is not None and self.y_self is not None and self.proximity is not None
@@ -90,11 +109,14 @@ class InputBuffer:
         #: The last iteration acted on (-1: none yet).
         self.last_done = -1
 
-    def _at(self, k: int, what: str) -> Inputs | None:
+    def _at(self, k: int, what: str, j: int | None = None) -> Inputs | None:
+        """The inputs of iteration k, for an input (``what``, of agent ``j``) heard now.
+        The text is only put together for a refusal: this runs for every message."""
         if k <= self.last_done:
             return None  # stale or duplicate: that iteration is done
         if self.k_max is not None and k > self.k_max:
-            raise Refused(f"{what} for iteration {k}, beyond the run's {self.k_max}")
+            of = "" if j is None else f" of agent {j}"
+            raise Refused(f"{what}{of} for iteration {k}, beyond the run's {self.k_max}")
         got = self.pending.get(k)
         if got is None:
             if len(self.pending) >= self.max_pending:
@@ -113,7 +135,7 @@ class InputBuffer:
         Raises:
             Refused: For an iteration beyond the run.
         """
-        got = self._at(k, f"pose of agent {j}")
+        got = self._at(k, "pose", j)
         if got is None:
             return None
         if j == self.agent_id:
@@ -124,13 +146,13 @@ class InputBuffer:
             s = self.slot[j]
             if got.have_x[s]:
                 return None
-            got.x_nb[s] = x
+            got.xs[s] = x
             got.have_x[s] = True
         return self._ready(got)
 
     def measurement(self, j: int, k: int, y: float) -> int | None:
         """Offer agent j's reading of iteration k (as :meth:`pose`)."""
-        got = self._at(k, f"measurement of agent {j}")
+        got = self._at(k, "measurement", j)
         if got is None:
             return None
         if j == self.agent_id:
@@ -141,7 +163,7 @@ class InputBuffer:
             s = self.slot[j]
             if got.have_y[s]:
                 return None
-            got.y_nb[s] = y
+            got.ys[s] = y
             got.have_y[s] = True
         return self._ready(got)
 

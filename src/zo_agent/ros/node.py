@@ -107,6 +107,10 @@ class AgentNode(Node):
                               if n_agents > 0 else None)
         self.refused = 0
         self.timeouts = 0
+        #: What each source's pose and measurement are called in a refusal (made once: the
+        #: input callbacks run for every message).
+        self.names = {j: (f"pose of agent {j}", f"measurement of agent {j}")
+                      for j in (agent_id, *self.neighbours)}
         self.ready = runtime.Readiness()
         self._create_endpoints()
         self.heartbeat = runtime.Heartbeat(self, self.ready, self.diag_pub, self.has_stepped,
@@ -251,7 +255,7 @@ class AgentNode(Node):
     def on_pose(self, j: int, raw: bytes) -> None:
         try:
             k, x = convert.decode_point(raw, self.d, self.dt_ns)
-            convert.check_position(x, f"pose of agent {j} at iteration {k}")
+            convert.check_position(x, self.names[j][0], k)
         except convert.ConversionError as exc:
             self._refuse(f"pose of agent {j}: {exc}")
             return  # not heard: a valid pose may still come, or the watchdog acts
@@ -261,7 +265,7 @@ class AgentNode(Node):
         try:
             # NaN: the field's "no reading" (a lost or invalid sensor value), heard as such
             # and left to the core, which treats it as a missing value.
-            k, y = convert.decode_measurement(raw, self.dt_ns, f"measurement of agent {j}")
+            k, y = convert.decode_measurement(raw, self.dt_ns, self.names[j][1])
         except convert.ConversionError as exc:
             self._refuse(f"measurement of agent {j}: {exc}")
             return
@@ -274,7 +278,7 @@ class AgentNode(Node):
             return
         try:
             k, rel = convert.decode_proximity(raw, self.d, self.dt_ns)
-            convert.check_position(rel, f"range reading at iteration {k}")
+            convert.check_position(rel, "range reading", k)
         except convert.ConversionError as exc:
             self._refuse(f"range reading: {exc}")
             return

@@ -59,6 +59,7 @@ class FieldNode(Node):
         self.k_max = int(self.get_parameter("iterations").value) or sc.iterations
         self.refusals = runtime.Refusals()
         self.answered = [-1] * sc.n
+        self.pose_names = [f"pose of agent {i}" for i in range(sc.n)]  # for refusals
         #: The readings: f_k at each pose, with the scenario's noise, dropout and faults.
         self.sensors = Sensors(sc.sensors, sc.seed, sc.n)
         self.meas_pubs = []
@@ -106,7 +107,7 @@ class FieldNode(Node):
         self.started = True
         try:
             k, x = convert.decode_point(raw, self.scenario.dimension, self.dt_ns)
-            convert.check_position(x, f"pose of agent {i} at iteration {k}")
+            convert.check_position(x, self.pose_names[i], k)
             if k > self.k_max:
                 raise convert.ConversionError(f"pose of agent {i} for iteration {k}, beyond "
                                               f"the run's {self.k_max}")
