@@ -507,6 +507,11 @@ def simulator_rate(rings: int, iterations: int, engine: str = "agent",
 # --------------------------------------------------------------------- 7. replay
 
 
+#: Iterations of the run that section 7 replays (15 s of simulated time at dt = 0.1: its
+#: 1× replay takes that long).
+REPLAY_ITERATIONS = 150
+
+
 def replay_loss(bag_doc: dict[str, Any], rates: list[float]) -> list[tuple[float, int, int]]:
     """(rate, sent, received) for replays of a recorded default run into one subscriber
     of every topic with the recorded QoS."""
@@ -521,7 +526,8 @@ def replay_loss(bag_doc: dict[str, Any], rates: list[float]) -> list[tuple[float
         src = Path(tmp) / "s.yaml"
         src.write_text(yaml.safe_dump(bag_doc))
         subprocess.run([sys.executable, "-m", "zo_field.launch", str(src), "--runs-dir", tmp,
-                        "--name", "r", "--iterations", "300", "--no-report", "--domain-id",
+                        "--name", "r", "--iterations", str(REPLAY_ITERATIONS), "--no-report",
+                        "--domain-id",
                         str(DOMAIN)], env=_env(), check=True, capture_output=True)
         bag = Path(tmp) / "r" / "bag"
         from zo_field.bag.tools import info
@@ -579,8 +585,10 @@ SCALE_SIZES = ((1, 7), (2, 19), (3, 37), (4, 61), (6, 127))
 #: Iterations of each scale run: long enough to form and track from a start near the
 #: source (the last third is the steady state the quality columns describe).
 SCALE_ITERATIONS = 200
-#: Start-up deadline of a scale run (the largest take about a minute when they start).
-SCALE_STARTUP = 120.0
+#: Start-up deadline of a scale run: the largest that start are ready in 10-30 s (forked,
+#: with a discovery server), and 127 processes never are (Fast DDS's participant limit),
+#: so waiting longer only lengthens the bench.
+SCALE_STARTUP = 60.0
 
 
 class RunFailed(RuntimeError):
@@ -787,7 +795,7 @@ def run(quick: bool) -> str:
         _, batched = ring(3, ex, fan=12)
         threes, lock[ex] = [], []
         # The single-threaded executor is the slow comparison: fewer, shorter runs.
-        for _ in range(runs_n if ex == "events" else 2):
+        for _ in range(runs_n if ex == "events" else 1):
             log(f"ring and lockstep, {ex}")
             threes.append(ring(3, ex)[0])
             lock[ex].append(launch(DEFAULT_DOC, k_lock if ex == "events" else 300,
@@ -926,9 +934,13 @@ def run(quick: bool) -> str:
               "too. Under "
               "`SCHED_OTHER` (`--scheduling normal`) a thread woken by a message preempts the "
               "one running, so each publish of the hub's and the field's bursts handed the "
-              "core to a reader woken for that one message; a batch thread does not preempt "
-              "on wake-up, the burst completes, and the readers find several messages at "
-              "once. Both, alternating in the runs above (it/s: median and runs; CPU and "
+              "core to a reader woken for that one message; a batch thread preempts less "
+              "often on wake-up, more bursts complete, and the readers find several messages "
+              "at once. It does not end preemption: on Linux 6.18 here a trace of a default "
+              "run (`perf record -e sched:sched_switch -a`) still showed the hub's main "
+              "thread preempted about 650 times a second, mostly by the readers' Fast DDS "
+              "listener threads (`dds.shm.*`). "
+              "Both, alternating in the runs above (it/s: median and runs; CPU and "
               "wake-ups per iteration over all nine processes, from `/proc` in a run of each "
               "of its own):", "",
               "| nodes' scheduling | graph alone it/s | lockstep it/s | lockstep/skeleton | "
@@ -1087,7 +1099,8 @@ def run(quick: bool) -> str:
     # 7: replay
     log("replay")
     rates = [1.0, 2.0, 5.0, 10.0] if quick else [1.0, 2.0, 5.0, 10.0, 20.0, 50.0]
-    lines += ["## 7. Replay (zo-replay)", "", "A recorded 300-iteration default run replayed "
+    lines += ["## 7. Replay (zo-replay)", "", f"A recorded {REPLAY_ITERATIONS}-iteration "
+              "default run replayed "
               "into one subscriber of every topic (recorded QoS):", "",
               "| rate | sent | received | lost |", "|---|---|---|---|"]
     for rate, sent, got in replay_loss(DEFAULT_DOC, rates):

@@ -10,8 +10,9 @@ lockstep's default) or ``normal`` (``SCHED_OTHER``; real time's default). Under
 ``normal`` a thread woken by a message preempts the thread that is running, so every
 publish of a burst (the hub's n poses, the field's n measurements) hands the core to a
 reader that wakes for that one message, and the publisher resumes later. A
-``SCHED_BATCH`` thread does not preempt on wake-up: the publisher finishes its burst, and
-the readers then find several messages at once. The lockstep's work is the same; its
+``SCHED_BATCH`` thread preempts less often on wake-up: the publisher finishes more of its
+bursts, and the readers then find several messages at once (it does not end preemption:
+see docs/benchmarks.md). The lockstep's work is the same; its
 processes wake about half as often, and the default run goes about a third faster
 (docs/benchmarks.md, "Scheduling"). Batch keeps the nice value and the fair share of CPU;
 it asks for no privilege.
