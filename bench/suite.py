@@ -589,6 +589,9 @@ SCALE_ITERATIONS = 200
 #: with a discovery server), and 127 processes never are (Fast DDS's participant limit),
 #: so waiting longer only lengthens the bench.
 SCALE_STARTUP = 60.0
+#: Start-up deadline of the 61-agent start-up table, whose 63 cold interpreters with
+#: simple discovery take about a minute.
+STARTUP_TABLE_DEADLINE = 120.0
 
 
 class RunFailed(RuntimeError):
@@ -684,10 +687,11 @@ def scale_section(quick: bool) -> list[str]:
         started = "forked" if fork else "cold interpreters"
         try:
             r = launch(doc, 40, per_process=1, sample_rss=True, fork=fork, discovery=how,
-                       scheduling=policy, startup_timeout=SCALE_STARTUP)
+                       scheduling=policy, startup_timeout=STARTUP_TABLE_DEADLINE)
         except RunFailed as exc:  # said in the table, not hidden
             lines.append(f"| {started} | {how} | {policy} | did not start: {exc.ready} of 61 "
-                         f"agents matched every endpoint within {SCALE_STARTUP:.0f} s | | | |")
+                         f"agents matched every endpoint within {STARTUP_TABLE_DEADLINE:.0f} s "
+                         "| | | |")
             continue
         mem = statistics.median(r["rss_mib"].values()) if r["rss_mib"] else math.nan
         lines.append(f"| {started} | {how} | {policy} | "
@@ -806,9 +810,10 @@ def run(quick: bool) -> str:
                 essential.append(skeleton(ex, essential=True,
                                           per_process=None if essential else essential_pp))
                 before.append(skeleton(ex, clock_subscribers=True))
-                log("skeleton and lockstep, normal scheduling")
-                bare_normal.append(skeleton(ex, scheduling="normal"))
-                lock_normal.append(launch(DEFAULT_DOC, k_lock, scheduling="normal"))
+                if len(lock_normal) < 2:  # two of the three rounds: the bench stays under 20 min
+                    log("skeleton and lockstep, normal scheduling")
+                    bare_normal.append(skeleton(ex, scheduling="normal"))
+                    lock_normal.append(launch(DEFAULT_DOC, k_lock, scheduling="normal"))
         three = statistics.median(threes)
         ring_rate[ex], costs[ex] = three, (alone, batched)
         med = statistics.median(r["ips"] for r in lock[ex])
