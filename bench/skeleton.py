@@ -316,6 +316,7 @@ def main(argv: list[str] | None = None) -> int:
         _Field(sc, clock_subscribers, essential=essential) if role == "field" else
         _Agent(sc, int(agent), clock_subscribers, essential=essential))
     executor.add_node(node)
+    runtime.demote_event_threads()  # as every node of the system does
     try:
         return node.run(executor)
     finally:

@@ -22,6 +22,7 @@ import sys
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -239,6 +240,7 @@ def run(prog: str, args: list[str] | None, make_nodes: Callable[[], Iterator[Nod
                 nodes.append(node)
                 executor.add_node(node)
                 node.get_logger().info(f"started (pid {os.getpid()})")
+            demote_event_threads()
         except errors as exc:
             print(f"{prog}: {exc}", file=sys.stderr)
             return 2
@@ -256,6 +258,46 @@ def run(prog: str, args: list[str] | None, make_nodes: Callable[[], Iterator[Nod
         shutdown(executor, nodes)
         stop.restore()
     return 0
+
+
+#: Fast DDS names its timed-events thread ``dds.ev.<participant>`` (Fast DDS 2.14).
+EVENT_THREAD_PREFIX = "dds.ev."
+
+
+def demote_event_threads() -> list[int]:
+    """Under ``SCHED_BATCH``, put this process's Fast DDS event threads under ``SCHED_IDLE``.
+
+    The event thread runs the middleware's timers. A reliable writer restarts a timer
+    (nack suppression) for each reader of each sample it writes, and each restart wakes
+    that thread; woken on the publisher's core while the other is busy, it takes the core
+    from the publisher, then wakes again when the publisher releases the writer's lock
+    (``perf record -e sched:sched_wakeup`` of a default run: 1063 wake-ups a second from
+    the field's main thread). Under ``SCHED_IDLE`` it runs when a core has nothing else to
+    do and never preempts on wake-up. Its timers (heartbeats, repairs, participant
+    announcements every few seconds) are not on the lockstep's path, and a lockstep
+    always leaves a core idle soon, since every node waits for the others once per
+    iteration. Measured: the default run 14 % faster (median of 6 alternating rounds),
+    its processes woken about half as often (docs/benchmarks.md).
+
+    Only under ``SCHED_BATCH``, the lockstep's policy (:mod:`zo_field.launch.children`):
+    in real time, or in a process started by hand, the threads keep the policy they have.
+    Call it once the process's nodes exist (their participant starts the thread).
+
+    Returns:
+        The thread ids demoted (none if the process is not under ``SCHED_BATCH``).
+    """
+    if not hasattr(os, "SCHED_IDLE") or os.sched_getscheduler(0) != os.SCHED_BATCH:
+        return []
+    demoted = []
+    for task in Path("/proc/self/task").iterdir():
+        try:
+            if not (task / "comm").read_text().startswith(EVENT_THREAD_PREFIX):
+                continue
+            os.sched_setscheduler(int(task.name), os.SCHED_IDLE, os.sched_param(0))
+        except (OSError, ValueError):
+            continue  # the thread ended meanwhile
+        demoted.append(int(task.name))
+    return demoted
 
 
 @dataclass

@@ -7,6 +7,7 @@ import os
 import re
 import signal
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -19,9 +20,10 @@ from mcap.reader import make_reader
 
 from zo_field.bag.reader import read_run
 from zo_field.bag.tools import info, verify
-from zo_field.launch import shm
+from zo_field.launch import children, shm
 from zo_field.launch.launcher import main as launch_main
 from zo_field.world import scenario
+from zo_msgs_py import runtime
 from zo_msgs_py.status import STATUS_FILE, StatusReader
 
 from .conftest import LaunchedRun, alive, wait_for
@@ -161,13 +163,57 @@ def test_the_field_killed_ends_the_run_naming_it_with_a_valid_bag(launched) -> N
         assert make_reader(f).get_summary() is not None
 
 
-def _policies(pid: int) -> set[int]:
-    """The CPU scheduling policies of the threads of process ``pid``."""
+def _policies(pid: int) -> set[tuple[bool, int]]:
+    """The CPU scheduling policies of the threads of process ``pid``, each with whether
+    the thread is one of Fast DDS's event threads."""
     out = set()
     for task in os.listdir(f"/proc/{pid}/task"):
-        with contextlib.suppress(ProcessLookupError):  # a thread that ended meanwhile
-            out.add(os.sched_getscheduler(int(task)))
+        with contextlib.suppress(OSError):  # a thread that ended meanwhile
+            comm = Path(f"/proc/{pid}/task/{task}/comm").read_text()
+            out.add((comm.startswith(runtime.EVENT_THREAD_PREFIX),
+                     os.sched_getscheduler(int(task))))
     return out
+
+
+#: A lockstep node's threads: every one under SCHED_BATCH, Fast DDS's event thread under
+#: SCHED_IDLE (runtime.demote_event_threads).
+LOCKSTEP_POLICIES = {(False, os.SCHED_BATCH), (True, os.SCHED_IDLE)}
+
+
+_PROBE = """
+import os, sys
+import rclpy
+from zo_msgs_py import runtime
+rclpy.init()
+node = rclpy.create_node("probe")
+demoted = runtime.demote_event_threads()
+for task in os.listdir("/proc/self/task"):
+    comm = open(f"/proc/self/task/{task}/comm").read().strip()
+    print(comm, os.sched_getscheduler(int(task)), int(task) in demoted)
+node.destroy_node()
+rclpy.try_shutdown()
+"""
+
+
+@pytest.mark.parametrize("policy", ["batch", "normal"])
+def test_only_a_batch_process_puts_its_dds_event_thread_under_sched_idle(
+        domain: int, policy: str) -> None:
+    """A node process under batch (the lockstep's) demotes Fast DDS's event thread and no
+    other; under normal (real time's) every thread keeps its policy."""
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    out = subprocess.run([sys.executable, "-c", _PROBE], env=env, capture_output=True,
+                         text=True, timeout=60, check=True,
+                         preexec_fn=children.setup(policy)).stdout
+    threads = [(comm, int(p), d == "True") for comm, p, d in
+               (line.rsplit(" ", 2) for line in out.splitlines())]
+    events = [t for t in threads if t[0].startswith(runtime.EVENT_THREAD_PREFIX)]
+    others = [t for t in threads if t not in events]
+    assert events and others, threads  # a participant's threads, and the process's own
+    if policy == "batch":
+        assert all(p == os.SCHED_IDLE and d for _, p, d in events), events
+        assert all(p == os.SCHED_BATCH and not d for _, p, d in others), others
+    else:
+        assert all(p == os.SCHED_OTHER and not d for _, p, d in threads), threads
 
 
 def test_children_run_isolated_on_localhost_with_the_runs_domain(launched) -> None:
@@ -179,7 +225,7 @@ def test_children_run_isolated_on_localhost_with_the_runs_domain(launched) -> No
         assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST", name
         assert env["ROS_DOMAIN_ID"] == str(run.domain), name
         assert "ROS_STATIC_PEERS" not in env
-        assert _policies(pid) == {os.SCHED_BATCH}, name  # every thread, DDS's too
+        assert _policies(pid) == LOCKSTEP_POLICIES, name  # every thread, DDS's too
     # ros_env.sh gives a shell the very same settings, to attach the ros2 CLI in one step.
     attach = run.folder / "ros_env.sh"
     shell = subprocess.run(["bash", "-c", f"ROS_STATIC_PEERS=x; source {attach} && env"],
@@ -289,11 +335,11 @@ def test_fork_server_children_carry_the_runs_environment_and_respawn(launched) -
                    Path(f"/proc/{pid}/environ").read_text().split("\0") if "=" in kv)
         assert env["ROS_DOMAIN_ID"] == str(run.domain), name
         assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST", name
-        assert _policies(pid) == {os.SCHED_BATCH}, name  # the fork server's, inherited
+        assert _policies(pid) == LOCKSTEP_POLICIES, name  # the fork server's, inherited
     os.kill(before["agent_2"], signal.SIGKILL)  # forked again by the server, and rejoins
     wait_for(lambda: "agent 2 is back" in _hub_log(run.folder), 90, "agent 2 to rejoin")
     assert run.pids()["agent_2"] != before["agent_2"]
-    assert _policies(run.pids()["agent_2"]) == {os.SCHED_BATCH}
+    assert _policies(run.pids()["agent_2"]) == LOCKSTEP_POLICIES
     run.proc.send_signal(signal.SIGINT)
     assert run.wait(timeout=60) == 130, run.output
     assert not any(alive(p) for p in run.pids().values())
