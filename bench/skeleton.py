@@ -176,6 +176,7 @@ class _Hub(_Skeleton):
             return 1
         self.t0, self.cpu0 = time.monotonic(), time.process_time()
         self.publish(0)
+        runtime.demote_event_threads()  # as the system's hub does
         runtime.spin(executor, done=lambda: self.done)
         print(f"SKELETON iterations={self.iterations} seconds={self.seconds:.3f} "
               f"cpu_s={self.cpu:.3f}", flush=True)
@@ -198,6 +199,7 @@ class _Answerer(_Skeleton):
     def on_heartbeat(self) -> None:
         if self.started:
             self.heartbeat.cancel()
+            runtime.demote_event_threads()  # as the system's nodes do once they start
         elif not self.ready.missing():
             self.announce.publish(String(data=self.role))
 
@@ -316,7 +318,6 @@ def main(argv: list[str] | None = None) -> int:
         _Field(sc, clock_subscribers, essential=essential) if role == "field" else
         _Agent(sc, int(agent), clock_subscribers, essential=essential))
     executor.add_node(node)
-    runtime.demote_event_threads()  # as every node of the system does
     try:
         return node.run(executor)
     finally:

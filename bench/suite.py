@@ -196,7 +196,8 @@ def launch(doc: dict[str, Any], iterations: int, *, executor: str = "events",
            quality: bool = False, startup_timeout: float = 180.0,
            scheduling: str = children.DEFAULT_POLICY) -> dict[str, Any]:
     """One distributed run; returns its figures. Everything is measured from outside: the
-    status channel (start, iterations, seconds), /proc (the hub's and every node's CPU from
+    status channel (start, iterations, seconds; ``ips`` is iterations over
+    ``stepped_seconds``, iteration 0 to the last step), /proc (the hub's and every node's CPU from
     iteration 0 to the end, RSS), the bag; with ``profile`` every node runs under
     :mod:`bench.profiled`'s wrapper from the start of iteration 0 and leaves
     ``<pid>.prof`` there; with ``quality`` the run's tracking figures from its bag
@@ -254,6 +255,9 @@ def launch(doc: dict[str, Any], iterations: int, *, executor: str = "events",
         done = status.last("done")
         assert done is not None, "the hub reported no end of the run on its status channel"
         k, seconds = int(done["k"]), float(done["seconds"])
+        # The lockstep's rate, as the skeleton's: from iteration 0 to the last step, without
+        # the run's end (the wait for the last telemetry in flight, the bag's close).
+        stepped = float(done["stepped_seconds"])
         from zo_field.bag.tools import info
 
         facts = info(folder / "bag")
@@ -270,7 +274,7 @@ def launch(doc: dict[str, Any], iterations: int, *, executor: str = "events",
             tracking["equals_simulator"] = bool(np.array_equal(
                 rec.x, sim.simulate(sc, iterations=k).x))
         return {"compression": compression_ratio(folder / "bag" / "bag.mcap"),
-                "iterations": k, "seconds": seconds, "ips": k / seconds, "held": done["held"],
+                "iterations": k, "seconds": seconds, "ips": k / stepped, "held": done["held"],
                 "hub_cpu_s": hub_cpu[-1] - hub_cpu[0] if len(hub_cpu) > 1 else math.nan,
                 "startup_s": started, "wall_s": wall,
                 "n": n, "messages": facts["messages"], "topics": facts["topics"],
@@ -823,7 +827,10 @@ def run(quick: bool) -> str:
                      f"| {med:.1f} | {each} | {med / three:.3f} |")
     ratio = statistics.median(r["ips"] for r in lock["events"]) / ring_rate["events"]
     lines += ["", f"Lockstep: the default scenario (7 agents, 9 processes, recording on), "
-              f"{k_lock} iterations per run (300 with the single-threaded executor). First "
+              f"{k_lock} iterations per run (300 with the single-threaded executor), its rate "
+              f"from iteration 0 to the last step, as the skeleton's (the hub's "
+              f"`stepped_seconds`; the run's end, the wait for the last messages in flight "
+              f"and the bag's close, is not an iteration). First "
               f"goal: at least {GOAL:.2f} of the ring rate with the same executor; measured "
               f"{ratio:.3f} with the events executor: "
               f"{'met' if ratio >= GOAL else 'not met'}. The ring rate itself varies between "

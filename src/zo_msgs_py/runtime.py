@@ -193,6 +193,7 @@ class Heartbeat:
     def beat(self) -> None:
         if self.started():
             self.timer.cancel()
+            demote_event_threads()  # the run has begun: discovery is over
             return
         missing = self.ready.missing()
         msg = READY if not missing else "waiting: " + "; ".join(missing)
@@ -240,7 +241,6 @@ def run(prog: str, args: list[str] | None, make_nodes: Callable[[], Iterator[Nod
                 nodes.append(node)
                 executor.add_node(node)
                 node.get_logger().info(f"started (pid {os.getpid()})")
-            demote_event_threads()
         except errors as exc:
             print(f"{prog}: {exc}", file=sys.stderr)
             return 2
@@ -276,12 +276,17 @@ def demote_event_threads() -> list[int]:
     do and never preempts on wake-up. Its timers (heartbeats, repairs, participant
     announcements every few seconds) are not on the lockstep's path, and a lockstep
     always leaves a core idle soon, since every node waits for the others once per
-    iteration. Measured: the default run 14 % faster (median of 6 alternating rounds),
-    its processes woken about half as often (docs/benchmarks.md).
+    iteration. Measured: the default run 14 % faster (median of 6 alternating rounds); per
+    iteration the hub's main thread preempted 1.7 times instead of 9.2, the field's 1.2
+    instead of 5.6 (``/proc/<pid>/task/*/status``, a run of each).
 
     Only under ``SCHED_BATCH``, the lockstep's policy (:mod:`zo_field.launch.children`):
     in real time, or in a process started by hand, the threads keep the policy they have.
-    Call it once the process's nodes exist (their participant starts the thread).
+    Only once the run has begun (a node's :class:`Heartbeat` ends, the hub publishes
+    iteration 0): during discovery the same thread runs the timers of discovery's own
+    reliable endpoints. 61 agents as 63 forked processes with a discovery server started
+    in 17.8, 21.3 and 18.6 s with the threads demoted from the start, against 14.1, 15.1
+    and 16.0 s demoted once the run had begun.
 
     Returns:
         The thread ids demoted (none if the process is not under ``SCHED_BATCH``).

@@ -8,7 +8,10 @@ The hub appends one JSON object per line, each with ``event`` and ``time`` (Unix
 * ``progress``: about once a second; ``k``, ``iterations``, ``ips`` (iterations per
   second since the start), ``centroid_error`` (‖centroid − x*‖, null before x* is heard),
   ``held`` (agent-iterations held in place);
-* ``done``: the bag is closed; ``k``, ``seconds``, ``held``, ``refused``;
+* ``done``: the bag is closed; ``k``, ``seconds`` (from iteration 0 to the bag's close),
+  ``stepped_seconds`` (from iteration 0 to the last step, without the wait for the last
+  messages in flight: the lockstep's own rate is ``k / stepped_seconds``), ``held``,
+  ``refused``;
 * ``failed``: the run stopped early (the bag could not be written); ``reason``.
 
 The launcher, the benchmarks and the tests read it with :class:`StatusReader`; logs are for

@@ -6,6 +6,7 @@ starts is ended by PID (SIGINT, then SIGKILL) when the test ends.
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import json
 import os
@@ -18,6 +19,7 @@ from pathlib import Path
 
 import pytest
 
+from zo_msgs_py import runtime
 from zo_msgs_py.status import STATUS_FILE, StatusReader
 
 _domains = itertools.count(120 + os.getpid() % 50)
@@ -32,6 +34,23 @@ def wait_for(predicate: Callable[[], bool], timeout: float, what: str,
             return
         time.sleep(period)
     raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+def thread_policies(pid: int) -> set[tuple[bool, int]]:
+    """The CPU scheduling policies of the threads of process ``pid``, each with whether
+    the thread is one of Fast DDS's event threads."""
+    out = set()
+    for task in os.listdir(f"/proc/{pid}/task"):
+        with contextlib.suppress(OSError):  # a thread that ended meanwhile
+            comm = Path(f"/proc/{pid}/task/{task}/comm").read_text()
+            out.add((comm.startswith(runtime.EVENT_THREAD_PREFIX),
+                     os.sched_getscheduler(int(task))))
+    return out
+
+
+#: A running lockstep node's threads: every one under SCHED_BATCH, Fast DDS's event thread
+#: under SCHED_IDLE once the run has begun (runtime.demote_event_threads).
+LOCKSTEP_POLICIES = {(False, os.SCHED_BATCH), (True, os.SCHED_IDLE)}
 
 
 def alive(pid: int) -> bool:

@@ -36,7 +36,7 @@ from zo_field.bag.recorder import recover
 from zo_field.world import scenario
 from zo_msgs_py import topics
 
-from .conftest import alive, wait_for
+from .conftest import alive, thread_policies, wait_for
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 DEFAULT = scenario.load(scenario.builtin("default"))
@@ -78,6 +78,11 @@ def test_default_scenario_as_nine_processes_matches_the_simulator(launched) -> N
     for name in ("trajectories.png", "error.png"):
         assert (run.folder / name).stat().st_size > 10_000
     assert len(list((run.folder / "logs").glob("*.log"))) == 9
+    run.status.poll()
+    done = run.status.last("done")
+    assert done is not None and done["k"] == k_total
+    # Iteration 0 to the last step, then the wait for the last messages and the bag's close.
+    assert 0 < done["stepped_seconds"] <= done["seconds"], done
 
 
 @pytest.fixture
@@ -256,6 +261,13 @@ def test_a_node_that_never_gets_ready_ends_the_start_up_naming_it(launched) -> N
     wait_for(lambda: "agent_4" in run.pids(), 60, "the agents to start")
     os.kill(run.pids()["agent_4"], signal.SIGSTOP)  # alive, but never answers discovery
     pids = run.pids()
+    # While the start-up waits, no node demotes its DDS event thread: discovery needs it.
+    waiting = {(False, os.SCHED_BATCH), (True, os.SCHED_BATCH)}
+    wait_for(lambda: thread_policies(pids["agent_0"]) == waiting, 30, "agent 0's participant")
+    deadline = time.monotonic() + 3.0
+    while time.monotonic() < deadline:
+        assert thread_policies(pids["agent_0"]) == waiting
+        time.sleep(0.2)
     assert run.wait(timeout=90) == 1, run.output
     assert "did not all start within 8 s (--startup-timeout)" in run.output
     assert "/agent_4/agent" in run.output.split("Not ready:")[1]

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
 import os
 import re
 import signal
@@ -26,7 +25,7 @@ from zo_field.world import scenario
 from zo_msgs_py import runtime
 from zo_msgs_py.status import STATUS_FILE, StatusReader
 
-from .conftest import LaunchedRun, alive, wait_for
+from .conftest import LOCKSTEP_POLICIES, LaunchedRun, alive, thread_policies, wait_for
 
 DEFAULT = scenario.load(scenario.builtin("default"))
 
@@ -163,21 +162,6 @@ def test_the_field_killed_ends_the_run_naming_it_with_a_valid_bag(launched) -> N
         assert make_reader(f).get_summary() is not None
 
 
-def _policies(pid: int) -> set[tuple[bool, int]]:
-    """The CPU scheduling policies of the threads of process ``pid``, each with whether
-    the thread is one of Fast DDS's event threads."""
-    out = set()
-    for task in os.listdir(f"/proc/{pid}/task"):
-        with contextlib.suppress(OSError):  # a thread that ended meanwhile
-            comm = Path(f"/proc/{pid}/task/{task}/comm").read_text()
-            out.add((comm.startswith(runtime.EVENT_THREAD_PREFIX),
-                     os.sched_getscheduler(int(task))))
-    return out
-
-
-#: A lockstep node's threads: every one under SCHED_BATCH, Fast DDS's event thread under
-#: SCHED_IDLE (runtime.demote_event_threads).
-LOCKSTEP_POLICIES = {(False, os.SCHED_BATCH), (True, os.SCHED_IDLE)}
 
 
 _PROBE = """
@@ -225,7 +209,10 @@ def test_children_run_isolated_on_localhost_with_the_runs_domain(launched) -> No
         assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST", name
         assert env["ROS_DOMAIN_ID"] == str(run.domain), name
         assert "ROS_STATIC_PEERS" not in env
-        assert _policies(pid) == LOCKSTEP_POLICIES, name  # every thread, DDS's too
+        # Every thread, DDS's too; the event thread once the node has begun (within its
+        # heartbeat's period).
+        wait_for(lambda pid=pid: thread_policies(pid) == LOCKSTEP_POLICIES, 10,
+                 f"{name}'s threads to take the lockstep's policies")
     # ros_env.sh gives a shell the very same settings, to attach the ros2 CLI in one step.
     attach = run.folder / "ros_env.sh"
     shell = subprocess.run(["bash", "-c", f"ROS_STATIC_PEERS=x; source {attach} && env"],
@@ -335,11 +322,13 @@ def test_fork_server_children_carry_the_runs_environment_and_respawn(launched) -
                    Path(f"/proc/{pid}/environ").read_text().split("\0") if "=" in kv)
         assert env["ROS_DOMAIN_ID"] == str(run.domain), name
         assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST", name
-        assert _policies(pid) == LOCKSTEP_POLICIES, name  # the fork server's, inherited
+        wait_for(lambda pid=pid: thread_policies(pid) == LOCKSTEP_POLICIES, 10,  # the server's
+                 f"{name}'s threads to take the lockstep's policies")
     os.kill(before["agent_2"], signal.SIGKILL)  # forked again by the server, and rejoins
     wait_for(lambda: "agent 2 is back" in _hub_log(run.folder), 90, "agent 2 to rejoin")
     assert run.pids()["agent_2"] != before["agent_2"]
-    assert _policies(run.pids()["agent_2"]) == LOCKSTEP_POLICIES
+    wait_for(lambda: thread_policies(run.pids()["agent_2"]) == LOCKSTEP_POLICIES, 10,
+             "the new agent 2's threads to take the lockstep's policies")
     run.proc.send_signal(signal.SIGINT)
     assert run.wait(timeout=60) == 130, run.output
     assert not any(alive(p) for p in run.pids().values())

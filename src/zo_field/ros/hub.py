@@ -390,6 +390,7 @@ class HubNode(Node):
             self.t_start = now
             self.get_logger().info(f"all {len(self.expected)} nodes ready; iteration 0")
             self.publish_iteration(0)
+            runtime.demote_event_threads()  # discovery is over
             self.status.write("started", nodes=len(self.expected))
 
     # -- the lockstep ---------------------------------------------------------------------
@@ -397,9 +398,9 @@ class HubNode(Node):
     def advance(self) -> None:
         nxt = self.lockstep.advance()
         if nxt >= self.iterations:
+            self.draining_since = time.monotonic()  # every iteration is stepped
             self.report_refusals()  # the last count, recorded while the run drains
             self.publish_iteration(nxt, final=True)
-            self.draining_since = time.monotonic()
         else:
             self.publish_iteration(nxt)
 
@@ -465,8 +466,10 @@ class HubNode(Node):
         self.finished = True
         self.get_logger().info(f"done: {self.iterations} iterations in {elapsed:.3f} s, "
                                f"{self.held()} agent-iterations held; bag closed")
+        stepped = (self.draining_since or time.monotonic()) - self.t_start
         self.status.write("done", k=self.iterations, seconds=round(elapsed, 3),
-                          held=self.held(), refused=self.refused)
+                          stepped_seconds=round(stepped, 3), held=self.held(),
+                          refused=self.refused)
 
     @property
     def refused(self) -> int:
