@@ -194,7 +194,8 @@ def launch(doc: dict[str, Any], iterations: int, *, executor: str = "events",
            per_process: int = 1, profile: Path | None = None,
            sample_rss: bool = False, fork: bool = False, discovery: str = "localhost",
            quality: bool = False, startup_timeout: float = 180.0,
-           scheduling: str = children.DEFAULT_POLICY) -> dict[str, Any]:
+           scheduling: str = children.DEFAULT_POLICY,
+           extra_env: dict[str, str] | None = None) -> dict[str, Any]:
     """One distributed run; returns its figures. Everything is measured from outside: the
     status channel (start, iterations, seconds; ``ips`` is iterations over
     ``stepped_seconds``, iteration 0 to the last step), /proc (the hub's and every node's CPU from
@@ -205,7 +206,7 @@ def launch(doc: dict[str, Any], iterations: int, *, executor: str = "events",
     with tempfile.TemporaryDirectory() as tmp:
         src = Path(tmp) / "scenario.yaml"
         src.write_text(yaml.safe_dump(doc))
-        env = _env()
+        env = _env(**(extra_env or {}))
         if profile:
             env["ZO_BENCH_PROFILE"] = str(profile)
             env["PYTHONPATH"] = os.pathsep.join([str(ROOT / "bench" / "profiled"),
@@ -446,7 +447,8 @@ def _threads(pid: int) -> tuple[float, float, int, int]:
 
 
 def cpu_per_iteration(doc: dict[str, Any], seconds: float = 8.0,
-                      scheduling: str = children.DEFAULT_POLICY
+                      scheduling: str = children.DEFAULT_POLICY,
+                      extra_env: dict[str, str] | None = None
                       ) -> tuple[dict[str, dict[str, float]], float]:
     """Per process and iteration of a running run, from /proc (no profiler), over
     ``seconds``: ``cpu_ms`` (all threads), ``dds_ms`` (Fast DDS's threads) and ``wakeups``
@@ -459,7 +461,8 @@ def cpu_per_iteration(doc: dict[str, Any], seconds: float = 8.0,
             [sys.executable, "-m", "zo_field.launch", str(src), "--runs-dir", tmp, "--name", "c",
              "--iterations", "1000000", "--no-report", "--domain-id", str(DOMAIN),
              "--scheduling", scheduling],
-            env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            env=_env(**(extra_env or {})), stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL)
         folder = Path(tmp) / "c"
         status = StatusReader(folder / STATUS_FILE)
         try:
@@ -796,6 +799,11 @@ def run(quick: bool) -> str:
     # The graph and the run with the nodes under SCHED_OTHER, as they ran before batch.
     bare_normal: list[tuple[float, float]] = []
     lock_normal: list[dict[str, Any]] = []
+    # The run with Fast DDS's event threads left under batch (runtime.demote_event_threads).
+    from zo_msgs_py import runtime  # rclpy: only here, where the bench starts ROS runs anyway
+
+    keep = {runtime.EVENT_THREADS_VAR: "keep"}
+    lock_keep: list[dict[str, Any]] = []
     for ex in ("events", "single"):
         log(f"ring, {ex}")
         two, _ = ring(2, ex)
@@ -818,6 +826,8 @@ def run(quick: bool) -> str:
                     log("skeleton and lockstep, normal scheduling")
                     bare_normal.append(skeleton(ex, scheduling="normal"))
                     lock_normal.append(launch(DEFAULT_DOC, k_lock, scheduling="normal"))
+                    log("lockstep, event threads kept under batch")
+                    lock_keep.append(launch(DEFAULT_DOC, k_lock, extra_env=keep))
         three = statistics.median(threes)
         ring_rate[ex], costs[ex] = three, (alone, batched)
         med = statistics.median(r["ips"] for r in lock[ex])
@@ -840,6 +850,7 @@ def run(quick: bool) -> str:
     log("cpu per iteration")
     cpu, cpu_ips = cpu_per_iteration(DEFAULT_DOC)
     cpu_normal, _ = cpu_per_iteration(DEFAULT_DOC, scheduling="normal")
+    cpu_keep, _ = cpu_per_iteration(DEFAULT_DOC, extra_env=keep)
     total_ms = sum(v["cpu_ms"] for v in cpu.values())
     dds_ms = sum(v["dds_ms"] for v in cpu.values())
     wakeups = sum(v["wakeups"] for v in cpu.values())
@@ -920,9 +931,13 @@ def run(quick: bool) -> str:
               f"voluntary context switches, all threads), and their all-in cost per delivery is "
               f"nearer the {nearer} figure. Even at the batched cost the deliveries alone would "
               f"take {deliveries * batched * 1e3:.1f} ms of CPU per iteration, "
-              f"{batched / need:.0%} of the goal's budget; the graph alone takes {bare_ms:.1f} "
-              f"ms, and the other {total_ms - bare_ms:.1f} ms come with the system's own work "
-              f"(the steps, the integration, recording, checks).", ""]
+              f"{batched / need:.0%} of the goal's budget; "
+              + (f"the graph alone takes {bare_ms:.1f} ms, and the other "
+                 f"{total_ms - bare_ms:.1f} ms come with the system's own work (the steps, "
+                 f"the integration, recording, checks)." if total_ms >= bare_ms else
+                 f"the graph alone took {bare_ms:.1f} ms in its runs, more than this run's "
+                 f"whole iteration: the machine ran faster during this run than during "
+                 f"those (compare the ring's range above)."), ""]
 
     def sched_row(name: str, graph: list[tuple[float, float]], runs: list[dict[str, Any]],
                   per: dict[str, dict[str, float]]) -> str:
@@ -935,6 +950,8 @@ def run(quick: bool) -> str:
                 f"{sum(v['wakeups'] for v in per.values()):.0f} |")
 
     normal_ips = statistics.median(r["ips"] for r in lock_normal)
+    keep_ips = statistics.median(r["ips"] for r in lock_keep)
+    keep_runs = ", ".join(f"{r['ips']:.1f}" for r in lock_keep)
     bare_normal_ips = statistics.median(b[0] for b in bare_normal)
     r_batch, r_normal = lock_ips / bare_ips, normal_ips / bare_normal_ips
     gap = ("leaves the ratio of the two about where it was" if abs(r_batch - r_normal) < 0.03
@@ -950,8 +967,12 @@ def run(quick: bool) -> str:
               "often on wake-up, more bursts complete, and the readers find several messages "
               "at once. It does not end preemption: on Linux 6.18 here a trace of a default "
               "run (`perf record -e sched:sched_switch -a`) still showed the hub's main "
-              "thread preempted about 650 times a second, mostly by the readers' Fast DDS "
-              "listener threads (`dds.shm.*`). "
+              "thread preempted about 650 times a second, mostly by Fast DDS's threads: the "
+              "readers' listeners (`dds.shm.*`) and its own event thread (`dds.ev.*`), which "
+              "a reliable writer wakes for each reader of each sample it writes. So, once the "
+              "run has begun, each node under batch puts its event thread under `SCHED_IDLE` "
+              "(`zo_msgs_py.runtime.demote_event_threads`; the graph above does too), where "
+              "it never preempts on wake-up. "
               "Both, alternating in the runs above (it/s: median and runs; CPU and "
               "wake-ups per iteration over all nine processes, from `/proc` in a run of each "
               "of its own):", "",
@@ -961,7 +982,16 @@ def run(quick: bool) -> str:
               sched_row("normal", bare_normal, lock_normal, cpu_normal), "",
               f"Batch over normal: the lockstep {lock_ips / normal_ips:.2f}×, the graph alone "
               f"{bare_ips / bare_normal_ips:.2f}×; batch {gap} ({r_batch:.2f} against "
-              f"{r_normal:.2f}).", ""]
+              f"{r_normal:.2f}).", "",
+              f"Batch with the event threads left under batch (`ZO_EVENT_THREADS=keep`, "
+              f"{len(lock_keep)} runs alternating with those above): the lockstep "
+              f"{keep_ips:.1f} it/s ({keep_runs}) "
+              f"against {lock_ips:.1f}, {lock_ips / keep_ips:.2f}× with the threads demoted; "
+              f"per iteration over the nine processes, in a run of each of its own, "
+              f"{sum(v['cpu_ms'] for v in cpu_keep.values()):.1f} against {total_ms:.1f} ms "
+              f"of CPU, and the threads got a core "
+              f"{sum(v['slices'] for v in cpu_keep.values()):.0f} against "
+              f"{sum(v['slices'] for v in cpu.values()):.0f} times.", ""]
 
     # profile
     log("profile")

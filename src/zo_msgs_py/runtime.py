@@ -262,6 +262,8 @@ def run(prog: str, args: list[str] | None, make_nodes: Callable[[], Iterator[Nod
 
 #: Fast DDS names its timed-events thread ``dds.ev.<participant>`` (Fast DDS 2.14).
 EVENT_THREAD_PREFIX = "dds.ev."
+#: ``ZO_EVENT_THREADS=keep`` leaves the event threads as they are (the benchmark compares).
+EVENT_THREADS_VAR = "ZO_EVENT_THREADS"
 
 
 def demote_event_threads() -> list[int]:
@@ -288,10 +290,14 @@ def demote_event_threads() -> list[int]:
     in 17.8, 21.3 and 18.6 s with the threads demoted from the start, against 14.1, 15.1
     and 16.0 s demoted once the run had begun.
 
+    With ``ZO_EVENT_THREADS=keep`` in the environment it does nothing (``python -m bench``
+    runs the lockstep both ways).
+
     Returns:
         The thread ids demoted (none if the process is not under ``SCHED_BATCH``).
     """
-    if not hasattr(os, "SCHED_IDLE") or os.sched_getscheduler(0) != os.SCHED_BATCH:
+    if (not hasattr(os, "SCHED_IDLE") or os.sched_getscheduler(0) != os.SCHED_BATCH
+            or os.environ.get(EVENT_THREADS_VAR) == "keep"):
         return []
     demoted = []
     for task in Path("/proc/self/task").iterdir():
