@@ -284,6 +284,18 @@ def launch(doc: dict[str, Any], iterations: int, *, executor: str = "events",
                 "tracking": tracking}
 
 
+def _paired(a: list[float], b: list[float]) -> tuple[float, list[float]]:
+    """The median of the ratios a_i / b_i of runs taken one after the other, and the
+    ratios: this machine's speed changes between rounds by up to 2×, so a ratio of two
+    medians can pair a fast round's run with a slow round's."""
+    each = [x / y for x, y in zip(a, b, strict=False)]
+    return statistics.median(each), each
+
+
+def _listed(ratios: list[float]) -> str:
+    return ", ".join(f"{r:.2f}" for r in ratios)
+
+
 def _pp_row(name: str, *groups: list[dict[str, float] | None]) -> str:
     """A row of the per-process table: CPU, wake-ups and times scheduled per iteration of
     each group (mean over its processes; — where a figure is missing)."""
@@ -864,6 +876,7 @@ def run(quick: bool) -> str:
     old_ips = statistics.median(b[0] for b in before)
     old_ms = statistics.median(b[1] for b in before)
     lock_ips = statistics.median(r["ips"] for r in lock["events"])
+    lock_bare, lock_bare_each = _paired([r["ips"] for r in lock["events"]], [b[0] for b in bare])
     lines += [f"The graph alone (`python -m bench.skeleton`: the same nine processes, "
               f"topics, types, QoS, executor and codecs, {deliveries} deliveries per iteration, "
               f"but callbacks that only count, no computation, recording or checks) runs at "
@@ -876,17 +889,24 @@ def run(quick: bool) -> str:
               f"the same graph ran at {old_ips:.0f} it/s "
               f"({', '.join(f'{b[0]:.0f}' for b in before)}) and cost {old_ms:.1f} ms, "
               f"alternating with the runs above.", "",
-              f"lockstep/skeleton: {lock_ips / bare_ips:.2f} (the default run's median "
-              f"{lock_ips:.1f} it/s over the graph's {bare_ips:.0f}; goal 0.85).", ""]
+              f"lockstep/skeleton: {lock_bare:.2f} (the median of the {len(bare)} rounds' "
+              f"ratios, {_listed(lock_bare_each)}: each round's default run over its graph "
+              f"run, taken one after the other; the medians of the runs, {lock_ips:.1f} it/s "
+              f"over {bare_ips:.0f}, give {lock_ips / bare_ips:.2f}, but this machine's speed "
+              f"changes between rounds; goal 0.85).", ""]
     ess_ips = statistics.median(b[0] for b in essential)
+    ess_bare, ess_bare_each = _paired([b[0] for b in essential], [b[0] for b in bare])
+    lock_ess, lock_ess_each = _paired([r["ips"] for r in lock["events"]],
+                                      [b[0] for b in essential])
     lines += [f"The same graph doing the product's essential work and nothing else "
               f"(`bench.skeleton --essential`: the hub records every message with the "
               f"product's recorder, the field evaluates f_k through the scenario's sensors, each "
               f"agent computes `agent_step` with certification) runs at {ess_ips:.0f} it/s "
               f"({', '.join(f'{b[0]:.0f}' for b in essential)}, alternating with the runs "
-              f"above), {ess_ips / bare_ips:.2f} of the graph alone: that is as high as "
-              f"lockstep/skeleton can go with this work, and the lockstep reaches "
-              f"{lock_ips / ess_ips:.2f} of it. Per process and iteration, the lockstep in "
+              f"above), {ess_bare:.2f} of the graph alone (round by round "
+              f"{_listed(ess_bare_each)}): that is as high as lockstep/skeleton can go with "
+              f"this work, and the lockstep reaches {lock_ess:.2f} of it "
+              f"({_listed(lock_ess_each)}). Per process and iteration, the lockstep in "
               f"a run of its own (below) against the first run of each graph (from `/proc`, "
               f"over the middle of the run; *scheduled*: times a thread got a core, "
               f"preemptions included):", "",
@@ -945,15 +965,19 @@ def run(quick: bool) -> str:
         rates = [x["ips"] for x in runs]
         r = statistics.median(rates)
         return (f"| {name} | {g:.0f} ({', '.join(f'{b[0]:.0f}' for b in graph)}) | {r:.1f} "
-                f"({', '.join(f'{x:.1f}' for x in rates)}) | {r / g:.2f} | "
+                f"({', '.join(f'{x:.1f}' for x in rates)}) | "
+                f"{_paired(rates, [b[0] for b in graph])[0]:.2f} | "
                 f"{sum(v['cpu_ms'] for v in per.values()):.1f} | "
                 f"{sum(v['wakeups'] for v in per.values()):.0f} |")
 
     normal_ips = statistics.median(r["ips"] for r in lock_normal)
     keep_ips = statistics.median(r["ips"] for r in lock_keep)
     keep_runs = ", ".join(f"{r['ips']:.1f}" for r in lock_keep)
+    keep_gain, keep_gain_each = _paired([r["ips"] for r in lock["events"]],
+                                        [r["ips"] for r in lock_keep])
     bare_normal_ips = statistics.median(b[0] for b in bare_normal)
-    r_batch, r_normal = lock_ips / bare_ips, normal_ips / bare_normal_ips
+    r_batch = lock_bare
+    r_normal = _paired([r["ips"] for r in lock_normal], [b[0] for b in bare_normal])[0]
     gap = ("leaves the ratio of the two about where it was" if abs(r_batch - r_normal) < 0.03
            else "the lockstep gains more, so the ratio of the two rises" if r_batch > r_normal
            else "the graph gains more, so the ratio of the two falls")
@@ -986,7 +1010,8 @@ def run(quick: bool) -> str:
               f"Batch with the event threads left under batch (`ZO_EVENT_THREADS=keep`, "
               f"{len(lock_keep)} runs alternating with those above): the lockstep "
               f"{keep_ips:.1f} it/s ({keep_runs}) "
-              f"against {lock_ips:.1f}, {lock_ips / keep_ips:.2f}× with the threads demoted; "
+              f"against {lock_ips:.1f}; with the threads demoted the lockstep is "
+              f"{keep_gain:.2f}× as fast (round by round {_listed(keep_gain_each)}); "
               f"per iteration over the nine processes, in a run of each of its own, "
               f"{sum(v['cpu_ms'] for v in cpu_keep.values()):.1f} against {total_ms:.1f} ms "
               f"of CPU, and the threads got a core "
