@@ -287,7 +287,8 @@ def launch(doc: dict[str, Any], iterations: int, *, executor: str = "events",
 def _paired(a: list[float], b: list[float]) -> tuple[float, list[float]]:
     """The median of the ratios a_i / b_i of runs taken one after the other, and the
     ratios: this machine's speed changes between rounds by up to 2×, so a ratio of two
-    medians can pair a fast round's run with a slow round's."""
+    medians can pair a fast round's run with a slow round's. A shorter list holds runs of
+    the first rounds only (the kept event threads, normal scheduling)."""
     each = [x / y for x, y in zip(a, b, strict=False)]
     return statistics.median(each), each
 

@@ -16,7 +16,7 @@ see docs/benchmarks.md). The lockstep's work is the same; its
 processes wake about half as often, and the default run goes about a third faster
 (docs/benchmarks.md, "Scheduling"). Batch keeps the nice value and the fair share of CPU;
 it asks for no privilege. A node under batch also puts Fast DDS's timer thread under
-``SCHED_IDLE`` once its participant exists (:func:`zo_msgs_py.runtime.demote_event_threads`):
+``SCHED_IDLE`` once the run has begun (:func:`zo_msgs_py.runtime.demote_event_threads`):
 woken for every reader of every sample written, it had been the publishers' most
 frequent preemptor.
 
