@@ -200,6 +200,17 @@ def test_only_a_batch_process_puts_its_dds_event_thread_under_sched_idle(
         assert all(p == os.SCHED_OTHER and not d for _, p, d in threads), threads
 
 
+def assert_in_launchers_session(pid: int, launcher: int, name: str) -> None:
+    """A node leads its own process group (the terminal's Ctrl-C reaches the launcher
+    alone) in the launcher's session, so in its autogroup: one task group for the whole
+    run, not one per node (zo_field.launch.children)."""
+    assert os.getpgid(pid) == pid, name
+    assert os.getsid(pid) == os.getsid(launcher) != pid, name
+    group = Path(f"/proc/{pid}/autogroup")
+    if group.exists():  # Linux with CONFIG_SCHED_AUTOGROUP
+        assert group.read_text() == Path(f"/proc/{launcher}/autogroup").read_text(), name
+
+
 def test_children_run_isolated_on_localhost_with_the_runs_domain(launched) -> None:
     run = launched("--iterations", "1000000", name="env")
     wait_for(lambda: run.iteration() >= 0, 60, "the run to start")
@@ -213,6 +224,7 @@ def test_children_run_isolated_on_localhost_with_the_runs_domain(launched) -> No
         # heartbeat's period).
         wait_for(lambda pid=pid: thread_policies(pid) == LOCKSTEP_POLICIES, 10,
                  f"{name}'s threads to take the lockstep's policies")
+        assert_in_launchers_session(pid, run.proc.pid, name)
     # ros_env.sh gives a shell the very same settings, to attach the ros2 CLI in one step.
     attach = run.folder / "ros_env.sh"
     shell = subprocess.run(["bash", "-c", f"ROS_STATIC_PEERS=x; source {attach} && env"],
@@ -324,6 +336,7 @@ def test_fork_server_children_carry_the_runs_environment_and_respawn(launched) -
         assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST", name
         wait_for(lambda pid=pid: thread_policies(pid) == LOCKSTEP_POLICIES, 10,  # the server's
                  f"{name}'s threads to take the lockstep's policies")
+        assert_in_launchers_session(pid, run.proc.pid, name)
     os.kill(before["agent_2"], signal.SIGKILL)  # forked again by the server, and rejoins
     wait_for(lambda: "agent 2 is back" in _hub_log(run.folder), 90, "agent 2 to rejoin")
     assert run.pids()["agent_2"] != before["agent_2"]

@@ -110,6 +110,17 @@ def test_a_node_process_and_its_threads_get_the_runs_scheduling_policy() -> None
     assert os.sched_getscheduler(0) == os.SCHED_OTHER
 
 
+def test_a_node_process_leads_its_own_group_in_the_launchers_session() -> None:
+    """Out of reach of the terminal's Ctrl-C (another process group), yet in the launcher's
+    session and so its scheduling autogroup."""
+    code = "import os; print(os.getpid(), os.getpgid(0), os.getsid(0))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, preexec_fn=children.setup("normal")).stdout.split()
+    pid, pgid, sid = map(int, out)
+    assert pgid == pid != os.getpgid(0)
+    assert sid == os.getsid(0)
+
+
 def test_an_unknown_scheduling_policy_is_refused_naming_it(tmp_path: Path, capsys) -> None:
     with pytest.raises(ValueError, match="'fifo'"):
         children.setup("fifo")

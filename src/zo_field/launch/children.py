@@ -1,5 +1,6 @@
 """How every node process the launcher starts is set up before it runs: it dies with its
-parent, and it runs under the run's CPU scheduling policy.
+parent, it leads a process group of its own in the launcher's session, and it runs under
+the run's CPU scheduling policy.
 
 Both are set between fork and exec (``subprocess.Popen(preexec_fn=...)``), before the
 process has any thread, so every thread it creates later (rclpy's, Fast DDS's) inherits
@@ -19,6 +20,18 @@ it asks for no privilege. A node under batch also puts Fast DDS's timer thread u
 ``SCHED_IDLE`` once the run has begun (:func:`zo_msgs_py.runtime.demote_event_threads`):
 woken for every reader of every sample written, it had been the publishers' most
 frequent preemptor.
+
+Process group, not session: a node is the leader of its own process group, so a Ctrl-C in
+the launcher's terminal reaches the launcher alone, which stops the nodes in order; but it
+stays in the launcher's session. Linux puts each session in an *autogroup* of its own
+(``/proc/sys/kernel/sched_autogroup_enabled``, on by default) and schedules the groups
+against each other before the threads within them: nodes that each started a session
+(``start_new_session``, as the launcher did until 2026-12-18) were nine task groups on two
+cores, and their publishers were switched out in the middle of a burst for threads of
+other groups (the field's main thread 0.96 times per iteration against 0.1 in one group,
+``perf record -e sched:sched_switch``). In one session the default lockstep runs 1.15× as
+fast (four rounds of 1500 iterations, alternating: 1.17, 1.13, 1.17, 1.09). The run as a
+whole now shares one group's CPU with whatever else runs in the launcher's session.
 
 Pure standard library.
 """
@@ -66,8 +79,16 @@ def set_policy(policy: str, pid: int = 0) -> None:
         os.sched_setscheduler(pid, POLICIES[policy], os.sched_param(0))
 
 
+def own_process_group() -> None:
+    """Make this process the leader of a new process group in its session (``setpgid(0,
+    0)``): out of reach of the terminal's Ctrl-C, in the launcher's autogroup (see the
+    module docstring)."""
+    os.setpgid(0, 0)
+
+
 def setup(policy: str) -> Callable[[], None]:
-    """The ``preexec_fn`` of a node process: :func:`die_with_parent` and ``policy``.
+    """The ``preexec_fn`` of a node process: :func:`die_with_parent`,
+    :func:`own_process_group` and ``policy``.
 
     Raises:
         ValueError: If ``policy`` is not one of :data:`POLICIES` (here, in the parent,
@@ -77,6 +98,7 @@ def setup(policy: str) -> Callable[[], None]:
 
     def preexec() -> None:  # runs in the child between fork and exec
         die_with_parent()
+        own_process_group()
         set_policy(policy)
 
     return preexec

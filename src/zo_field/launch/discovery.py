@@ -26,6 +26,8 @@ import sysconfig
 import time
 from pathlib import Path
 
+from zo_field.launch import children
+
 #: What the server prints once it listens.
 READY_LINE = "Server is running"
 #: Environment of the nodes: the server they are clients of.
@@ -89,7 +91,7 @@ class DiscoveryServer:
             self.proc = subprocess.Popen(
                 [str(executable()), "--server-id", "0", "--udp-address", host, "--udp-port",
                  str(self.port)], stdout=out, stderr=subprocess.STDOUT, env=env,
-                start_new_session=True)
+                preexec_fn=children.own_process_group)  # the launcher's session: children
         deadline = time.monotonic() + timeout
         while READY_LINE not in self._text():
             if self.proc.poll() is not None or time.monotonic() > deadline:

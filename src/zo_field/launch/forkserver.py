@@ -5,8 +5,9 @@ project before it creates its node, and an agent half a second more loading numb
 compiled step; 63 of them on 2 cores spend half a minute on that alone. ``zo-launch
 --fork-server`` starts this module once, with the run's environment; it imports the node
 modules and loads the step (never initialising rclpy or DDS) and then, for every request,
-forks a child that redirects its output to its log, starts its own session and runs the
-node's ``main``. Each node is still its own OS process with its own DDS participant, and
+forks a child that redirects its output to its log, leads a process group of its own (in
+the launcher's session, :mod:`zo_field.launch.children`) and runs the node's ``main``.
+Each node is still its own OS process with its own DDS participant, and
 ``/proc/PID/environ`` shows the run's environment (the server was started with it).
 
 Protocol (JSON lines): the launcher writes ``{"id": N, "module": M, "argv": [...], "log":
@@ -143,7 +144,7 @@ def _child(request: dict[str, Any], keep: list[int]) -> None:
     """In the forked child: become the node (never returns)."""
     code = 1
     try:
-        os.setsid()
+        children.own_process_group()
         children.die_with_parent()
         # Open first, then dup2 over 0–2 (the server's pipes are 0 and 1), then close the
         # rest: a close first would hand the pipes' numbers to these very files.

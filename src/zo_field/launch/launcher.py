@@ -262,7 +262,7 @@ class Child:
             self.log.close()
         self.log = open(self.log_path, "ab")  # appends across respawns
         self.proc = subprocess.Popen(self.argv, stdout=self.log, stderr=subprocess.STDOUT,
-                                     stdin=subprocess.DEVNULL, env=env, start_new_session=True,
+                                     stdin=subprocess.DEVNULL, env=env,
                                      preexec_fn=children.setup(self.policy))
 
     def alive(self) -> bool:
