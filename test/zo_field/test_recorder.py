@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import io
+import random
 import shutil
 import time
 from pathlib import Path
@@ -9,10 +11,18 @@ from pathlib import Path
 import pytest
 import yaml
 from mcap.reader import make_reader
+from mcap.writer import CompressionType
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
-from zo_field.bag.recorder import BAG_FILE, BagWriteError, Recorder, RecorderError, recover
+from zo_field.bag.recorder import (
+    BAG_FILE,
+    BagWriteError,
+    BatchWriter,
+    Recorder,
+    RecorderError,
+    recover,
+)
 from zo_msgs_py import convert, topics
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
@@ -164,3 +174,41 @@ def test_an_unclosed_bag_lacks_at_most_the_last_flush_interval(tmp_path: Path) -
     kept = times[got.messages - 1]
     assert (times[-1] - kept) / 1e9 <= rec.flush_interval + 0.05
     rec.close()
+
+
+def _written(batched: bool, chunk_size: int) -> bytes:
+    """The same messages through BatchWriter.add_messages or mcap's own add_message."""
+    out = io.BytesIO()
+    writer = BatchWriter(out, chunk_size, CompressionType.ZSTD)
+    writer.start(profile="ros2", library="test")
+    schema = writer.register_schema(name="s", encoding="ros2msg", data=b"x")
+    channels = [writer.register_channel(topic=f"/t{c}", message_encoding="cdr",
+                                        schema_id=schema) for c in range(5)]
+    rng = random.Random(7)
+    for k in range(400):
+        batch = [(c, 10**18 + 1000 * k + rng.randrange(-1500, 1500),  # not in time order
+                  rng.randbytes(rng.randrange(0, 300)), 10**18 + k, k)
+                 for c in channels if rng.random() < 0.8]
+        if batched:
+            writer.add_messages(batch)
+        else:
+            for message in batch:
+                writer.add_message(*message)
+        if k % 37 == 0:
+            writer.flush()
+    writer.finish()
+    return out.getvalue()
+
+
+@pytest.mark.parametrize("chunk_size", [1 << 20, 2000])  # 2000: chunks end mid-batch too
+def test_batch_writer_writes_what_mcaps_add_message_writes_byte_for_byte(
+        chunk_size: int) -> None:
+    """It uses mcap's private state for speed: this holds it to mcap's own output (the
+    pinned mcap 1.6.0), statistics, indexes and chunk boundaries included."""
+    batched = _written(True, chunk_size)
+    assert batched == _written(False, chunk_size)
+    summary = make_reader(io.BytesIO(batched)).get_summary()
+    assert summary is not None and summary.statistics is not None
+    assert summary.statistics.message_count == sum(
+        1 for _ in make_reader(io.BytesIO(batched)).iter_messages())
+    assert len(summary.chunk_indexes) > (20 if chunk_size == 2000 else 5)
