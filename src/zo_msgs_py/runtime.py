@@ -278,9 +278,12 @@ def demote_event_threads() -> list[int]:
     do and never preempts on wake-up. Its timers (heartbeats, repairs, participant
     announcements every few seconds) are not on the lockstep's path, and a lockstep
     always leaves a core idle soon, since every node waits for the others once per
-    iteration. Measured: the default run 14 % faster (median of 6 alternating rounds); per
-    iteration the hub's main thread preempted 1.7 times instead of 9.2, the field's 1.2
-    instead of 5.6 (``/proc/<pid>/task/*/status``, a run of each).
+    iteration. Measured when every node ran in a session (and autogroup) of its own: the
+    default run 14 % faster (median of 6 alternating rounds); per iteration the hub's main
+    thread preempted 1.7 times instead of 9.2, the field's 1.2 instead of 5.6
+    (``/proc/<pid>/task/*/status``, a run of each). With the nodes in the launcher's
+    session (:mod:`zo_field.launch.children`) most of that preemption is gone either way,
+    and the gain is small: 0.98 and 1.08 round by round in the bench of 2026-12-18.
 
     Only under ``SCHED_BATCH``, the lockstep's policy (:mod:`zo_field.launch.children`):
     in real time, or in a process started by hand, the threads keep the policy they have.
