@@ -37,13 +37,16 @@ def test_an_agent_killed_at_a_random_iteration(launched, run_index: int) -> None
     A restarted agent needs a few seconds (Python start-up, discovery) to rejoin, and a fixed
     iteration count can end the run first on a busy machine. So a respawn run is open-ended:
     the test waits for the hub to hear the agent again, lets 20 more iterations pass, and ends
-    the run with SIGINT. A run that goes on without the agent ends by itself.
+    the run with SIGINT. A run that goes on without the agent ends by itself, after 3000
+    iterations: the test sees the hub's iteration in its progress, once a second, so the kill
+    lands about a second of iterations in (near 270 on 2026-12-18), and a run of 300 could
+    end before it.
     """
     rng = np.random.default_rng(run_index)
     victim = int(rng.integers(DEFAULT.n))
     at = int(rng.integers(15, 70))
     respawn = run_index % 2 == 0
-    k_total = 1_000_000 if respawn else 300
+    k_total = 1_000_000 if respawn else 3000
     args = ["--iterations", str(k_total), "--command-timeout", "0.5", "--no-report"]
     run = launched(*args, "--on-agent-death", "respawn" if respawn else "continue",
                    name=f"kill{run_index}")
