@@ -278,6 +278,8 @@ def launch(doc: dict[str, Any], iterations: int, *, executor: str = "events",
                 "iterations": k, "seconds": seconds, "ips": k / stepped, "held": done["held"],
                 "hub_cpu_s": hub_cpu[-1] - hub_cpu[0] if len(hub_cpu) > 1 else math.nan,
                 "startup_s": started, "wall_s": wall,
+                # Node processes the launcher restarted in start-up (zo_field.launch.stall).
+                "stall_restarts": out.count("; restarting it ("),
                 "n": n, "messages": facts["messages"], "topics": facts["topics"],
                 "bag_bytes_per_iteration": bag_bytes / max(k, 1), "rss_mib": rss,
                 "processes": len(pids), "pids": pids, "run_cpu_s": run_cpu,
@@ -697,8 +699,9 @@ def scale_section(quick: bool) -> list[str]:
               "(`--discovery server`); the last row with the nodes under `SCHED_OTHER` "
               "(`--scheduling normal`, section 1–2) instead of the default batch:", "",
               "| nodes started as | discovery | scheduling | start-up + discovery s | it/s | "
-              "median RSS / process MiB | CPU µs / agent-iteration |",
-              "|---|---|---|---|---|---|---|"]
+              "median RSS / process MiB | CPU µs / agent-iteration | stalled nodes restarted "
+              "| agent-iterations held |",
+              "|---|---|---|---|---|---|---|---|---|"]
     if quick:
         return [*lines, "(not in --quick)", ""]
     doc = scale_doc(4, 40)
@@ -711,16 +714,24 @@ def scale_section(quick: bool) -> list[str]:
         except RunFailed as exc:  # said in the table, not hidden
             lines.append(f"| {started} | {how} | {policy} | did not start: {exc.ready} of 61 "
                          f"agents matched every endpoint within {STARTUP_TABLE_DEADLINE:.0f} s "
-                         "| | | |")
+                         "| | | | | |")
             continue
         mem = statistics.median(r["rss_mib"].values()) if r["rss_mib"] else math.nan
         lines.append(f"| {started} | {how} | {policy} | "
                      f"{r['startup_s']:.1f} | {r['ips']:.1f} | {mem:.0f} | "
-                     f"{r['run_cpu_s'] / (r['n'] * 40) * 1e6:.0f} |")
+                     f"{r['run_cpu_s'] / (r['n'] * 40) * 1e6:.0f} | {r['stall_restarts']} | "
+                     f"{r['held']} |")
     lines += ["", "Simple discovery has every participant announce itself and every endpoint "
               "to every other, so its traffic grows with the square of the processes; with a "
               "server each node learns only the endpoints it matches. Forking saves each node "
-              "its imports and an agent its compiled step (about a second of CPU).", ""]
+              "its imports and an agent its compiled step (about a second of CPU). Stalled "
+              "nodes restarted: node processes the launcher killed and started anew because "
+              "the hub had not heard them for 10 s (a Fast DDS participant deadlocked in its "
+              "shared-memory transport, zo_field.launch.stall); the start-up includes them. "
+              "Agent-iterations held: iterations in which the hub held an agent in place for "
+              "want of its command; an agent ready but deaf from the start (its shared-memory "
+              "port re-created under it, another face of the same transport's fault, not "
+              "repaired) is held for all 40.", ""]
     return lines
 
 

@@ -3,7 +3,9 @@
 The hub appends one JSON object per line, each with ``event`` and ``time`` (Unix seconds):
 
 * ``waiting``: before iteration 0, every 2 s; ``waiting_for`` names the nodes (and their
-  last status) and the hub endpoints not ready yet;
+  last status) and the hub endpoints not ready yet; ``silent`` lists the nodes the hub has
+  not heard within :data:`SILENT_AFTER` seconds (never, or not lately), whom the launcher
+  restarts if they stay so (:mod:`zo_field.launch.stall`);
 * ``started``: iteration 0 was published; ``nodes``;
 * ``progress``: about once a second; ``k``, ``iterations``, ``ips`` (iterations per
   second since the start), ``centroid_error`` (‖centroid − x*‖, null before x* is heard),
@@ -30,6 +32,10 @@ from typing import Any, TextIO
 #: The file's name in a run folder.
 STATUS_FILE = "status.jsonl"
 EVENTS = ("waiting", "started", "progress", "done", "failed")
+#: Seconds without a status on /diagnostics after which the hub counts a node that has not
+#: started as silent (``waiting``'s ``silent``) and does not start on its old readiness. A
+#: node still starting says its readiness every 0.2 s (``zo_msgs_py.runtime.Heartbeat``).
+SILENT_AFTER = 5.0
 
 
 class StatusWriter:

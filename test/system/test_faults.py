@@ -167,6 +167,40 @@ def test_the_field_killed_ends_the_run_naming_it_with_a_valid_bag(launched) -> N
 
 
 
+@pytest.mark.parametrize("victim", ["agent_3", "hub"])
+def test_a_node_stalled_in_start_up_is_restarted_and_the_run_is_whole(launched,
+                                                                       victim: str) -> None:
+    """A node process that never reaches the graph, as one whose Fast DDS participant has
+    deadlocked (zo_field.launch.stall): here stopped (SIGSTOP) as soon as it exists, before
+    it can be heard. The launcher kills it and starts it anew, and the run is whole."""
+    run = launched("--iterations", "60", name="stall")
+    wait_for(lambda: victim in run.pids(), 30, "the nodes to start")
+    before = run.pids()
+    os.kill(before[victim], signal.SIGSTOP)
+    assert run.wait(timeout=180) == 0, run.output
+    after = run.pids()
+    assert after[victim] != before[victim]
+    assert {k: v for k, v in after.items() if k != victim} == {
+        k: v for k, v in before.items() if k != victim}  # nobody else restarted
+    assert not alive(before[victim])
+    if victim == "hub":
+        said = re.findall(r"the hub \(pid (\d+)\) has said nothing for (\d+) s and used no "
+                          r"CPU; restarting it \((\d)/2\)", run.output)
+        assert said == [(str(before["hub"]), said[0][1], "1")], run.output
+        quiet = int(said[0][1])
+    else:
+        said = re.findall(r"the hub has not heard (\S+) \((\S+), pid (\d+)\) for (\d+) s"
+                          r"[^\n]*restarting it \((\d)/2\)", run.output)
+        assert said == [("/agent_3/agent", victim, str(before[victim]), said[0][3], "1")], (
+            run.output)
+        quiet = int(said[0][3])
+    assert quiet >= 10, run.output  # stall.STALL_AFTER
+    assert run.output.count("restarting it") == 1, run.output
+    facts = info(run.folder / "bag")
+    assert facts["iterations"] == 60 and facts["faults"] == [], facts
+    assert all(facts["agents"][str(i)]["cmd_vel"] == 60 for i in range(DEFAULT.n)), facts
+
+
 _PROBE = """
 import os, sys
 import rclpy

@@ -4,35 +4,46 @@ from __future__ import annotations
 
 import math
 import os
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import pytest
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.parameter import Parameter
+from rclpy.serialization import serialize_message
 
 from zo_field.ros.hub import HubNode
 from zo_field.world import scenario
-from zo_msgs_py import convert
+from zo_msgs_py import convert, runtime
+from zo_msgs_py.status import SILENT_AFTER, read_status
 
 SC = scenario.load(scenario.builtin("default"))
 DT_NS = convert.dt_nanoseconds(SC.dt)
 
 
 @pytest.fixture
-def hub(tmp_path: Path) -> Iterator[HubNode]:
+def waiting_hub(tmp_path: Path) -> Iterator[HubNode]:
+    """A hub before iteration 0, its status channel in ``tmp_path/status.jsonl``."""
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=231 - os.getpid() % 10)
     node = HubNode(context=ctx, parameter_overrides=[
         Parameter("scenario", value=str(scenario.builtin("default"))),
-        Parameter("bag", value=str(tmp_path / "bag"))])
-    node.publish_iteration(0)  # as if every node were ready
+        Parameter("bag", value=str(tmp_path / "bag")),
+        Parameter("status_file", value=str(tmp_path / "status.jsonl"))])
     yield node
     node.close()
     node.destroy_node()
     rclpy.try_shutdown(context=ctx)
+
+
+@pytest.fixture
+def hub(waiting_hub: HubNode) -> HubNode:
+    waiting_hub.publish_iteration(0)  # as if every node were ready
+    return waiting_hub
 
 
 def _cmd(u: list[float], k: int) -> bytes:
@@ -130,3 +141,31 @@ def test_run_time_parameters_are_validated(hub: HubNode) -> None:
     assert not res.successful and "marker_every" in res.reason and "0" in res.reason
     res = hub.set_parameters([Parameter("scenario", value="x")])[0]
     assert not res.successful
+
+
+def _statuses(hub: HubNode, names: list[str], message: str = runtime.READY) -> None:
+    arr = DiagnosticArray(status=[DiagnosticStatus(name=n, message=message) for n in names])
+    hub.on_diagnostics(serialize_message(arr), 0)
+
+
+def test_the_hub_names_silent_nodes_and_starts_only_on_fresh_readiness(
+        waiting_hub: HubNode, tmp_path: Path) -> None:
+    hub = waiting_hub
+    hub.ready.missing = lambda: []  # type: ignore[method-assign]  # its own endpoints: no peers here
+    names = sorted(hub.expected)
+    _statuses(hub, names[1:])
+    now = time.monotonic()
+    assert hub.silent(now) == [names[0]]  # never heard
+    _statuses(hub, names[:1])
+    hub.heard_at[names[1]] -= SILENT_AFTER + 1.0  # ready, but not heard since
+    now = time.monotonic() + 3.0  # past the period of the waiting status
+    hub.maybe_start(now)
+    assert hub.lockstep.k < 0  # every node said ready, but one has gone silent
+    waiting = read_status(tmp_path / "status.jsonl")[-1]
+    assert waiting["event"] == "waiting" and waiting["silent"] == [names[1]]
+    assert f"{names[1]} (silent for " in waiting["waiting_for"]
+    assert "s; last: ready)" in waiting["waiting_for"]
+    _statuses(hub, names[1:2])  # heard again
+    hub.maybe_start(time.monotonic())
+    assert hub.lockstep.k == 0
+    assert read_status(tmp_path / "status.jsonl")[-1]["event"] == "started"

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import fcntl
 import os
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -62,3 +64,52 @@ def test_a_held_port_a_young_port_and_other_domains_are_kept(tmp_path: Path) -> 
 
 def test_a_missing_directory_has_no_zombies(tmp_path: Path) -> None:
     assert shm.clean([shm.domain_ports(1)], tmp_path / "absent") == []
+
+
+_LISTENER = """
+import fcntl, socket, sys, time
+socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(3)]
+for s in socks:
+    s.bind(("127.0.0.1", 0))
+print(*(s.getsockname()[1] for s in socks), flush=True)
+files = [open(p, "rb") for p in sys.stdin.readline().split()]
+for f in files:
+    fcntl.flock(f, fcntl.LOCK_EX)
+print("held", flush=True)
+time.sleep(60)
+"""
+
+
+def test_the_ports_a_process_listens_on_are_its_udp_ports_whose_lock_files_it_holds(
+        tmp_path: Path) -> None:
+    """A real child process, as a Fast DDS participant: it binds UDP ports and holds the
+    SHM lock files of two of them. A lock file of a port it has not bound (one it might be
+    testing for a zombie) and a plain segment it maps are not its ports."""
+    child = subprocess.Popen([sys.executable, "-c", _LISTENER], stdin=subprocess.PIPE,
+                             stdout=subprocess.PIPE, text=True)
+    try:
+        assert child.stdout is not None and child.stdin is not None
+        a, b, unlocked = map(int, child.stdout.readline().split())
+        foreign = next(p for p in range(40000, 41000) if p not in (a, b, unlocked))
+        held = [_port(tmp_path, a)[-1], _port(tmp_path, b, lock="_sl")[-1],
+                _port(tmp_path, foreign)[-1], _port(tmp_path, unlocked, lock=None)[0]]
+        child.stdin.write(" ".join(map(str, held)) + "\n")
+        child.stdin.flush()
+        assert child.stdout.readline() == "held\n"
+        assert shm.listening_ports(child.pid) == sorted([a, b])
+    finally:
+        child.kill()
+        child.wait()
+    assert shm.listening_ports(child.pid) == []  # gone: nothing to read
+
+
+def test_release_unlinks_only_the_lock_files_and_remove_every_file(tmp_path: Path) -> None:
+    first = _port(tmp_path, 7020)
+    second = _port(tmp_path, 7022, lock="_sl")
+    other = _port(tmp_path, 7024)
+    shm.release([7020, 7022], tmp_path)
+    assert [p.exists() for p in first] == [True, True, False]  # segment, semaphore, lock
+    assert [p.exists() for p in second] == [True, True, False]
+    shm.remove([7020, 7022, 7026], tmp_path)  # 7026 has no files: nothing to do
+    assert not any(p.exists() for p in first + second)
+    assert all(p.exists() for p in other)

@@ -36,6 +36,9 @@
   still hear), or restarts it (``--respawn`` for short; at most ``--max-respawns`` times
   each) so that it rejoins at the current iteration from the hub's pose. When the field or
   the hub dies the run always stops.
+* Before iteration 0, a node process whose nodes the hub has not heard for 10 s while the
+  start-up stood still is killed and started anew, at most twice (a Fast DDS 2.14
+  participant can deadlock in start-up and never reach the graph: :mod:`.stall`).
 """
 
 from __future__ import annotations
@@ -52,6 +55,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
@@ -63,7 +67,7 @@ from zo_field.analysis import paper
 from zo_field.analysis.report import write_report
 from zo_field.bag.reader import load_run
 from zo_field.bag.recorder import EXIT_BAG_WRITE
-from zo_field.launch import children, shm
+from zo_field.launch import children, shm, stall
 from zo_field.launch import discovery as discovery_server
 from zo_field.launch.forkserver import ForkedProcess, ForkServer
 from zo_field.world.scenario import (
@@ -252,9 +256,15 @@ class Child:
     #: Its CPU scheduling policy (:mod:`zo_field.launch.children`); a forked node has the
     #: fork server's.
     policy: str = children.DEFAULT_POLICY
+    #: The nodes it hosts whose readiness the hub waits for (fully qualified names).
+    nodes: tuple[str, ...] = ()
+    #: When it was last started (monotonic s), and its restarts in start-up for a stall.
+    started_at: float = 0.0
+    stall_restarts: int = 0
 
     def start(self, env: dict[str, str], server: ForkServer | None = None) -> None:
         """Start (or restart) the node: a new interpreter, or forked by ``server``."""
+        self.started_at = time.monotonic()
         if server is not None:  # argv is [python, -m, module, args...]
             self.proc = server.spawn(self.argv[2], self.argv[3:], self.log_path)
             return
@@ -321,14 +331,16 @@ def build_children(sc: Scenario, folder: Path, params: Path,
     realtime = sc.is_realtime_run
     hub = "zo_field.ros.realtime_hub" if realtime else "zo_field.ros.hub"
     agent = "zo_agent.ros.realtime" if realtime else "zo_agent.ros.node"
-    out = [Child("field", [*py, "zo_field.ros.field_node", *ros], logs / "field.log"),
+    out = [Child("field", [*py, "zo_field.ros.field_node", *ros], logs / "field.log",
+                 nodes=("/" + topics.FIELD_NODE,)),
            Child("hub", [*py, hub, *ros], logs / "hub.log")]
     ids = list(range(sc.n))
     for s in range(0, sc.n, agents_per_process):
         group = ids[s:s + agents_per_process]
         name = f"agent_{group[0]}" if len(group) == 1 else f"agents_{group[0]}-{group[-1]}"
         out.append(Child(name, [*py, agent, "--ids", ",".join(map(str, group)), *ros],
-                         logs / f"{name}.log"))
+                         logs / f"{name}.log",
+                         nodes=tuple(topics.agent_node_fqn(i) for i in group)))
     return out
 
 
@@ -619,6 +631,18 @@ class Watch:
     server: ForkServer | None = None
     t0: float = field(default_factory=time.monotonic)
     tty: bool = field(default_factory=sys.stdout.isatty)
+    #: Nodes stalled in start-up, from the hub's "waiting" statuses (:mod:`.stall`), and
+    #: how many of the status events read so far it has seen.
+    stalls: stall.StallWatch = field(init=False)
+    seen: int = 0
+    #: When the launcher last read a status of the hub's, and the hub's CPU seconds
+    #: sampled since (:func:`stall.idle`), until the run starts.
+    hub_heard_at: float = 0.0
+    hub_cpu: list[tuple[float, float]] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        self.stalls = stall.StallWatch(frozenset(n for c in self.launch.children
+                                                 for n in c.nodes))
 
     def run(self) -> int:
         """Until the hub ends the run (0), a node dies (1), start-up fails (1) or the
@@ -634,6 +658,7 @@ class Watch:
                     return 0
                 if self.fatal(self.handle_agent_deaths(dead)) or self.late():
                     return 1
+                self.restart_stalled()
                 self.show_progress()
                 time.sleep(0.1)
         finally:
@@ -670,6 +695,101 @@ class Watch:
               f"{_disk_full_note(self.folder, c, code)}"
               f"\n--- last lines of {c.log_path} ---\n{c.tail()}", file=sys.stderr, flush=True)
         return True
+
+    def restart_stalled(self) -> None:
+        """Before the run starts, restart the node processes whose nodes the hub has not
+        heard for :data:`stall.STALL_AFTER` seconds while the start-up stood still (a
+        participant stuck in Fast DDS, :mod:`zo_field.launch.stall`), each at most
+        :data:`stall.MAX_STALL_RESTARTS` times; the start-up deadline still holds."""
+        events = self.status.events
+        if len(events) == self.seen:
+            self.status.poll()
+        now = time.monotonic()
+        if len(events) > self.seen:
+            self.hub_heard_at = now
+        for e in events[self.seen:]:
+            if e["event"] == "waiting" and "silent" in e:
+                self.stalls.observe(now, e["silent"])
+        self.seen = len(events)
+        if self.status.last("started") is not None:
+            return
+        self.restart_stalled_hub(now)
+        stalled = self.stalls.stalled(now)
+        restarted: list[str] = []
+        for c in self.launch.children:
+            hit = sorted(stalled.intersection(c.nodes))
+            if (not hit or not c.alive() or now - c.started_at < self.stalls.after
+                    or c.stall_restarts >= stall.MAX_STALL_RESTARTS):
+                continue
+            c.stall_restarts += 1
+            quiet = now - self.stalls.silent_since[hit[0]]
+            print(f"\nzo-launch: the hub has not heard {', '.join(hit)} ({c.name}, pid "
+                  f"{c.proc.pid if c.proc else '?'}) for {quiet:.0f} s while the start-up "
+                  "stood still; restarting it "
+                  f"({c.stall_restarts}/{stall.MAX_STALL_RESTARTS}): its DDS participant is "
+                  "probably stuck (a Fast DDS 2.14 shared-memory deadlock, "
+                  "eProsima/Fast-DDS#6485; zo_field.launch.stall)", flush=True)
+            self.replace(c)
+            restarted += c.nodes
+        if restarted:
+            self.stalls.restarted(restarted, time.monotonic())
+            _write_pids(self.folder, self.launch)
+
+    def restart_stalled_hub(self, now: float) -> None:
+        """Restart the hub if it has said nothing for :data:`stall.STALL_AFTER` seconds and
+        used no CPU meanwhile (stuck in Fast DDS before its first status); its bag so far,
+        made before the run's first message, goes to ``logs/``."""
+        hub = self.launch.children[1]
+        cpu = stall.process_cpu(hub.proc.pid) if hub.proc is not None else None
+        if cpu is None:
+            return
+        self.hub_cpu = [s for s in self.hub_cpu if s[0] >= now - 2 * stall.STALL_AFTER]
+        self.hub_cpu.append((now, cpu))
+        quiet = now - max(hub.started_at, self.hub_heard_at)
+        if (quiet < stall.STALL_AFTER or not stall.idle(self.hub_cpu, now)
+                or hub.stall_restarts >= stall.MAX_STALL_RESTARTS):
+            return
+        hub.stall_restarts += 1
+        pid = hub.proc.pid if hub.proc is not None else 0
+        print(f"\nzo-launch: the hub (pid {pid}) has said nothing for {quiet:.0f} s and used "
+              f"no CPU; restarting it ({hub.stall_restarts}/{stall.MAX_STALL_RESTARTS}): its DDS "
+              "participant is probably stuck (a Fast DDS 2.14 shared-memory deadlock, "
+              "eProsima/Fast-DDS#6485; zo_field.launch.stall)", flush=True)
+        self.replace(hub, before_start=lambda: self._set_bag_aside(pid))
+        self.hub_cpu = []
+        self.stalls.restarted((), time.monotonic())
+        _write_pids(self.folder, self.launch)
+
+    def _set_bag_aside(self, pid: int) -> None:
+        bag = self.folder / "bag"
+        if bag.exists():
+            bag.rename(self.folder / "logs" / f"bag_of_stalled_hub_{pid}")
+
+    def replace(self, c: Child, before_start: Callable[[], None] | None = None) -> None:
+        """Start ``c`` anew, then kill the old process (its participant may be stuck, so no
+        clean stop) once the new one has its participant: the new one then cannot get the
+        old one's port numbers, which other processes still have open. The old process's
+        shared-memory ports go with it (:func:`shm.release`, :func:`shm.remove`)."""
+        old = c.proc
+        ports = shm.listening_ports(old.pid) if old is not None else []
+        if before_start is not None:
+            before_start()
+        try:
+            c.start(self.env, self.server)
+            new = c.proc.pid if c.proc is not None else None
+            deadline = time.monotonic() + stall.REPLACEMENT_WAIT
+            while (new is not None and c.alive() and not self.launch.interrupted
+                   and time.monotonic() < deadline
+                   and f"started (pid {new})" not in c.tail(200)):
+                time.sleep(0.05)
+        finally:
+            if old is not None:
+                shm.release(ports)
+                with contextlib.suppress(ProcessLookupError):
+                    old.send_signal(signal.SIGKILL)
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    old.wait(timeout=5.0)
+                shm.remove(ports)
 
     def late(self) -> bool:
         """Whether the nodes missed the start-up deadline (said so)."""

@@ -27,6 +27,7 @@ Pure standard library.
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import os
 import re
@@ -108,10 +109,70 @@ def clean(ranges: Iterable[range], shm_dir: Path = SHM_DIR, min_age: float = MIN
           now: float | None = None) -> list[int]:
     """Remove every file of the zombie ports of ``ranges``; returns those ports."""
     ports = zombie_ports(ranges, shm_dir, min_age, now)
+    remove(ports, shm_dir)
+    return ports
+
+
+def listening_ports(pid: int, proc: Path = Path("/proc")) -> list[int]:
+    """The SHM ports process ``pid`` listens on: those whose lock file it holds open and
+    whose number it has bound as a UDP port too (a participant listens on both with the
+    same numbers), so never another process's port that it only happens to be testing."""
+    locks: set[int] = set()
+    sockets: set[int] = set()
+    try:
+        fds = list((proc / str(pid) / "fd").iterdir())
+    except OSError:  # gone, or not ours to read
+        return []
+    for fd in fds:
+        try:
+            target = os.readlink(fd)
+        except OSError:
+            continue
+        m = _LOCK_TARGET.fullmatch(target)
+        if m is not None:
+            locks.add(int(m.group(1)))
+        m = _SOCKET.fullmatch(target)
+        if m is not None:
+            sockets.add(int(m.group(1)))
+    return sorted(locks & udp_ports(sockets, proc))
+
+
+_LOCK_TARGET = re.compile(r".*/fastrtps_port(\d+)(?:_el|_sl)")
+_SOCKET = re.compile(r"socket:\[(\d+)\]")
+
+
+def udp_ports(inodes: set[int], proc: Path = Path("/proc")) -> set[int]:
+    """The local port numbers of the IPv4 UDP sockets among ``inodes``
+    (``/proc/net/udp``: local address as hex ``ADDR:PORT``, the inode in column 10)."""
+    out: set[int] = set()
+    try:
+        lines = (proc / "net" / "udp").read_text().splitlines()[1:]
+    except OSError:
+        return out
+    for line in lines:
+        f = line.split()
+        if len(f) > 9 and int(f[9]) in inodes:
+            out.add(int(f[1].rsplit(":", 1)[1], 16))
+    return out
+
+
+def release(ports: Iterable[int], shm_dir: Path = SHM_DIR) -> None:
+    """Unlink the lock files of ``ports``, whose listener is about to be killed.
+
+    Once a listener is dead, Fast DDS in another process takes its port for a zombie only
+    while the lock file is still there. A writer that recovers a zombie port whose dead
+    listener was in the middle of a message deadlocks (eProsima/Fast-DDS#6485,
+    :mod:`zo_field.launch.stall`). With the lock file gone first, nobody sees a zombie."""
+    for port in ports:
+        for s in _LOCKS:
+            with contextlib.suppress(FileNotFoundError):
+                (shm_dir / f"fastrtps_port{port}{s}").unlink()
+
+
+def remove(ports: Iterable[int], shm_dir: Path = SHM_DIR) -> None:
+    """Unlink every file of ``ports`` (a killed listener's): the next participant to get
+    one of these port numbers creates it afresh."""
     for port in ports:
         for p in port_files(shm_dir, port):
-            try:
+            with contextlib.suppress(FileNotFoundError):
                 p.unlink()
-            except FileNotFoundError:
-                pass
-    return ports

@@ -7,7 +7,9 @@ Iteration k: publish ``/clock`` = k·dt, then every agent's ``/agent_i/proximity
 it publishes the final poses, closes the bag and exits.
 
 Iteration 0 starts only when every agent and the field have reported ``ready`` on
-``/diagnostics`` (all their endpoints matched) and the hub's own endpoints are matched.
+``/diagnostics`` (all their endpoints matched), each within the last
+:data:`zo_msgs_py.status.SILENT_AFTER` seconds (a node gone silent since may be stuck,
+:mod:`zo_field.launch.stall`), and the hub's own endpoints are matched.
 
 Recording: every topic of the run goes into a rosbag2 MCAP bag (:mod:`zo_field.bag.recorder`).
 Topics published by other nodes are recorded from raw subscriptions, as received; the
@@ -73,7 +75,7 @@ from zo_field.world.scenario import Scenario, ScenarioError, load
 from zo_field.world.sensing import sensed_all
 from zo_msgs_py import convert, qos, runtime, topics
 from zo_msgs_py.qos import Qos
-from zo_msgs_py.status import StatusWriter
+from zo_msgs_py.status import SILENT_AFTER, StatusWriter
 
 #: The hub's timer (start, command timeouts, the end of the drain, progress): each callback
 #: costs about 0.2 ms of CPU, so 10 Hz rather than the 50 Hz it had (timeouts are seconds).
@@ -109,8 +111,10 @@ class HubNode(Node):
         self.ready_nodes: set[str] = set()
         #: "every agent is absent" said (again once someone rejoins and all leave again).
         self.all_absent_said = False
-        #: Each node's last status on /diagnostics before the run starts.
+        #: Each node's last status on /diagnostics before the run starts, and when it came
+        #: (monotonic s).
         self.node_status: dict[str, str] = {}
+        self.heard_at: dict[str, float] = {}
         self.last_waiting = time.monotonic()
         self.expected = {topics.agent_node_fqn(i) for i in range(self.n)} | {
             "/" + topics.FIELD_NODE}
@@ -281,16 +285,33 @@ class HubNode(Node):
         if self.lockstep.k >= 0:
             return
         arr = deserialize_message(data, DiagnosticArray)
+        now = time.monotonic()
         for st in arr.status:
             if st.name in self.expected:
                 self.node_status[st.name] = st.message
+                self.heard_at[st.name] = now
                 if st.message == runtime.READY:
                     self.ready_nodes.add(st.name)
 
-    def waiting_for(self) -> str:
+    def silent(self, now: float) -> list[str]:
+        """The nodes not heard within SILENT_AFTER seconds (never, or not lately): a
+        node whose participant is stuck says nothing (:mod:`zo_field.launch.stall`)."""
+        return sorted(n for n in self.expected
+                      if now - self.heard_at.get(n, -math.inf) >= SILENT_AFTER)
+
+    def waiting_for(self, now: float) -> str:
         """Who is not ready yet, and what each still misses (its last status)."""
-        parts = [f"{name} ({self.node_status.get(name, 'no status heard')})"
-                 for name in sorted(self.expected - self.ready_nodes)]
+        silent = set(self.silent(now))
+        parts = []
+        for name in sorted((self.expected - self.ready_nodes) | silent):
+            last = self.node_status.get(name)
+            if last is None:
+                parts.append(f"{name} (no status heard)")
+            elif name in silent:
+                parts.append(f"{name} (silent for {now - self.heard_at[name]:.0f} s; last: "
+                             f"{last})")
+            else:
+                parts.append(f"{name} ({last})")
         parts += [f"hub ({m})" for m in self.ready.missing()]
         return "; ".join(parts)
 
@@ -380,13 +401,14 @@ class HubNode(Node):
     def maybe_start(self, now: float) -> None:
         """Start iteration 0 once every node and the hub's own endpoints are ready; until
         then say every WAITING_PERIOD whom the hub waits for."""
+        silent = self.silent(now)
         if now - self.last_waiting >= WAITING_PERIOD:
             self.last_waiting = now
-            waiting = self.waiting_for()
+            waiting = self.waiting_for(now)
             if waiting:
                 self.get_logger().info(f"waiting for: {waiting}")
-                self.status.write("waiting", waiting_for=waiting)
-        if self.ready_nodes >= self.expected and not self.ready.missing():
+                self.status.write("waiting", waiting_for=waiting, silent=silent)
+        if self.ready_nodes >= self.expected and not silent and not self.ready.missing():
             self.t_start = now
             self.get_logger().info(f"all {len(self.expected)} nodes ready; iteration 0")
             self.publish_iteration(0)

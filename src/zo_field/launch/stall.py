@@ -1,0 +1,132 @@
+"""Nodes that stall in start-up: which to restart, from the hub's "waiting" statuses.
+
+A node process can be alive, with its executor spinning, and yet never reach the graph:
+Fast DDS 2.14 (the ROS 2 Jazzy wheels) can deadlock a participant's send path when it
+recovers a shared-memory port that another process's watchdog has marked as not OK. The
+recovery loops for ever on an inter-process mutex it already holds
+(``SharedMemManager::Port::recover_blocked_processing``: eProsima/Fast-DDS#6485, fixed by
+eProsima/Fast-DDS#6497, in no release the wheels carry). Every thread that sends then waits
+behind it, nothing of the node goes out, and the hub never hears it.
+
+Measured here (2026-12-20): 4 of 24 starts of the 61-agent lattice as 63 forked processes
+with a discovery server did not start. Each time one agent logged ``started`` and was never
+heard. Stack dumps of three of them showed the asynchronous sender waiting on the mutex of a
+port segment that another agent had just re-created, with every receive and event thread
+waiting behind it. The watchdog marks a port as not OK when its listener takes more than a
+second over one message, and with 63 processes discovering each other on two cores that
+happens. With the restarts below, 30 of 30 such starts began (8 of them after restarts, in
+40-61 s against a median of 25 s). A related fault is not repaired: in 3 of those 30 runs one
+agent was ready but heard nothing for the whole run (held by the hub in every iteration),
+as in 2 of the 20 starts that began before the change.
+
+The launcher cannot repair the participant, but it can replace the process. The hub's
+"waiting" status names the nodes it has not heard within
+:data:`zo_msgs_py.status.SILENT_AFTER` seconds (``silent``). :class:`StallWatch` turns
+those statuses into the nodes to restart. A node counts as stalled when it has been silent
+for :data:`STALL_AFTER` seconds, no silent node has been heard in that time either, and
+the silent nodes are few (:func:`most_restarted`). So a start that is slow but moving,
+like 63 cold interpreters with simple discovery, restarts nobody, nor does one where the
+hub hears almost nobody: that fault is not in the silent nodes.
+
+The launcher starts the replacement first and kills the stalled process once the new one
+has its participant, so the new one cannot get the old one's port numbers, which the other
+processes still have open. Before the kill it unlinks the lock files of the old process's
+shared-memory ports (:func:`zo_field.launch.shm.release`), so that no other process takes
+them for zombies and runs into the same loop.
+
+The hub itself can stall too (seen once, in ``create_publisher``): it then writes no status
+at all. The launcher restarts it when it has written none for :data:`STALL_AFTER` seconds
+and has used no CPU meanwhile (:func:`idle`); its bag, which holds nothing of the run yet,
+is moved to ``logs/``. A hub whose main thread still runs but whose participant hears
+nothing is not told apart from a slow start: the start-up deadline ends that run.
+
+Pure standard library; the launcher feeds it (:class:`zo_field.launch.launcher.Watch`).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+#: Seconds a node must stay silent, with no silent node heard meanwhile, before the
+#: launcher restarts it. In a 61-agent forked start the hub heard every node within 5 s
+#: of its first status in 19 of 20 starts (2026-12-20); it says its status every 2 s.
+STALL_AFTER = 10.0
+#: Restarts of one node process in one start-up. After that the start-up deadline decides.
+MAX_STALL_RESTARTS = 2
+
+
+def most_restarted(expected: int) -> int:
+    """The most silent nodes, of ``expected``, that are restarted: the deadlock takes one
+    participant at a time, and when many nodes fall silent together the fault lies
+    elsewhere (seen once: 55 of 62 nodes ready yet unheard by the hub for 18 s), where
+    restarting them all only adds work."""
+    return max(2, expected // 10)
+
+
+#: Seconds the launcher waits for a replacement process to say ``started`` before it
+#: kills the stalled one (:meth:`zo_field.launch.launcher.Watch.replace`).
+REPLACEMENT_WAIT = 20.0
+#: CPU seconds under which a process counts as idle over :data:`STALL_AFTER` seconds. A
+#: deadlocked hub used none in 5 s (its main thread waits in ``create_publisher``); one
+#: still importing or waiting for its peers uses some, however loaded the machine.
+IDLE_CPU = 0.02
+
+
+def idle(samples: Sequence[tuple[float, float]], now: float,
+         window: float = STALL_AFTER) -> bool:
+    """Whether a process used less than :data:`IDLE_CPU` CPU seconds over the last
+    ``window`` seconds, from ``samples`` of (monotonic s, its CPU s) in time order (False
+    while they do not reach that far back)."""
+    older = [c for t, c in samples if t <= now - window]
+    return bool(older) and samples[-1][1] - older[-1] < IDLE_CPU
+
+
+def process_cpu(pid: int) -> float | None:
+    """CPU seconds (user + system, all threads) of process ``pid``; None once it is gone."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+@dataclass
+class StallWatch:
+    """Which nodes have stalled, from the hub's successive ``silent`` lists.
+
+    Args:
+        expected: Every node the hub waits for (fully qualified names).
+        after: :data:`STALL_AFTER`.
+    """
+
+    expected: frozenset[str]
+    after: float = STALL_AFTER
+    #: When each node now silent became so (continuously, or since its restart).
+    silent_since: dict[str, float] = field(default_factory=dict)
+    #: The last time a silent node was heard again (or the first status).
+    progress_at: float | None = None
+
+    def observe(self, now: float, silent: Iterable[str]) -> None:
+        """One "waiting" status of the hub, seen at ``now`` (monotonic seconds)."""
+        names = set(silent) & self.expected
+        if self.progress_at is None or any(n not in names for n in self.silent_since):
+            self.progress_at = now
+        self.silent_since = {n: self.silent_since.get(n, now) for n in names}
+
+    def stalled(self, now: float) -> set[str]:
+        """The nodes to restart now (see the module docstring)."""
+        if (self.progress_at is None or now - self.progress_at < self.after
+                or len(self.silent_since) > most_restarted(len(self.expected))):
+            return set()
+        return {n for n, t in self.silent_since.items() if now - t >= self.after}
+
+    def restarted(self, names: Iterable[str], now: float) -> None:
+        """``names`` have just been restarted: each gets :attr:`after` seconds afresh, and
+        the others wait for it as they would for progress."""
+        for n in names:
+            if n in self.silent_since:
+                self.silent_since[n] = now
+        self.progress_at = now

@@ -1,0 +1,116 @@
+"""Which nodes the launcher restarts in start-up, from the hub's "waiting" statuses."""
+
+from __future__ import annotations
+
+import os
+
+from hypothesis import given
+from hypothesis import strategies as st
+
+from zo_field.launch.stall import STALL_AFTER, StallWatch, idle, most_restarted, process_cpu
+
+NODES = frozenset({"/field", "/agent_0/agent", "/agent_1/agent", "/agent_2/agent"})
+
+
+def _watch(statuses: list[tuple[float, set[str]]]) -> StallWatch:
+    w = StallWatch(NODES)
+    for t, silent in statuses:
+        w.observe(t, silent)
+    return w
+
+
+def test_a_node_silent_while_the_others_were_heard_stalls_after_the_delay() -> None:
+    w = _watch([(0.0, set(NODES)), (2.0, {"/agent_1/agent"}), (4.0, {"/agent_1/agent"})])
+    assert w.stalled(11.9) == set()  # heard the others at 2 s: 10 s from then
+    assert w.stalled(12.0) == {"/agent_1/agent"}
+
+
+def test_a_start_that_keeps_moving_restarts_nobody() -> None:
+    """63 cold interpreters: the hub hears a few more nodes every status."""
+    silent = sorted(NODES)
+    w = StallWatch(NODES)
+    t = 0.0
+    while len(silent) > 1:
+        w.observe(t, silent)
+        assert w.stalled(t) == set()
+        t += 0.9 * STALL_AFTER
+        silent = silent[1:]
+    w.observe(t, silent)
+    assert w.stalled(t + STALL_AFTER - 0.1) == set()
+    assert w.stalled(t + STALL_AFTER) == set(silent)  # the last one, once nothing moves
+
+
+def test_nobody_is_restarted_while_the_hub_hears_no_node_at_all() -> None:
+    w = _watch([(0.0, set(NODES)), (30.0, set(NODES))])
+    assert w.stalled(60.0) == set()
+
+
+def test_many_silent_nodes_are_not_restarted_the_fault_is_elsewhere() -> None:
+    """62 nodes (61 agents and the field): up to 6 silent ones are restarted, 7 are not."""
+    nodes = frozenset({"/field", *(f"/agent_{i}/agent" for i in range(61))})
+    assert most_restarted(len(nodes)) == 6 and most_restarted(8) == 2
+    for silent, restarted in ((6, True), (7, False)):
+        names = set(sorted(nodes)[:silent])
+        w = StallWatch(nodes)
+        w.observe(0.0, nodes)
+        w.observe(2.0, names)
+        assert w.stalled(12.0) == (names if restarted else set())
+
+
+def test_a_node_that_falls_silent_counts_from_then_and_a_heard_one_is_forgotten() -> None:
+    w = _watch([(0.0, {"/agent_0/agent", "/agent_2/agent"}), (3.0, {"/agent_2/agent"}),
+                (8.0, {"/agent_2/agent", "/field"})])  # the field went quiet at 8 s
+    assert w.stalled(13.0) == {"/agent_2/agent"}
+    assert w.stalled(18.0) == {"/agent_2/agent", "/field"}
+    w.observe(19.0, {"/field"})  # agent 2 was heard again: progress, and it is forgotten
+    assert w.silent_since == {"/field": 8.0}
+    assert w.stalled(28.9) == set()
+    assert w.stalled(29.0) == {"/field"}
+
+
+def test_a_restarted_node_gets_the_full_delay_again() -> None:
+    w = _watch([(0.0, {"/agent_1/agent"})])
+    assert w.stalled(10.0) == {"/agent_1/agent"}
+    w.restarted(["/agent_1/agent"], 10.5)
+    w.observe(12.0, {"/agent_1/agent"})  # the new process has not been heard yet
+    assert w.stalled(20.4) == set()
+    assert w.stalled(20.5) == {"/agent_1/agent"}
+
+
+def test_names_the_hub_does_not_wait_for_are_ignored() -> None:
+    w = _watch([(0.0, {"/hub", "/stray/node"})])
+    assert w.silent_since == {}
+    assert w.stalled(100.0) == set()
+
+
+@given(st.lists(st.tuples(st.floats(0.0, 5.0), st.sets(st.sampled_from(sorted(NODES)))),
+                max_size=20))
+def test_only_silent_nodes_stall_and_never_before_the_delay(
+        steps: list[tuple[float, set[str]]]) -> None:
+    w = StallWatch(NODES)
+    t = 0.0
+    for dt, silent in steps:
+        t += dt
+        w.observe(t, silent)
+        out = w.stalled(t)
+        assert out <= silent
+        assert all(t - w.silent_since[n] >= STALL_AFTER for n in out)
+        assert len(out) <= most_restarted(len(NODES)) < len(NODES)
+
+
+def test_a_process_is_idle_only_if_its_cpu_stood_still_over_the_whole_window() -> None:
+    samples = [(0.0, 1.0), (5.0, 1.005), (10.0, 1.01), (12.0, 1.015)]
+    assert not idle(samples, 9.9)  # the samples do not reach 10 s back yet
+    assert idle(samples, 10.0)
+    assert idle(samples, 12.0)  # from the sample at 0 s: 0.015 s in 12 s
+    assert not idle([*samples, (13.0, 1.5)], 13.0)  # half a second: working
+    assert not idle([], 100.0)
+
+
+def test_the_cpu_of_this_process_grows_and_a_gone_one_has_none() -> None:
+    first = process_cpu(os.getpid())
+    assert first is not None
+    sum(i * i for i in range(2_000_000))
+    second = process_cpu(os.getpid())
+    assert second is not None and second > first
+    assert process_cpu(2**22 + 12345) is None  # beyond pid_max: no such process
