@@ -17,7 +17,15 @@ second over one message, and with 63 processes discovering each other on two cor
 happens. With the restarts below, 30 of 30 such starts began (8 of them after restarts, in
 40-61 s against a median of 25 s). A related fault is not repaired: in 3 of those 30 runs one
 agent was ready but heard nothing for the whole run (held by the hub in every iteration),
-as in 2 of the 20 starts that began before the change.
+as in 2 of the 20 starts that began before the change. Fast DDS lets a process that opens
+an existing port check its health, and when the listener has not woken within a second,
+the opener removes the segment and makes a new one under the same name, while the
+listener stays on the old one (``SharedMemGlobal::open_port_internal``). Seen here: in 4
+of 6 starts a live listener mapped its own port only as a deleted file before any restart
+(and in one, five more 8-12 s after iteration 0). Such a listener still hears the writers
+that had opened the old segment, so it is deaf only to those that came later. Restarting
+the nodes so hit made things worse, because each new participant opens, and checks, every
+peer's port again (one start: 15 restarts). So such nodes are left alone.
 
 The launcher cannot repair the participant, but it can replace the process. The hub's
 "waiting" status names the nodes it has not heard within
