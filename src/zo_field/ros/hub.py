@@ -299,11 +299,11 @@ class HubNode(Node):
         return sorted(n for n in self.expected
                       if now - self.heard_at.get(n, -math.inf) >= SILENT_AFTER)
 
-    def waiting_for(self, now: float) -> str:
-        """Who is not ready yet, and what each still misses (its last status)."""
-        silent = set(self.silent(now))
+    def waiting_for(self, now: float, silent: list[str]) -> str:
+        """Who is not ready yet, and what each still misses (its last status); ``silent``:
+        :meth:`silent` at ``now``."""
         parts = []
-        for name in sorted((self.expected - self.ready_nodes) | silent):
+        for name in sorted((self.expected - self.ready_nodes) | set(silent)):
             last = self.node_status.get(name)
             if last is None:
                 parts.append(f"{name} (no status heard)")
@@ -404,7 +404,7 @@ class HubNode(Node):
         silent = self.silent(now)
         if now - self.last_waiting >= WAITING_PERIOD:
             self.last_waiting = now
-            waiting = self.waiting_for(now)
+            waiting = self.waiting_for(now, silent)
             if waiting:
                 self.get_logger().info(f"waiting for: {waiting}")
                 self.status.write("waiting", waiting_for=waiting, silent=silent)
