@@ -212,3 +212,16 @@ def test_batch_writer_writes_what_mcaps_add_message_writes_byte_for_byte(
     assert summary.statistics.message_count == sum(
         1 for _ in make_reader(io.BytesIO(batched)).iter_messages())
     assert len(summary.chunk_indexes) > (20 if chunk_size == 2000 else 5)
+
+
+@pytest.mark.parametrize("entries", [0, 1, 60])
+def test_the_packed_message_index_is_mcaps_own_record(entries: int) -> None:
+    from mcap.data_stream import RecordBuilder
+    from mcap.records import MessageIndex
+
+    from zo_field.bag.recorder import PackedMessageIndex
+    records = [(10**18 + 7 * i, 113 * i) for i in range(entries)]
+    ours, theirs = RecordBuilder(), RecordBuilder()
+    PackedMessageIndex(3, records).write(ours)
+    MessageIndex(3, records).write(theirs)
+    assert ours.end() == theirs.end()

@@ -22,6 +22,7 @@ from __future__ import annotations
 import contextlib
 import errno
 import io
+import itertools
 import struct
 import time
 from collections.abc import Iterable
@@ -31,6 +32,7 @@ from typing import Any, BinaryIO
 
 import yaml
 from mcap.exceptions import McapError
+from mcap.opcode import Opcode
 from mcap.records import Attachment, Channel, Message, MessageIndex, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
@@ -76,6 +78,22 @@ class BagWriteError(RecorderError):
 _MESSAGE_HEAD = struct.Struct("<BQHIQQ")
 _MESSAGE_OPCODE = 0x05
 _MESSAGE_FIELDS = 2 + 4 + 8 + 8
+#: A MessageIndex record's opcode, content length, channel and records' length (MCAP spec,
+#: "Message Index"); the (log time, offset) pairs follow.
+_INDEX_HEAD = "<BQHI"
+
+
+class PackedMessageIndex(MessageIndex):
+    """mcap's :class:`~mcap.records.MessageIndex`, written in one ``struct`` call instead
+    of two small writes per message, the same bytes (a test checks them). Finishing a
+    chunk of 60 iterations of the default run's 35 lockstep topics (2 100 entries) took
+    1.1-1.4 ms instead of 2.2-2.5 ms (both alternating in one process, 2026-12-21)."""
+
+    def write(self, stream: Any) -> None:
+        n = len(self.records)
+        stream.write(struct.pack(f"{_INDEX_HEAD}{2 * n}Q", Opcode.MESSAGE_INDEX, 6 + 16 * n,
+                                 self.channel_id, 16 * n,
+                                 *itertools.chain.from_iterable(self.records)))
 
 
 class BatchWriter(Writer):
@@ -113,7 +131,7 @@ class BatchWriter(Writer):
             buffer = chunk.record_writer._buffer
             index = chunk.message_indices.get(channel_id)
             if not index:
-                index = chunk.message_indices[channel_id] = MessageIndex(channel_id, [])
+                index = chunk.message_indices[channel_id] = PackedMessageIndex(channel_id, [])
             index.records.append((log_time, buffer.tell()))
             chunk.num_messages += 1
             buffer.write(pack(_MESSAGE_OPCODE, _MESSAGE_FIELDS + len(data), channel_id,
