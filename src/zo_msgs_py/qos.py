@@ -16,6 +16,17 @@ default, liveliness automatic.
   and loses the real one, depth 64 keeps all 21. With depth 16 the hostile test's flood
   (7 messages per topic per iteration) cost an agent an input in both CI runs of
   2026-12-15. A flood of more than 64 within the time a node takes one message still can.
+* :data:`LOCKSTEP_INPUTS`: what the hub and the field offer the agents (poses, range
+  readings, measurements) in a run with catch-up (``zo-launch --catch-up``, by default from
+  16 node processes): :data:`LOCKSTEP`, but transient local. It costs the default run about
+  a tenth of its rate (:data:`zo_field.launch.stall.CATCH_UP_PROCESSES`), so a small run
+  offers :data:`LOCKSTEP`. An agent's readers stay
+  volatile, so an ordinary late joiner gets nothing old and a volatile publisher (``ros2
+  topic pub``) still matches them. Only an agent started with ``--catch-up`` (the
+  launcher's replacement for one that heard nothing of iteration 0,
+  :mod:`zo_field.launch.stall`) asks for transient local, and so gets the iteration in
+  progress, sent before it existed. A volatile reader asks nothing of a transient local
+  writer's history, so the lockstep's deliveries do not change.
 * :data:`CLOCK`: reliable, depth 1; compatible with rclpy's own best-effort /clock
   subscription (use_sim_time).
 * :data:`MARKERS`: reliable, depth 4, for Foxglove and RViz.
@@ -104,6 +115,7 @@ class Qos:
 
 
 LOCKSTEP = Qos(64)
+LOCKSTEP_INPUTS = Qos(64, durability="transient_local")
 CLOCK = Qos(1)
 MARKERS = Qos(4)
 DIAGNOSTICS = Qos(64)

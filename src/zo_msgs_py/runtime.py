@@ -122,8 +122,9 @@ class PublisherWatch:
 
     Call :meth:`check` periodically; it returns the newly flagged topics with a message
     naming the publishers. An extra publisher whose node is unknown (possibly the stale
-    endpoint of a killed process) is flagged only if it is still there after
-    :data:`STALE_GRACE` seconds.
+    endpoint of a killed process), or of the same node as the others but in another
+    participant (a restarted node's old and new process), is flagged only if it is still
+    there after :data:`STALE_GRACE` seconds.
     """
 
     def __init__(self, node: Node, watched: list[str], expected: int = 1) -> None:
@@ -149,7 +150,12 @@ class PublisherWatch:
                 continue
             names = sorted({f"{p.node_namespace.rstrip('/')}/{p.node_name}" for p in infos})
             known = [p for p in infos if p.node_name != UNKNOWN_NODE]
-            if len(known) <= self.expected:
+            # Beyond the stale endpoints of unknown nodes: one node's publishers, each in a
+            # participant of its own (the first 12 bytes of the GUID), are the overlap of a
+            # restarted node, whose new process the launcher starts before it stops the old.
+            restarted = (len({(p.node_namespace, p.node_name) for p in known}) <= self.expected
+                         and len({bytes(p.endpoint_gid[:12]) for p in known}) == len(known))
+            if len(known) <= self.expected or restarted:
                 first = self.unknown_since.setdefault(topic, now)
                 if now - first < STALE_GRACE:
                     continue
@@ -202,6 +208,28 @@ class Heartbeat:
             self.node.get_logger().info("ready: every endpoint matched its peers")
         values = self.detail() if self.detail is not None else None
         self.diag_pub.publish(status_array(self.node, msg, values=values))
+
+
+#: Environment variable that injects a fault for the tests: a comma-separated list of
+#: agent ids whose first process drops every input it receives, as a participant does
+#: whose shared-memory port Fast DDS re-created under it (:mod:`zo_field.launch.stall`).
+#: A replacement started with ``--catch-up`` hears again. Unset in every real run.
+FAULT_DEAF = "ZO_FAULT_DEAF_AGENTS"
+
+
+def injected_deafness(agent_id: int) -> bool:
+    """Whether :data:`FAULT_DEAF` names ``agent_id``.
+
+    Raises:
+        ValueError: If the variable is set to something that is not a list of ids.
+    """
+    text = os.environ.get(FAULT_DEAF, "")
+    try:
+        ids = {int(s) for s in text.split(",") if s.strip()}
+    except ValueError:
+        raise ValueError(f"{FAULT_DEAF} must be comma-separated agent ids, got {text!r}") \
+            from None
+    return agent_id in ids
 
 
 def steady_timer(node: Node, period: float, callback: Callable[[], None]) -> Timer:

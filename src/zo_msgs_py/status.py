@@ -7,6 +7,11 @@ The hub appends one JSON object per line, each with ``event`` and ``time`` (Unix
   not heard within :data:`SILENT_AFTER` seconds (never, or not lately), whom the launcher
   restarts if they stay so (:mod:`zo_field.launch.stall`);
 * ``started``: iteration 0 was published; ``nodes``;
+* ``unfed``: in iteration 0, when the set changes; ``nodes`` lists the agents that have sent
+  no command of it for :data:`UNFED_AFTER` seconds yet are alive and have not started (they
+  still say their start-up status), most likely deaf: their participant hears nothing.
+  The launcher replaces them (:mod:`zo_field.launch.stall`), and the hub waits for them up
+  to :data:`START_GRACE` seconds from iteration 0's start before it holds them;
 * ``progress``: about once a second; ``k``, ``iterations``, ``ips`` (iterations per
   second since the start), ``centroid_error`` (‖centroid − x*‖, null before x* is heard),
   ``held`` (agent-iterations held in place);
@@ -31,11 +36,20 @@ from typing import Any, TextIO
 
 #: The file's name in a run folder.
 STATUS_FILE = "status.jsonl"
-EVENTS = ("waiting", "started", "progress", "done", "failed")
+EVENTS = ("waiting", "started", "unfed", "progress", "done", "failed")
 #: Seconds without a status on /diagnostics after which the hub counts a node that has not
 #: started as silent (``waiting``'s ``silent``) and does not start on its old readiness. A
 #: node still starting says its readiness every 0.2 s (``zo_msgs_py.runtime.Heartbeat``).
 SILENT_AFTER = 5.0
+#: Seconds of iteration 0 after which an agent still without a command, but heard saying
+#: its start-up status, counts as unfed (``unfed``). More than the agents' default
+#: ``neighbour_timeout`` (2 s), after which an agent that has its own inputs acts anyway;
+#: in the 61-agent lattice every fed agent answered iteration 0 within 1 s.
+UNFED_AFTER = 3.0
+#: Seconds from iteration 0's start that the hub waits for an unfed agent (which the
+#: launcher replaces) before it holds it, instead of ``command_timeout``: time for the
+#: replacement to start, be discovered by every other process and catch up.
+START_GRACE = 60.0
 
 
 class StatusWriter:

@@ -65,12 +65,15 @@ def alive(pid: int) -> bool:
 class LaunchedRun:
     """A ``zo-launch`` process and its run folder."""
 
-    def __init__(self, runs: Path, name: str, domain: int | None, args: list[str]) -> None:
+    def __init__(self, runs: Path, name: str, domain: int | None, args: list[str],
+                 extra_env: dict[str, str] | None = None) -> None:
         """``domain`` None lets the launcher choose its own (then read :attr:`domain` from
-        its output once it has started)."""
+        its output once it has started); ``extra_env``: more environment for the launcher
+        (and so its nodes)."""
         self.folder = runs / name
         self.domain = domain
-        env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1")
+        env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1",
+                   **(extra_env or {}))
         chosen = [] if domain is None else ["--domain-id", str(domain)]
         if domain is not None:
             env["ROS_DOMAIN_ID"] = str(domain)
@@ -123,8 +126,8 @@ def domain() -> int:
 def launched(tmp_path: Path) -> Iterator[Callable[..., LaunchedRun]]:
     runs: list[LaunchedRun] = []
 
-    def start(*args: str, name: str = "run") -> LaunchedRun:
-        run = LaunchedRun(tmp_path / "runs", name, next(_domains), list(args))
+    def start(*args: str, name: str = "run", env: dict[str, str] | None = None) -> LaunchedRun:
+        run = LaunchedRun(tmp_path / "runs", name, next(_domains), list(args), env)
         runs.append(run)
         return run
 

@@ -17,6 +17,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from mcap.reader import make_reader
 
+from zo_field import sim
 from zo_field.bag.reader import read_run
 from zo_field.bag.tools import info, verify
 from zo_field.launch import children, shm
@@ -199,6 +200,94 @@ def test_a_node_stalled_in_start_up_is_restarted_and_the_run_is_whole(launched,
     facts = info(run.folder / "bag")
     assert facts["iterations"] == 60 and facts["faults"] == [], facts
     assert all(facts["agents"][str(i)]["cmd_vel"] == 60 for i in range(DEFAULT.n)), facts
+
+
+@pytest.mark.parametrize("fork", [False, True], ids=["cold", "forked"])
+def test_an_agent_deaf_from_the_start_is_replaced_and_catches_up_on_iteration_0(
+        launched, fork: bool) -> None:
+    """An agent process whose participant hears nothing (zo_field.launch.stall), here
+    injected: agent 3's first process drops every input. It stays alive and says its
+    start-up status, so the hub names it unfed in iteration 0 and waits; the launcher
+    replaces it by one with --catch-up, which gets iteration 0's inputs, sent before it
+    existed, from the hub's and the field's transient-local history. Nobody is held, nobody
+    else is restarted, and the run equals the simulator."""
+    k_total = 40
+    run = launched(*(["--fork-server"] if fork else []), "--iterations", str(k_total),
+                   "--no-report", "--catch-up", "on", name="deaf",
+                   env={runtime.FAULT_DEAF: "3"})
+    wait_for(lambda: "agent_3" in run.pids(), 30, "the nodes to start")
+    before = run.pids()
+    assert run.wait(timeout=180) == 0, run.output
+    said = re.findall(r"(\S+) \((\S+), pid (\d+)\) sent no command of iteration 0 within 3 s"
+                      r"[^\n]*replacing it by one that catches up", run.output)
+    assert said == [("/agent_3/agent", "agent_3", str(before["agent_3"]))], run.output
+    after = run.pids()
+    assert after["agent_3"] != before["agent_3"] and not alive(before["agent_3"])
+    assert {k: v for k, v in after.items() if k != "agent_3"} == {
+        k: v for k, v in before.items() if k != "agent_3"}
+    log = (run.folder / "logs" / "agent_3.log").read_text()
+    assert log.count(runtime.FAULT_DEAF) == 1, log  # the first process only
+    # The deaf one stopped cleanly (its participant said it was leaving), then the new one.
+    assert log.count("stopping: on SIGINT") == 2, log
+    run.status.poll()
+    done = run.status.last("done")
+    assert done is not None and done["held"] == 0, done
+    facts = info(run.folder / "bag")
+    unfed = [f for f in facts["faults"] if "most likely their participant hears nothing" in f]
+    assert len(unfed) == 1 and "agents [3]" in unfed[0], facts["faults"]
+    assert facts["faults"] == unfed  # no second publisher flagged, nobody held
+    assert all(facts["agents"][str(i)]["cmd_vel"] == k_total for i in range(DEFAULT.n)), facts
+    rec = read_run(run.folder / "bag", DEFAULT.n, DEFAULT.dimension, DEFAULT.dt)
+    np.testing.assert_array_equal(rec.x, sim.simulate(DEFAULT, iterations=k_total).x)
+    offered = _offered_durability(run.folder / "bag")
+    assert {offered[t] for t in ("/agent_3/pose", "/agent_3/proximity",
+                                 "/agent_3/measurement")} == {"transient_local"}
+    assert offered["/agent_3/cmd_vel"] == "volatile"
+
+
+def _offered_durability(bag: Path) -> dict[str, str]:
+    meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    out = {}
+    for t in meta["topics_with_message_count"]:
+        profiles = t["topic_metadata"]["offered_qos_profiles"]
+        if isinstance(profiles, str):
+            profiles = yaml.safe_load(profiles)
+        out[t["topic_metadata"]["name"]] = profiles[0]["durability"]
+    return out
+
+
+def test_a_small_run_offers_volatile_inputs_and_waits_for_nobody_unfed(launched) -> None:
+    """--catch-up auto in the default run of 9 processes: off. The inputs are offered
+    volatile (transient local costs the lockstep about a tenth of its rate), and an alive
+    agent that hears nothing is held after the command timeout, as in any iteration."""
+    run = launched("--iterations", "20", "--no-report", "--command-timeout", "1.0",
+                   name="small", env={runtime.FAULT_DEAF: "4"})
+    assert run.wait(timeout=120) == 0, run.output
+    assert "catches up" not in run.output
+    run.status.poll()
+    done = run.status.last("done")
+    assert done is not None and done["held"] == 20, done
+    assert run.status.last("unfed") is None
+    offered = _offered_durability(run.folder / "bag")
+    assert {offered[t] for t in ("/agent_4/pose", "/agent_4/proximity",
+                                 "/agent_4/measurement")} == {"volatile"}
+
+
+def test_an_agent_that_dies_before_iteration_0_is_held_after_the_command_timeout(
+        launched) -> None:
+    """The wait for an unfed agent is only for one still alive: an agent killed before it
+    has answered iteration 0 stops saying its status and is held after the command
+    timeout, as in any other iteration."""
+    run = launched("--iterations", "30", "--no-report", "--command-timeout", "1.0",
+                   "--on-agent-death", "continue", "--catch-up", "on", name="dead0",
+                   env={runtime.FAULT_DEAF: "2"})
+    wait_for(lambda: run.iteration() >= 0, 60, "iteration 0")
+    os.kill(run.pids()["agent_2"], signal.SIGKILL)
+    assert run.wait(timeout=120) == 0, run.output
+    assert "catches up" not in run.output, run.output
+    run.status.poll()
+    done = run.status.last("done")
+    assert done is not None and done["held"] == 30, done
 
 
 _PROBE = """

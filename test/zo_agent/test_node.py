@@ -18,6 +18,7 @@ from geometry_msgs.msg import PointStamped, PoseArray, TwistStamped
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy
 from sensor_msgs.msg import JointState, Temperature
 
 from zo_agent.core.step import agent_step
@@ -36,29 +37,35 @@ _domain = [230 - os.getpid() % 20]
 class World:
     """Stands in for the hub and the field, and listens to the agent."""
 
-    def __init__(self, timeout: float = 0.4) -> None:
+    def __init__(self, timeout: float = 0.4, sent_before: int | None = None) -> None:
+        """``sent_before``: the inputs of that iteration are published, transient local as
+        the hub and the field offer them, before the agent exists; it then has
+        ``--catch-up`` (a replacement for an unfed agent)."""
         os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
         _domain[0] -= 1
         self.ctx = rclpy.Context()
         rclpy.init(context=self.ctx, domain_id=_domain[0])
+        self.node = Node("world", context=self.ctx)
+        ids = [AGENT, *NB]
+        inputs = (qos.LOCKSTEP if sent_before is None else qos.LOCKSTEP_INPUTS).profile
+        self.pose = {j: self.node.create_publisher(PointStamped, topics.pose(j), inputs)
+                     for j in ids}
+        self.meas = {j: self.node.create_publisher(Temperature, topics.measurement(j), inputs)
+                     for j in ids}
+        self.prox = self.node.create_publisher(PoseArray, topics.proximity(AGENT), inputs)
+        if sent_before is not None:
+            self.send(sent_before, *self.inputs(sent_before))
         params = {"agent_id": AGENT, "neighbours": NB, "dimension": 2, "dt": SC.dt,
                   "desired_displacements": [float(v) for v in
                                             SC.formation.displacements(AGENT).reshape(-1)],
                   "neighbour_timeout": timeout, "iterations": 100, "agents": SC.n,
                   **SC.agent.values()}
-        self.agent = AgentNode(AGENT, context=self.ctx, parameter_overrides=[
-            Parameter(k, value=v) for k, v in params.items()])
-        self.node = Node("world", context=self.ctx)
+        self.agent = AgentNode(AGENT, catch_up=sent_before is not None, context=self.ctx,
+                               parameter_overrides=[Parameter(k, value=v)
+                                                    for k, v in params.items()])
         self.ex = SingleThreadedExecutor(context=self.ctx)
         self.ex.add_node(self.agent)
         self.ex.add_node(self.node)
-        ids = [AGENT, *NB]
-        lockstep = qos.LOCKSTEP.profile
-        self.pose = {j: self.node.create_publisher(PointStamped, topics.pose(j), lockstep)
-                     for j in ids}
-        self.meas = {j: self.node.create_publisher(Temperature, topics.measurement(j),
-                                                   qos.LOCKSTEP.profile) for j in ids}
-        self.prox = self.node.create_publisher(PoseArray, topics.proximity(AGENT), lockstep)
         self.cmds: list[TwistStamped] = []
         self.tel: list[JointState] = []
         self.diag: list[str] = []
@@ -278,3 +285,27 @@ def test_an_agent_process_loads_the_compiled_step_before_it_joins_dds(
     monkeypatch.setattr(node.runtime, "run", lambda *a, **k: calls.append("run") or 0)
     assert node.main(["zo-agent", "--ids", "0"]) == 0
     assert calls == ["warm_up", "run"]
+
+
+def _input_durabilities(agent: AgentNode) -> set[DurabilityPolicy]:
+    return {s.qos_profile.durability for s in agent.subscriptions
+            if s.topic_name in agent.inputs}
+
+
+def test_a_catch_up_agent_acts_on_inputs_sent_before_it_existed() -> None:
+    """``--catch-up`` (the launcher's replacement for an agent unfed in iteration 0): the
+    inputs of the iteration in progress, published before the agent existed, arrive from
+    the publishers' transient-local history, and it steps on them."""
+    w = World(sent_before=0)
+    try:
+        assert _input_durabilities(w.agent) == {DurabilityPolicy.TRANSIENT_LOCAL}
+        w.spin_until(lambda: len(w.cmds) >= 1, 10, "the command of iteration 0")
+        assert [_k(c) for c in w.cmds] == [0]
+        np.testing.assert_array_equal(_vel(w.cmds[0]), w.expected(*w.inputs(0)))
+    finally:
+        w.close()
+
+
+def test_an_ordinary_agent_subscribes_its_inputs_volatile(world: World) -> None:
+    """It gets nothing old, and a volatile publisher (``ros2 topic pub``) reaches it."""
+    assert _input_durabilities(world.agent) == {DurabilityPolicy.VOLATILE}

@@ -17,23 +17,22 @@ from rclpy.serialization import serialize_message
 
 from zo_field.ros.hub import HubNode
 from zo_field.world import scenario
-from zo_msgs_py import convert, runtime
-from zo_msgs_py.status import SILENT_AFTER, read_status
+from zo_msgs_py import convert, runtime, topics
+from zo_msgs_py.status import SILENT_AFTER, START_GRACE, UNFED_AFTER, read_status
 
 SC = scenario.load(scenario.builtin("default"))
 DT_NS = convert.dt_nanoseconds(SC.dt)
 
 
-@pytest.fixture
-def waiting_hub(tmp_path: Path) -> Iterator[HubNode]:
-    """A hub before iteration 0, its status channel in ``tmp_path/status.jsonl``."""
+def _hubs(tmp_path: Path, catch_up: bool) -> Iterator[HubNode]:
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=231 - os.getpid() % 10)
     node = HubNode(context=ctx, parameter_overrides=[
         Parameter("scenario", value=str(scenario.builtin("default"))),
         Parameter("bag", value=str(tmp_path / "bag")),
-        Parameter("status_file", value=str(tmp_path / "status.jsonl"))])
+        Parameter("status_file", value=str(tmp_path / "status.jsonl")),
+        Parameter("catch_up", value=catch_up)])
     yield node
     node.close()
     node.destroy_node()
@@ -41,9 +40,23 @@ def waiting_hub(tmp_path: Path) -> Iterator[HubNode]:
 
 
 @pytest.fixture
+def waiting_hub(tmp_path: Path) -> Iterator[HubNode]:
+    """A hub before iteration 0, its status channel in ``tmp_path/status.jsonl``."""
+    yield from _hubs(tmp_path, catch_up=False)
+
+
+@pytest.fixture
 def hub(waiting_hub: HubNode) -> HubNode:
     waiting_hub.publish_iteration(0)  # as if every node were ready
     return waiting_hub
+
+
+@pytest.fixture
+def catch_up_hub(tmp_path: Path) -> Iterator[HubNode]:
+    """A hub in iteration 0 of a run with catch-up (``zo-launch --catch-up``)."""
+    for node in _hubs(tmp_path, catch_up=True):
+        node.publish_iteration(0)
+        yield node
 
 
 def _cmd(u: list[float], k: int) -> bytes:
@@ -169,3 +182,66 @@ def test_the_hub_names_silent_nodes_and_starts_only_on_fresh_readiness(
     hub.maybe_start(time.monotonic())
     assert hub.lockstep.k == 0
     assert read_status(tmp_path / "status.jsonl")[-1]["event"] == "started"
+
+
+def test_an_agent_alive_but_unfed_in_iteration_0_is_named_and_waited_for(
+        catch_up_hub: HubNode, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Iteration 0: an agent that still says its start-up status is not held after the
+    command timeout; after UNFED_AFTER s it is named unfed (status and /diagnostics) and
+    waited for up to START_GRACE s, even when its statuses stop meanwhile (the launcher
+    replaces its process). A silent one is held as in any other iteration."""
+    hub = catch_up_hub
+    said: list[str] = []
+    monkeypatch.setattr(hub, "report", lambda level, message, values: said.append(message))
+    hub.set_parameters([Parameter("command_timeout", value=0.01)])
+    for i in range(SC.n):
+        if i not in (2, 5):
+            hub.on_command(i, _cmd([0.1, 0.0], 0), 0)
+    hub.lockstep.sent_at -= 0.5  # half a second into iteration 0
+    t0 = hub.lockstep.sent_at
+    _statuses(hub, [topics.agent_node_fqn(2)], "ready")  # alive; agent 5 is not heard
+    hub.check_silent(time.monotonic())  # past the command timeout
+    assert hub.lockstep.k == 0 and hub.lockstep.absent == {5}  # 2 is still waited for
+    assert said[-1].startswith("iteration 0: no command from agents [5]")
+    _statuses(hub, [topics.agent_node_fqn(2)], "ready")
+    hub.check_silent(hub.heard_at[topics.agent_node_fqn(2)] + 0.5)
+    assert hub.lockstep.k == 0 and not [e for e in read_status(tmp_path / "status.jsonl")
+                                        if e["event"] == "unfed"]  # not yet UNFED_AFTER
+    hub.lockstep.sent_at = t0 = time.monotonic() - UNFED_AFTER
+    _statuses(hub, [topics.agent_node_fqn(2)], "ready")
+    hub.check_silent(time.monotonic())
+    unfed = [e for e in read_status(tmp_path / "status.jsonl") if e["event"] == "unfed"]
+    assert [e["nodes"] for e in unfed] == [[topics.agent_node_fqn(2)]]
+    assert "agents [2] sent no command within" in said[-1]
+    hub.check_silent(t0 + START_GRACE - 1.0)  # its statuses stopped: still waited for
+    assert hub.lockstep.k == 0 and len(said) == 2
+    hub.check_silent(t0 + START_GRACE + 0.1)  # the grace is over: held
+    assert hub.lockstep.k == 1 and hub.lockstep.absent == {2, 5}
+    assert said[-1].startswith("iteration 0: no command from agents [2]")
+
+
+def test_an_unfed_agent_heard_in_time_completes_iteration_0(catch_up_hub: HubNode) -> None:
+    hub = catch_up_hub
+    hub.set_parameters([Parameter("command_timeout", value=0.01)])
+    for i in range(1, SC.n):
+        hub.on_command(i, _cmd([0.1, 0.0], 0), 0)
+    hub.lockstep.sent_at = time.monotonic() - UNFED_AFTER - 1.0
+    _statuses(hub, [topics.agent_node_fqn(0)], "ready")
+    hub.check_silent(time.monotonic())
+    assert hub.lockstep.k == 0 and hub.unfed == {0}
+    hub.on_command(0, _cmd([0.1, 0.0], 0), 0)  # the replacement, caught up
+    assert hub.lockstep.k == 1 and hub.lockstep.held == 0
+    hub.check_silent(time.monotonic())  # iteration 1: nobody spared any more
+    assert hub.check_unfed(time.monotonic()) == set()
+
+
+def test_without_catch_up_an_alive_agent_is_held_after_the_command_timeout(
+        hub: HubNode, tmp_path: Path) -> None:
+    hub.set_parameters([Parameter("command_timeout", value=0.01)])
+    for i in range(1, SC.n):
+        hub.on_command(i, _cmd([0.1, 0.0], 0), 0)
+    hub.lockstep.sent_at = time.monotonic() - UNFED_AFTER - 1.0
+    _statuses(hub, [topics.agent_node_fqn(0)], "ready")  # alive, yet not waited for
+    hub.check_silent(time.monotonic())
+    assert hub.lockstep.k == 1 and hub.lockstep.absent == {0}
+    assert not [e for e in read_status(tmp_path / "status.jsonl") if e["event"] == "unfed"]

@@ -111,3 +111,16 @@ def test_complete_is_every_agent_heard_or_absent(events: list[tuple[str, int]]) 
             new = kind == "cmd" and not s.have[i]
             got = s.offer(i, k, np.zeros(2))
             assert got.complete == (new and all(s.have[j] or j in s.absent for j in range(n)))
+
+
+def test_spared_agents_are_waited_for_past_the_timeout() -> None:
+    t = [0.0]
+    step = Lockstep(np.zeros((4, 2)), 10, 1.0, clock=lambda: t[0])
+    step.begin(0)
+    assert step.offer(0, 0, np.zeros(2)).complete is False
+    t[0] = 2.0
+    assert step.overdue(1.0, spared={2}) == [1, 3]
+    assert not step.complete and step.unheard() == [2]
+    assert step.overdue(1.0, spared={2}) == []  # still waiting for 2
+    assert step.offer(2, 0, np.zeros(2)).complete
+    assert step.complete and step.unheard() == []

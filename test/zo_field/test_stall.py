@@ -7,7 +7,14 @@ import os
 from hypothesis import given
 from hypothesis import strategies as st
 
-from zo_field.launch.stall import STALL_AFTER, StallWatch, idle, most_restarted, process_cpu
+from zo_field.launch.stall import (
+    STALL_AFTER,
+    StallWatch,
+    catch_up_restarts,
+    idle,
+    most_restarted,
+    process_cpu,
+)
 
 NODES = frozenset({"/field", "/agent_0/agent", "/agent_1/agent", "/agent_2/agent"})
 
@@ -114,3 +121,55 @@ def test_the_cpu_of_this_process_grows_and_a_gone_one_has_none() -> None:
     second = process_cpu(os.getpid())
     assert second is not None and second > first
     assert process_cpu(2**22 + 12345) is None  # beyond pid_max: no such process
+
+
+HOSTS = {f"agent_{i}": (f"/agent_{i}/agent",) for i in range(30)}
+
+
+def test_catch_up_restarts_replaces_each_unfed_process_once() -> None:
+    assert catch_up_restarts(["/agent_3/agent"], HOSTS, []) == ["agent_3"]
+    assert catch_up_restarts(["/agent_3/agent", "/agent_7/agent"], HOSTS,
+                             ["agent_3"]) == ["agent_7"]
+    assert catch_up_restarts(["/agent_3/agent"], HOSTS, ["agent_3"]) == []
+    grouped = {"agents_0-3": tuple(f"/agent_{i}/agent" for i in range(4)),
+               "agents_4-7": tuple(f"/agent_{i}/agent" for i in range(4, 8))}
+    assert catch_up_restarts(["/agent_1/agent", "/agent_2/agent"], grouped, []) == [
+        "agents_0-3"]  # one process, however many of its agents
+
+
+def test_catch_up_restarts_nobody_when_many_are_unfed() -> None:
+    """At most max(2, 30 // 10) = 3 of 30 processes are replaced, those done included."""
+    three = [f"/agent_{i}/agent" for i in (1, 2, 3)]
+    assert catch_up_restarts(three, HOSTS, []) == ["agent_1", "agent_2", "agent_3"]
+    four = [f"/agent_{i}/agent" for i in (1, 2, 3, 4)]
+    assert catch_up_restarts(four, HOSTS, []) == []  # the fault is in what feeds them
+    assert catch_up_restarts(["/agent_4/agent"], HOSTS, ["agent_1", "agent_2", "agent_3"]) == []
+
+
+@given(st.sets(st.integers(0, 29)), st.sets(st.integers(0, 29)))
+def test_catch_up_restarts_only_unfed_new_and_within_the_cap(unfed: set[int],
+                                                             replaced: set[int]) -> None:
+    names = [f"/agent_{i}/agent" for i in unfed]
+    done = [f"agent_{i}" for i in replaced]
+    out = catch_up_restarts(names, HOSTS, done)
+    assert set(out) <= {f"agent_{i}" for i in unfed} - set(done)
+    assert not out or len(set(out) | set(done)) <= most_restarted(len(HOSTS))
+    if len({f"agent_{i}" for i in unfed} | set(done)) <= most_restarted(len(HOSTS)):
+        assert set(out) == {f"agent_{i}" for i in unfed} - set(done)
+
+
+def test_catch_up_is_on_by_default_only_for_runs_of_many_processes() -> None:
+    from zo_field.launch.launcher import catch_up_enabled
+    from zo_field.launch.stall import CATCH_UP_PROCESSES
+    from zo_field.world import scenario
+    small = scenario.load(scenario.builtin("default"))  # 7 agents: 9 processes
+    assert 2 + small.n < CATCH_UP_PROCESSES
+    assert not catch_up_enabled("auto", small, 1)
+    assert catch_up_enabled("on", small, 1) and not catch_up_enabled("off", small, 1)
+    import yaml
+    doc = yaml.safe_load(scenario.builtin("lattice").read_text())
+    doc["formation"]["rings"] = 4
+    big = scenario.parse(doc)  # 61 agents
+    assert catch_up_enabled("auto", big, 1)  # 63 processes
+    assert not catch_up_enabled("auto", big, 16)  # 6 processes
+    assert not catch_up_enabled("off", big, 1)

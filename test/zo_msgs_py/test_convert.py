@@ -193,3 +193,10 @@ def test_markers_cdr_matches_rclpy(d: int, k: int, seed: int, star: bool) -> Non
 def test_markers_need_two_or_three_dimensions() -> None:
     with pytest.raises(convert.ConversionError, match="d = 4"):
         convert.MarkerEncoder(3, [], 4, NS)
+
+
+def test_the_inputs_are_offered_transient_local() -> None:
+    from rclpy.qos import DurabilityPolicy
+    assert qos.LOCKSTEP_INPUTS.describe() == "reliable, transient_local, keep_last(64)"
+    assert qos.LOCKSTEP_INPUTS.profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
+    assert qos.Qos.from_rosbag2(qos.LOCKSTEP_INPUTS.as_rosbag2()) == qos.LOCKSTEP_INPUTS

@@ -37,6 +37,13 @@ says so on ``/diagnostics``. Once a second it checks the graph: an input topic w
 than one publisher (a stray or rogue node) is flagged (``rogue_topics``, ``/diagnostics``).
 rclpy does not tell a message's publisher, so such messages cannot be told apart beyond
 first-wins per iteration.
+
+``--catch-up`` (the launcher's replacement for an agent that heard nothing of iteration 0,
+:mod:`zo_field.launch.stall`): the inputs are subscribed transient local
+(:data:`zo_msgs_py.qos.LOCKSTEP_INPUTS`), so the iteration in progress, sent before the
+node existed, arrives from the publishers' history. ``ZO_FAULT_DEAF_AGENTS``
+(:data:`zo_msgs_py.runtime.FAULT_DEAF`, tests only) makes a listed agent without
+``--catch-up`` drop every input.
 """
 
 from __future__ import annotations
@@ -89,9 +96,11 @@ def descriptor(p: ParameterSpec) -> ParameterDescriptor:
 class AgentNode(Node):
     """See the module docstring."""
 
-    def __init__(self, agent_id: int, **kwargs: object) -> None:
+    def __init__(self, agent_id: int, catch_up: bool = False, **kwargs: object) -> None:
         super().__init__(topics.AGENT_NODE, namespace=topics.namespace(agent_id),
                          **kwargs)  # type: ignore[arg-type]
+        #: Whether its inputs are subscribed transient local (``--catch-up``).
+        self.catch_up = catch_up
         self._declare_parameters(agent_id)
         self.agent_id = agent_id
         self.neighbours, self.c_nb = self._formation()
@@ -174,19 +183,29 @@ class AgentNode(Node):
     def _create_endpoints(self) -> None:
         i = self.agent_id
         lockstep = qos.LOCKSTEP.profile
+        # A replacement asks for what was sent before it existed (qos.LOCKSTEP_INPUTS).
+        inputs = qos.LOCKSTEP_INPUTS.profile if self.catch_up else lockstep
+        deaf = runtime.injected_deafness(i) and not self.catch_up
+        if deaf:
+            self.get_logger().warning(f"{runtime.FAULT_DEAF}: this process drops every input "
+                                      "(a fault injected for a test)")
+
+        def heard(callback: Callable[..., None]) -> Callable[..., None]:
+            return (lambda *_: None) if deaf else callback
+
         # Raw subscriptions: the callbacks decode the CDR bytes (zo_msgs_py.convert, faster
         # than rclpy's message objects).
         for j in (i, *self.neighbours):
             s1 = self.create_subscription(PointStamped, topics.pose(j),
-                                          functools.partial(self.on_pose, j), lockstep,
+                                          heard(functools.partial(self.on_pose, j)), inputs,
                                           raw=True)
             s2 = self.create_subscription(Temperature, topics.measurement(j),
-                                          functools.partial(self.on_measurement, j),
-                                          lockstep, raw=True)
+                                          heard(functools.partial(self.on_measurement, j)),
+                                          inputs, raw=True)
             self.ready.expect_publishers(s1, 1)
             self.ready.expect_publishers(s2, 1)
-        prox = self.create_subscription(PoseArray, topics.proximity(i), self.on_proximity,
-                                        lockstep, raw=True)
+        prox = self.create_subscription(PoseArray, topics.proximity(i),
+                                        heard(self.on_proximity), inputs, raw=True)
         self.ready.expect_publishers(prox, 1)
         self.cmd_pub = self.create_publisher(TwistStamped, topics.command(i), lockstep)
         self.tel_pub = self.create_publisher(JointState, topics.telemetry(i), lockstep)
@@ -345,6 +364,10 @@ def main(args: list[str] | None = None, node_class: type[AgentNode] = AgentNode,
     parser = argparse.ArgumentParser(prog=prog)
     parser.add_argument("--ids", required=True,
                         help="comma-separated agent ids to host in this process")
+    parser.add_argument("--catch-up", action="store_true",
+                        help="subscribe the inputs transient local, to get those of the "
+                             "iteration in progress (the launcher's replacement for an agent "
+                             "that heard nothing of iteration 0)")
     opts = parser.parse_args(non_ros[1:])
     try:
         ids = [int(s) for s in opts.ids.split(",") if s != ""]
@@ -352,7 +375,8 @@ def main(args: list[str] | None = None, node_class: type[AgentNode] = AgentNode,
         print(f"{prog}: --ids must be integers, got {opts.ids!r}", file=sys.stderr)
         return 2
     scalar.warm_up()  # the compiled step (numba's cache), before the process joins DDS
-    return runtime.run(prog, argv, lambda: (node_class(i) for i in ids))
+    return runtime.run(prog, argv, lambda: (node_class(i, catch_up=opts.catch_up)
+                                            for i in ids))
 
 
 if __name__ == "__main__":

@@ -38,8 +38,8 @@ from zo_msgs_py import runtime, topics
 class RealtimeAgent(AgentNode):
     """See the module docstring."""
 
-    def __init__(self, agent_id: int, **kwargs: object) -> None:
-        super().__init__(agent_id, **kwargs)
+    def __init__(self, agent_id: int, catch_up: bool = False, **kwargs: object) -> None:
+        super().__init__(agent_id, catch_up, **kwargs)
         ro = ParameterDescriptor(read_only=True)
         for name, default in (("rate", 10.0), ("jitter", 0.0), ("staleness", 0.5),
                               ("step_time", 0.1), ("input_delay", 0.0), ("input_loss", 0.0)):

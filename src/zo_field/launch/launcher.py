@@ -39,6 +39,11 @@
 * Before iteration 0, a node process whose nodes the hub has not heard for 10 s while the
   start-up stood still is killed and started anew, at most twice (a Fast DDS 2.14
   participant can deadlock in start-up and never reach the graph: :mod:`.stall`).
+* ``--catch-up auto|on|off``: in iteration 0, an agent that sends no command but still
+  says its start-up status (its participant hears nothing, :mod:`.stall`) is stopped and
+  replaced by one started with ``--catch-up``, which gets the iteration's inputs from the
+  hub's and the field's transient-local history (:func:`catch_up_enabled`; ``auto``: from
+  :data:`stall.CATCH_UP_PROCESSES` node processes).
 """
 
 from __future__ import annotations
@@ -55,7 +60,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
@@ -81,7 +86,7 @@ from zo_field.world.scenario import (
 )
 from zo_field.world.timing import realtime_document
 from zo_msgs_py import environment, topics
-from zo_msgs_py.status import STATUS_FILE, StatusReader
+from zo_msgs_py.status import STATUS_FILE, UNFED_AFTER, StatusReader
 
 #: Foxglove's default WebSocket port (zo_field.ros.live_view.DEFAULT_PORT, without importing
 #: foxglove-sdk into the launcher).
@@ -165,9 +170,11 @@ def run_folder(runs: Path, name: str) -> Path:
 
 def node_parameters(sc: Scenario, scenario_path: Path, bag: Path, iterations: int,
                     command_timeout: float, neighbour_timeout: float = 2.0,
-                    foxglove_port: int = -1, status_file: Path | None = None) -> dict[str, Any]:
+                    foxglove_port: int = -1, status_file: Path | None = None,
+                    catch_up: bool = False) -> dict[str, Any]:
     """The standard ROS 2 parameters file content for every node of the run (a real-time
-    run's scenario adds each agent's timing, and its command timeout is the scenario's)."""
+    run's scenario adds each agent's timing, and its command timeout is the scenario's;
+    ``catch_up``: see :func:`catch_up_enabled`)."""
     rt = sc.realtime
     if rt.step_time is not None:
         command_timeout = rt.command_timeout
@@ -175,12 +182,13 @@ def node_parameters(sc: Scenario, scenario_path: Path, bag: Path, iterations: in
         "/" + topics.HUB_NODE: {"ros__parameters": {
             "scenario": str(scenario_path), "bag": str(bag), "iterations": iterations,
             "command_timeout": command_timeout, "foxglove_port": foxglove_port,
-            "status_file": str(status_file or "")}},
+            "status_file": str(status_file or ""), "catch_up": catch_up}},
         # The field and the agents take time from their inputs' stamps, never from a clock:
         # without use_sim_time they do not subscribe /clock, n + 1 deliveries per iteration
         # fewer (the hub still publishes /clock for tools, RViz and bag replay).
         "/" + topics.FIELD_NODE: {"ros__parameters": {
-            "scenario": str(scenario_path), "iterations": iterations, "use_sim_time": False}},
+            "scenario": str(scenario_path), "iterations": iterations, "use_sim_time": False,
+            "catch_up": catch_up}},
     }
     for i in range(sc.n):
         c = sc.formation.displacements(i)
@@ -197,6 +205,19 @@ def node_parameters(sc: Scenario, scenario_path: Path, bag: Path, iterations: in
                            "seed": sc.seed})
         out[topics.agent_node_fqn(i)] = {"ros__parameters": params}
     return out
+
+
+def catch_up_enabled(choice: str, sc: Scenario, agents_per_process: int) -> bool:
+    """Whether a run replaces an agent unfed in iteration 0 by one that catches up
+    (``--catch-up``: ``on``, ``off``, or ``auto``: a lockstep run of at least
+    :data:`stall.CATCH_UP_PROCESSES` node processes). The hub and the field then offer the
+    agents' inputs transient local (:data:`zo_msgs_py.qos.LOCKSTEP_INPUTS`), which costs
+    the lockstep about a tenth of its rate, so small runs, where no agent was ever seen
+    deaf, do without."""
+    if sc.is_realtime_run or choice == "off":
+        return False
+    processes = 2 + -(-sc.n // agents_per_process)
+    return choice == "on" or processes >= stall.CATCH_UP_PROCESSES
 
 
 def ros_env(domain_id: int, discovery: str, peers: str | None,
@@ -258,20 +279,25 @@ class Child:
     policy: str = children.DEFAULT_POLICY
     #: The nodes it hosts whose readiness the hub waits for (fully qualified names).
     nodes: tuple[str, ...] = ()
-    #: When it was last started (monotonic s), and its restarts in start-up for a stall.
+    #: When it was last started (monotonic s), its restarts in start-up for a stall, and
+    #: whether it was replaced for an unfed agent (``--catch-up``, :mod:`.stall`).
     started_at: float = 0.0
     stall_restarts: int = 0
+    caught_up: bool = False
 
-    def start(self, env: dict[str, str], server: ForkServer | None = None) -> None:
-        """Start (or restart) the node: a new interpreter, or forked by ``server``."""
+    def start(self, env: dict[str, str], server: ForkServer | None = None,
+              extra: Sequence[str] = ()) -> None:
+        """Start (or restart) the node: a new interpreter, or forked by ``server``;
+        ``extra``: options for this start only (the module's, before its own)."""
         self.started_at = time.monotonic()
-        if server is not None:  # argv is [python, -m, module, args...]
-            self.proc = server.spawn(self.argv[2], self.argv[3:], self.log_path)
+        argv = [*self.argv[:3], *extra, *self.argv[3:]]  # [python, -m, module, args...]
+        if server is not None:
+            self.proc = server.spawn(argv[2], argv[3:], self.log_path)
             return
         if self.log is not None:
             self.log.close()
         self.log = open(self.log_path, "ab")  # appends across respawns
-        self.proc = subprocess.Popen(self.argv, stdout=self.log, stderr=subprocess.STDOUT,
+        self.proc = subprocess.Popen(argv, stdout=self.log, stderr=subprocess.STDOUT,
                                      stdin=subprocess.DEVNULL, env=env,
                                      preexec_fn=children.setup(self.policy))
 
@@ -397,6 +423,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--fork-server", action="store_true",
                    help="fork every node from one interpreter that has imported them (each "
                         "stays its own process and DDS participant; starts many agents faster)")
+    p.add_argument("--catch-up", choices=["auto", "on", "off"], default="auto",
+                   help="replace an agent that hears nothing of iteration 0 by one that "
+                        "catches up on its inputs (offered transient local); auto: with "
+                        f"{stall.CATCH_UP_PROCESSES} node processes or more (default auto)")
     p.add_argument("--command-timeout", type=float, default=5.0,
                    help="seconds the hub waits for an agent's command before holding it")
     p.add_argument("--neighbour-timeout", type=float, default=2.0,
@@ -532,7 +562,8 @@ def _prepare(args: argparse.Namespace, sc: Scenario, src: Path | dict[str, Any],
         sc, scenario_copy.resolve(), (folder / "bag").resolve(), iterations,
         args.command_timeout, args.neighbour_timeout,
         -1 if args.foxglove is None else args.foxglove,
-        (folder / STATUS_FILE).resolve()), sort_keys=False))
+        (folder / STATUS_FILE).resolve(),
+        catch_up_enabled(args.catch_up, sc, args.agents_per_process)), sort_keys=False))
     return folder, params
 
 
@@ -612,6 +643,17 @@ def _run(args: argparse.Namespace, sc: Scenario, src: Path | dict[str, Any], ite
     elif status == 130:
         print(f"zo-launch: stopped; the bag in {folder / 'bag'} is closed", flush=True)
     return status
+
+
+def _stopped(proc: subprocess.Popen[bytes] | ForkedProcess, grace: float) -> bool:
+    """SIGINT ``proc`` and wait up to ``grace`` seconds; whether it ended."""
+    with contextlib.suppress(ProcessLookupError):
+        proc.send_signal(signal.SIGINT)
+    try:
+        proc.wait(timeout=grace)
+    except subprocess.TimeoutExpired:
+        return False
+    return True
 
 
 def _write_pids(folder: Path, launch: Launch) -> None:
@@ -712,6 +754,7 @@ class Watch:
                 self.stalls.observe(now, e["silent"])
         self.seen = len(events)
         if self.status.last("started") is not None:
+            self.replace_unfed()
             return
         self.restart_stalled_hub(now)
         stalled = self.stalls.stalled(now)
@@ -733,6 +776,33 @@ class Watch:
             restarted += c.nodes
         if restarted:
             self.stalls.restarted(restarted, time.monotonic())
+            _write_pids(self.folder, self.launch)
+
+    def replace_unfed(self) -> None:
+        """In iteration 0, replace the agent processes the hub finds unfed (alive, yet
+        without a command: a participant that hears nothing, :mod:`.stall`) by ones that
+        catch up on its inputs (``--catch-up``), each once, and only if few are
+        (:func:`stall.catch_up_restarts`)."""
+        last, progress = self.status.last("unfed"), self.status.last("progress")
+        if last is None or (progress is not None and progress["k"] > 0):
+            return  # nobody unfed, or iteration 0 is over
+        agents = {c.name: c for c in self.launch.children if c.name.startswith("agent")}
+        todo = stall.catch_up_restarts(last["nodes"], {n: c.nodes for n, c in agents.items()},
+                                       [n for n, c in agents.items() if c.caught_up])
+        for name in todo:
+            c = agents[name]
+            if not c.alive():
+                continue
+            c.caught_up = True
+            hit = sorted(set(last["nodes"]).intersection(c.nodes))
+            print(f"\nzo-launch: {', '.join(hit)} ({c.name}, pid "
+                  f"{c.proc.pid if c.proc else '?'}) sent no command of iteration 0 within "
+                  f"{UNFED_AFTER:g} s yet still says its start-up status; replacing it by one "
+                  "that catches up on the iteration's inputs (--catch-up): its DDS participant "
+                  "most likely hears nothing (a Fast DDS 2.14 shared-memory port re-created "
+                  "under it; zo_field.launch.stall)", flush=True)
+            self.replace(c, extra=["--catch-up"], graceful=True)
+        if todo:
             _write_pids(self.folder, self.launch)
 
     def restart_stalled_hub(self, now: float) -> None:
@@ -765,17 +835,24 @@ class Watch:
         if bag.exists():
             bag.rename(self.folder / "logs" / f"bag_of_stalled_hub_{pid}")
 
-    def replace(self, c: Child, before_start: Callable[[], None] | None = None) -> None:
-        """Start ``c`` anew, then kill the old process (its participant may be stuck, so no
-        clean stop) once the new one has its participant: the new one then cannot get the
-        old one's port numbers, which other processes still have open. The old process's
-        shared-memory ports go with it (:func:`shm.release`, :func:`shm.remove`)."""
+    def replace(self, c: Child, before_start: Callable[[], None] | None = None,
+                extra: Sequence[str] = (), graceful: bool = False) -> None:
+        """Start ``c`` anew (with ``extra`` options), then end the old process once the
+        new one has its participant: the new one then cannot get the old one's port
+        numbers, which other processes still have open. A stalled process is killed (its
+        participant may be stuck, so no clean stop). With ``graceful`` (a deaf one, whose
+        sending still works) it is stopped with SIGINT first: its participant then says it
+        is leaving, and nobody goes on writing into its ports, which a killed listener
+        leaves to their watchdog (seen once: the hub deadlocked in Fast DDS's port recovery,
+        eProsima/Fast-DDS#6485, after two deaf agents were killed). SIGKILL follows after
+        :data:`DEFAULT_GRACE` seconds. The old process's shared-memory ports go with it
+        (:func:`shm.release`, :func:`shm.remove`)."""
         old = c.proc
         ports = shm.listening_ports(old.pid) if old is not None else []
         if before_start is not None:
             before_start()
         try:
-            c.start(self.env, self.server)
+            c.start(self.env, self.server, extra)
             new = c.proc.pid if c.proc is not None else None
             deadline = time.monotonic() + stall.REPLACEMENT_WAIT
             while (new is not None and c.alive() and not self.launch.interrupted
@@ -784,11 +861,12 @@ class Watch:
                 time.sleep(0.05)
         finally:
             if old is not None:
-                shm.release(ports)
-                with contextlib.suppress(ProcessLookupError):
-                    old.send_signal(signal.SIGKILL)
-                with contextlib.suppress(subprocess.TimeoutExpired):
-                    old.wait(timeout=5.0)
+                if not (graceful and _stopped(old, DEFAULT_GRACE)):
+                    shm.release(ports)
+                    with contextlib.suppress(ProcessLookupError):
+                        old.send_signal(signal.SIGKILL)
+                    with contextlib.suppress(subprocess.TimeoutExpired):
+                        old.wait(timeout=5.0)
                 shm.remove(ports)
 
     def late(self) -> bool:

@@ -15,17 +15,33 @@ port segment that another agent had just re-created, with every receive and even
 waiting behind it. The watchdog marks a port as not OK when its listener takes more than a
 second over one message, and with 63 processes discovering each other on two cores that
 happens. With the restarts below, 30 of 30 such starts began (8 of them after restarts, in
-40-61 s against a median of 25 s). A related fault is not repaired: in 3 of those 30 runs one
-agent was ready but heard nothing for the whole run (held by the hub in every iteration),
-as in 2 of the 20 starts that began before the change. Fast DDS lets a process that opens
-an existing port check its health, and when the listener has not woken within a second,
-the opener removes the segment and makes a new one under the same name, while the
-listener stays on the old one (``SharedMemGlobal::open_port_internal``). Seen here: in 4
-of 6 starts a live listener mapped its own port only as a deleted file before any restart
-(and in one, five more 8-12 s after iteration 0). Such a listener still hears the writers
-that had opened the old segment, so it is deaf only to those that came later. Restarting
-the nodes so hit made things worse, because each new participant opens, and checks, every
-peer's port again (one start: 15 restarts). So such nodes are left alone.
+40-61 s against a median of 25 s).
+
+A related fault: an agent ready, alive, and deaf: it heard nothing all run, and the hub
+held it in every iteration (3 of those 30 runs, 2 of the 20 that began before). Fast DDS
+lets a process that opens an existing port check its health, and when the listener has not
+woken within a second, the opener removes the segment and makes a new one under the same
+name, while the listener stays on the old one (``SharedMemGlobal::open_port_internal``).
+Seen here: in 4 of 6 starts a live listener mapped its own port only as a deleted file
+before any restart. A stack dump of a deaf agent (2026-12-20) showed its shared-memory
+listener waiting as usual, having used no CPU at all: the hub's and the field's writers
+pushed into a segment it did not listen on. Restarting every node whose port was so
+re-created made things worse, because each new participant opens, and checks, every peer's
+port again (one start: 15 restarts); most such nodes still hear. So only a node that shows
+it hears nothing is replaced, in iteration 0: the hub names the agents that have sent no
+command of it for :data:`zo_msgs_py.status.UNFED_AFTER` seconds but still say their
+start-up status (its ``unfed`` status), and waits for them up to
+:data:`zo_msgs_py.status.START_GRACE` seconds. :func:`catch_up_restarts` picks the
+processes to replace, each once, and only when they are few. The replacement runs with
+``--catch-up``: it subscribes its inputs transient local, and the hub and the field offer
+them so (:data:`zo_msgs_py.qos.LOCKSTEP_INPUTS`), so it gets iteration 0's inputs, sent
+before it existed, and the run stays whole. The deaf process is stopped with SIGINT, not
+killed: its participant says it is leaving, and nobody goes on writing into its ports (after
+two deaf agents were killed the hub once deadlocked in Fast DDS's port recovery). Offering
+the inputs transient local costs the lockstep about a tenth of its rate, so ``zo-launch
+--catch-up auto`` does it only from :data:`CATCH_UP_PROCESSES` node processes. Measured
+(2026-12-21, 61 agents as 63 forked processes with a discovery server): 3 agents unfed in
+26 starts and 4 made deaf on purpose, each replaced; every such run equalled the simulator.
 
 The launcher cannot repair the participant, but it can replace the process. The hub's
 "waiting" status names the nodes it has not heard within
@@ -64,6 +80,12 @@ from pathlib import Path
 STALL_AFTER = 10.0
 #: Restarts of one node process in one start-up. After that the start-up deadline decides.
 MAX_STALL_RESTARTS = 2
+#: Node processes from which a lockstep run replaces unfed agents by default (``zo-launch
+#: --catch-up auto``). The deaf agent was seen in starts of 63 processes (61 agents, one
+#: each), never in the default run's 9; offering the inputs transient local, which the
+#: replacement needs, cost the default run about a tenth of its rate (10 paired rounds of
+#: 1500 iterations, 2026-12-21: median ratio 0.89, 0.81-1.09).
+CATCH_UP_PROCESSES = 16
 
 
 def most_restarted(expected: int) -> int:
@@ -138,3 +160,26 @@ class StallWatch:
             if n in self.silent_since:
                 self.silent_since[n] = now
         self.progress_at = now
+
+
+def catch_up_restarts(unfed: Iterable[str], hosts: dict[str, tuple[str, ...]],
+                      replaced: Iterable[str]) -> list[str]:
+    """The processes to replace for unfed agents (the hub's ``unfed`` status).
+
+    Args:
+        unfed: The nodes the hub names (fully qualified).
+        hosts: Every agent process: its name → the nodes it hosts.
+        replaced: The processes already replaced for this (each is, at most once).
+
+    Returns:
+        The processes hosting an unfed node and not replaced yet, in ``hosts`` order; none
+        when more processes are unfed, those already replaced included, than
+        :func:`most_restarted` allows of all of them: then the fault lies in what feeds
+        them (the field or the hub), not in them.
+    """
+    names = set(unfed)
+    hit = [p for p, nodes in hosts.items() if names.intersection(nodes)]
+    done = set(replaced)
+    if len(set(hit) | done) > most_restarted(len(hosts)):
+        return []
+    return [p for p in hit if p not in done]

@@ -50,6 +50,9 @@ class FieldNode(Node):
             description="scenario YAML path", read_only=True))
         self.declare_parameter("iterations", 0, ParameterDescriptor(
             description="the run's iteration count K (0: the scenario's)", read_only=True))
+        self.declare_parameter("catch_up", False, ParameterDescriptor(
+            description="offer the measurements transient local (zo-launch --catch-up)",
+            read_only=True))
         path = self.get_parameter("scenario").value
         self.scenario: Scenario = load(path)
         sc = self.scenario
@@ -63,9 +66,12 @@ class FieldNode(Node):
         #: The readings: f_k at each pose, with the scenario's noise, dropout and faults.
         self.sensors = Sensors(sc.sensors, sc.seed, sc.n)
         self.meas_pubs = []
+        # Transient local with catch_up: a replacement agent gets iteration 0 (qos).
+        inputs = (qos.LOCKSTEP_INPUTS if self.get_parameter("catch_up").value
+                  else qos.LOCKSTEP).profile
         self.ready = runtime.Readiness()
         for i in range(sc.n):
-            pub = self.create_publisher(Temperature, topics.measurement(i), qos.LOCKSTEP.profile)
+            pub = self.create_publisher(Temperature, topics.measurement(i), inputs)
             # agent i, its neighbours, and the hub's recorder
             self.ready.expect_subscribers(pub, 2 + len(sc.formation.neighbours[i]))
             self.meas_pubs.append(pub)

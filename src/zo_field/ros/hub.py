@@ -11,6 +11,16 @@ Iteration 0 starts only when every agent and the field have reported ``ready`` o
 :data:`zo_msgs_py.status.SILENT_AFTER` seconds (a node gone silent since may be stuck,
 :mod:`zo_field.launch.stall`), and the hub's own endpoints are matched.
 
+With ``catch_up`` (``zo-launch --catch-up``, by default in runs of many processes)
+iteration 0 has one more rule, for an agent whose participant hears nothing (a Fast DDS
+fault, :mod:`zo_field.launch.stall`). An agent that has sent no command yet but is still
+heard saying its start-up status (within :data:`ALIVE_WITHIN` s) is waited for beyond
+``command_timeout``. After :data:`zo_msgs_py.status.UNFED_AFTER` seconds such an agent is
+*unfed*: the hub says so on ``/diagnostics`` and in its status (``unfed``), the launcher
+replaces its process by one that catches up on iteration 0's inputs, and the hub waits for
+it up to :data:`zo_msgs_py.status.START_GRACE` seconds from iteration 0's start. So the
+run stays whole: no agent is held.
+
 Recording: every topic of the run goes into a rosbag2 MCAP bag (:mod:`zo_field.bag.recorder`).
 Topics published by other nodes are recorded from raw subscriptions, as received; the
 hub's own messages are recorded as the very CDR bytes it publishes.
@@ -21,6 +31,8 @@ Parameters:
     ``iterations`` (int, read-only): overrides the scenario's count when > 0.
     ``command_timeout`` (double, s, > 0): how long to wait for the commands of one iteration.
     ``marker_every`` (int, ≥ 1): publish /markers every this many iterations.
+    ``catch_up`` (bool, read-only): offer the agents' inputs transient local and wait for
+    unfed agents in iteration 0 (below; ``zo-launch --catch-up``).
     ``progress_period`` (double, s, > 0): how often progress is reported.
     ``status_file`` (string, read-only): the run's status channel
     (:mod:`zo_msgs_py.status`: waiting, started, progress, done, failed); empty: none.
@@ -75,7 +87,7 @@ from zo_field.world.scenario import Scenario, ScenarioError, load
 from zo_field.world.sensing import sensed_all
 from zo_msgs_py import convert, qos, runtime, topics
 from zo_msgs_py.qos import Qos
-from zo_msgs_py.status import SILENT_AFTER, StatusWriter
+from zo_msgs_py.status import SILENT_AFTER, START_GRACE, UNFED_AFTER, StatusWriter
 
 #: The hub's timer (start, command timeouts, the end of the drain, progress): each callback
 #: costs about 0.2 ms of CPU, so 10 Hz rather than the 50 Hz it had (timeouts are seconds).
@@ -84,6 +96,10 @@ TIMER_PERIOD = 0.1
 DRAIN_TIMEOUT = 2.0
 #: How often, before iteration 0, the hub logs whom it still waits for.
 WAITING_PERIOD = 2.0
+#: Seconds within which an agent counts as alive in iteration 0 from its start-up status,
+#: which a node that has not started says every 0.2 s (``zo_msgs_py.runtime.Heartbeat``)
+#: and stops saying once it has stepped.
+ALIVE_WITHIN = 1.0
 
 
 class HubNode(Node):
@@ -115,6 +131,9 @@ class HubNode(Node):
         #: (monotonic s).
         self.node_status: dict[str, str] = {}
         self.heard_at: dict[str, float] = {}
+        #: Agents found unfed in iteration 0, waited for up to START_GRACE seconds.
+        self.unfed: set[int] = set()
+        self.catch_up = bool(self.get_parameter("catch_up").value)
         self.last_waiting = time.monotonic()
         self.expected = {topics.agent_node_fqn(i) for i in range(self.n)} | {
             "/" + topics.FIELD_NODE}
@@ -157,6 +176,10 @@ class HubNode(Node):
         self.declare_parameter("iterations", 0, ro)
         self.declare_parameter("command_timeout", 5.0)
         self.declare_parameter("marker_every", 1)
+        self.declare_parameter("catch_up", False, ParameterDescriptor(
+            read_only=True, description="offer the agents' poses and range readings transient "
+                                        "local and wait for an unfed agent in iteration 0 "
+                                        "(zo-launch --catch-up)"))
         self.declare_parameter("progress_period", 1.0)
         self.declare_parameter("max_step", 0.0, ro)
         self.declare_parameter("status_file", "", ParameterDescriptor(
@@ -173,14 +196,16 @@ class HubNode(Node):
         self.marker_pub = self._pub(MarkerArray, topics.MARKERS, qos.MARKERS, 0)
         self.diag_pub = self._pub(DiagnosticArray, topics.DIAGNOSTICS, qos.DIAGNOSTICS, 0)
         self.pose_pubs, self.prox_pubs = [], []
+        inputs = qos.LOCKSTEP_INPUTS if self.catch_up else qos.LOCKSTEP
         nbs = self.scenario.formation.neighbours
         for i in range(self.n):
-            self.pose_pubs.append(self._pub(PointStamped, topics.pose(i), qos.LOCKSTEP,
+            self.pose_pubs.append(self._pub(PointStamped, topics.pose(i), inputs,
                                             2 + len(nbs[i])))  # field, agent i, neighbours
-            self.prox_pubs.append(self._pub(PoseArray, topics.proximity(i), qos.LOCKSTEP, 1))
+            self.prox_pubs.append(self._pub(PoseArray, topics.proximity(i), inputs, 1))
             self._raw(topics.command(i), TwistStamped, topics.COMMAND_TYPE,
                       lambda data, t, i=i: self.on_command(i, data, t))
-            self._raw(topics.measurement(i), Temperature, topics.MEASUREMENT_TYPE)
+            self._raw(topics.measurement(i), Temperature, topics.MEASUREMENT_TYPE,
+                      offered=inputs)
             self._raw(topics.telemetry(i), JointState, topics.TELEMETRY_TYPE)
         self._raw(topics.FIELD_MINIMISER, PointStamped, topics.POSE_TYPE, self.on_minimiser)
         self._raw(topics.FIELD_MIN_VALUE, Temperature, topics.MEASUREMENT_TYPE)
@@ -202,8 +227,11 @@ class HubNode(Node):
         return pub
 
     def _raw(self, topic: str, msg_type: type, type_name: str, handler=None,  # type: ignore[no-untyped-def]
-             profile: Qos = qos.LOCKSTEP, expect: int = 1) -> None:
-        self._register(topic, type_name, profile)
+             profile: Qos = qos.LOCKSTEP, expect: int = 1, offered: Qos | None = None) -> None:
+        """A raw subscription with ``profile`` whose messages are recorded, and handled by
+        ``handler`` (data, receive time ns); ``offered``: the publisher's QoS, which the bag
+        states, if it is not ``profile``."""
+        self._register(topic, type_name, offered or profile)
 
         def on_raw(data: bytes, topic: str = topic) -> None:
             now = time.time_ns()
@@ -282,7 +310,7 @@ class HubNode(Node):
     # -- callbacks -----------------------------------------------------------------------
 
     def on_diagnostics(self, data: bytes, _t: int) -> None:
-        if self.lockstep.k >= 0:
+        if self.lockstep.k > 0:  # heard until iteration 0 is done: who is unfed
             return
         arr = deserialize_message(data, DiagnosticArray)
         now = time.monotonic()
@@ -372,14 +400,46 @@ class HubNode(Node):
         if self.lockstep.k < 0:
             self.maybe_start(now)
             return
-        self.check_silent()
+        self.check_silent(now)
         if now - self.last_progress >= float(self.get_parameter("progress_period").value):
             self.progress(now)
 
-    def check_silent(self) -> None:
-        """Hold the agents silent for ``command_timeout`` in this iteration, and go on."""
+    def alive_unheard(self, now: float) -> list[int]:
+        """In iteration 0: the agents without a command that still say their start-up
+        status (heard within ALIVE_WITHIN seconds)."""
+        if self.lockstep.k != 0:
+            return []
+        return [i for i in self.lockstep.unheard()
+                if now - self.heard_at.get(topics.agent_node_fqn(i), -math.inf) < ALIVE_WITHIN]
+
+    def check_unfed(self, now: float) -> set[int]:
+        """The agents waited for beyond ``command_timeout`` now: in iteration 0, the alive
+        ones without a command, and those found unfed (said once, when they are found),
+        until START_GRACE seconds from its start."""
+        step = self.lockstep
+        waited = now - step.sent_at
+        if not self.catch_up or step.k != 0 or waited >= START_GRACE:
+            return set()
+        alive = self.alive_unheard(now)
+        found = sorted(set(alive) - self.unfed) if waited >= UNFED_AFTER else []
+        if found:
+            self.unfed.update(found)
+            self.report(DiagnosticStatus.WARN,
+                        f"iteration 0: agents {found} sent no command within {waited:.1f} s but "
+                        "still say their start-up status: most likely their participant hears "
+                        f"nothing; waiting for them up to {START_GRACE:g} s (the launcher "
+                        "replaces them)", {"iteration": "0", "agents": ",".join(map(str, found)),
+                                           "event": "unfed"})
+            self.status.write("unfed", nodes=[topics.agent_node_fqn(i)
+                                              for i in sorted(self.unfed)
+                                              if not step.have[i]])
+        return self.unfed.intersection(step.unheard()) | set(alive)
+
+    def check_silent(self, now: float) -> None:
+        """Hold the agents silent for ``command_timeout`` in this iteration (except those
+        :meth:`check_unfed` still waits for), and go on once every agent is heard or held."""
         timeout = float(self.get_parameter("command_timeout").value)
-        silent = self.lockstep.overdue(timeout)
+        silent = self.lockstep.overdue(timeout, self.check_unfed(now))
         if silent is None:
             return
         if silent:
@@ -396,7 +456,8 @@ class HubNode(Node):
                         f"iteration {self.lockstep.k}: every agent is absent; each iteration "
                         f"now takes {timeout:g} s with all held until one is heard again",
                         {"iteration": str(self.lockstep.k), "event": "all_absent"})
-        self.advance()
+        if self.lockstep.complete:
+            self.advance()
 
     def maybe_start(self, now: float) -> None:
         """Start iteration 0 once every node and the hub's own endpoints are ready; until

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from dataclasses import dataclass
 
 import numpy as np
@@ -98,16 +98,27 @@ class Lockstep:
         # Complete when every agent is heard or absent: the two never overlap (only an
         # agent not heard becomes absent, and any command of it ends that), so a count
         # does, where a scan of all n per command made an iteration O(n²).
-        return Offered(rejoined, self.heard + len(self.absent) == self.n)
+        return Offered(rejoined, self.complete)
 
-    def overdue(self, timeout: float) -> list[int] | None:
+    def overdue(self, timeout: float, spared: Collection[int] = ()) -> list[int] | None:
         """The agents silent for ``timeout`` seconds in this iteration, now absent; None while
-        the iteration has not waited that long."""
+        the iteration has not waited that long. Agents in ``spared`` are still waited for
+        (see :attr:`complete`)."""
         if self.k < 0 or self.final or self.clock() - self.sent_at <= timeout:
             return None
-        silent = [i for i in range(self.n) if not self.have[i] and i not in self.absent]
+        silent = [i for i in range(self.n)
+                  if not self.have[i] and i not in self.absent and i not in spared]
         self.absent.update(silent)
         return silent
+
+    @property
+    def complete(self) -> bool:
+        """Whether every agent is heard or absent in this iteration."""
+        return self.heard + len(self.absent) == self.n
+
+    def unheard(self) -> list[int]:
+        """The agents neither heard nor absent in this iteration."""
+        return [i for i in range(self.n) if not self.have[i] and i not in self.absent]
 
     def advance(self) -> int:
         """x_{k+1} = x_k + u_k (u = 0 for whoever was not heard); returns k + 1."""

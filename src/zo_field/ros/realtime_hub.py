@@ -74,7 +74,7 @@ class RealtimeHub(HubNode):
         self.publish_state(k, self.physics.x, final)
         self.lockstep.begin(k)
 
-    def check_silent(self) -> None:
+    def check_silent(self, now: float) -> None:
         """Nothing to wait for: :meth:`on_physics` finds the silent agents."""
 
     def on_physics(self) -> None:
