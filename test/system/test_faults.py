@@ -24,7 +24,7 @@ from zo_field.launch import children, shm
 from zo_field.launch.launcher import main as launch_main
 from zo_field.world import scenario
 from zo_msgs_py import runtime
-from zo_msgs_py.status import STATUS_FILE, StatusReader
+from zo_msgs_py.status import START_GRACE, STATUS_FILE, StatusReader
 
 from .conftest import LOCKSTEP_POLICIES, LaunchedRun, alive, thread_policies, wait_for
 
@@ -273,21 +273,27 @@ def test_a_small_run_offers_volatile_inputs_and_waits_for_nobody_unfed(launched)
                                  "/agent_4/measurement")} == {"volatile"}
 
 
-def test_an_agent_that_dies_before_iteration_0_is_held_after_the_command_timeout(
+def test_an_agent_that_ends_in_iteration_0_is_held_after_the_command_timeout(
         launched) -> None:
-    """The wait for an unfed agent is only for one still alive: an agent killed before it
-    has answered iteration 0 stops saying its status and is held after the command
-    timeout, as in any other iteration."""
+    """The wait for an unfed agent is only for one still alive: an agent that ends before
+    it has answered iteration 0 stops saying its status and is held after the command
+    timeout, as in any other iteration, not after the 60 s grace. It ends on SIGINT: a
+    SIGKILLed participant can leave another process stuck in Fast DDS's port recovery
+    (eProsima/Fast-DDS#6485), seen once here as a second agent held all run."""
     run = launched("--iterations", "30", "--no-report", "--command-timeout", "1.0",
                    "--on-agent-death", "continue", "--catch-up", "on", name="dead0",
                    env={runtime.FAULT_DEAF: "2"})
     wait_for(lambda: run.iteration() >= 0, 60, "iteration 0")
-    os.kill(run.pids()["agent_2"], signal.SIGKILL)
+    os.kill(run.pids()["agent_2"], signal.SIGINT)
     assert run.wait(timeout=120) == 0, run.output
     assert "catches up" not in run.output, run.output
     run.status.poll()
     done = run.status.last("done")
-    assert done is not None and done["held"] == 30, done
+    assert done is not None and done["seconds"] < START_GRACE, done
+    facts = info(run.folder / "bag")
+    assert facts["agents"]["2"]["cmd_vel"] == 0, facts
+    assert any(f.startswith("/hub: iteration 0: no command from agents [2") for f in
+               facts["faults"]), facts["faults"]
 
 
 _PROBE = """
