@@ -56,6 +56,26 @@ def test_quadratic_matches_the_paper_form_and_constants() -> None:
     assert f.pl_constant == pytest.approx(7.58, abs=0.01)
 
 
+@pytest.mark.parametrize("d", [2, 3])
+def test_quadratic_value_of_one_point_equals_its_row_of_many_to_the_bit(d: int) -> None:
+    # The field node evaluates one point at a time (floats), the batch simulator all at
+    # once (numpy columns): the same operations in the same order, so the same bits.
+    rng = np.random.default_rng(7 + d)
+    f = fields.QuadraticField(Q2 if d == 2 else Q3,
+                              fields.CirclePath(tuple([0.0] * d), 10.0, 0.05))
+    for k in (0, 3, 999):
+        pts = rng.normal(size=(50, d)) * 10 ** rng.uniform(-3, 6, size=(50, 1))
+        many = f.value(pts, k)
+        one = np.array([f.value(p, k)[0] for p in pts])
+        assert one.tobytes() == many.tobytes()
+        # And both are the paper's form xᵀQx + ζᵀx.
+        assert_allclose(many, np.einsum("ni,ij,nj->n", pts, f.q, pts) + pts @ f.zeta(k),
+                        rtol=1e-12, atol=1e-9)
+        xs = f.minimiser(k)
+        xs += 1.0  # a copy: the kept x*_k is not changed
+        assert_allclose(f.minimiser(k), xs - 1.0)
+
+
 def test_quadratic_rejects_non_positive_definite_q() -> None:
     path = fields.CirclePath((0.0, 0.0), 1.0, 0.1)
     with pytest.raises(fields.FieldError, match="positive definite"):

@@ -192,30 +192,59 @@ class QuadraticField:
         self.dimension = qm.shape[0]
         self.lipschitz = float(2.0 * eig[-1])
         self.pl_constant: float | None = float(2.0 * eig[0])
-        self._zeta: tuple[float, FloatArray] | None = None
+        #: Q's entries as floats, row by row, for :meth:`value`.
+        self._q_terms = [(i, j, float(qm[i, j])) for i in range(self.dimension)
+                         for j in range(self.dimension)]
+        self._at: tuple[float, FloatArray, FloatArray, list[float]] | None = None
+
+    def _terms(self, k: float) -> tuple[FloatArray, FloatArray, list[float]]:
+        """x*_k and ζ_k (read-only arrays) and ζ_k as floats: the last k's are kept,
+        because the field node evaluates f_k once per agent and then x*_k and f*_k."""
+        if self._at is None or self._at[0] != k:
+            xs = np.asarray(self.path.at(k), dtype=np.float64)
+            z = np.asarray(-2.0 * self.q @ xs, dtype=np.float64)
+            xs.flags.writeable = z.flags.writeable = False
+            self._at = (k, xs, z, z.tolist())
+        return self._at[1], self._at[2], self._at[3]
 
     def zeta(self, k: float) -> FloatArray:
-        """The linear term ζ_k (read-only: the last k's is kept, because the field node
-        evaluates f_k once per agent and this was about 40 % of each evaluation)."""
-        if self._zeta is None or self._zeta[0] != k:
-            z = np.asarray(-2.0 * self.q @ self.path.at(k), dtype=np.float64)
-            z.flags.writeable = False
-            self._zeta = (k, z)
-        return self._zeta[1]
+        """The linear term ζ_k (read-only)."""
+        return self._terms(k)[1]
 
     def value(self, x: npt.ArrayLike, k: float) -> FloatArray:
-        p = _points(x, self.dimension)
-        return np.asarray(np.einsum("ni,ij,nj->n", p, self.q, p) + p @ self.zeta(k))
+        """f_k at each point, as Σ_ij q_ij p_i p_j + Σ_i ζ_i p_i summed in this order, in
+        floats for one point (the field node's case: 1.4 µs instead of 4.6 µs through
+        numpy) and column by column for many: the same operations, so each point's value is
+        the same to the bit either way."""
+        _, _, zeta = self._terms(k)
+        if isinstance(x, np.ndarray) and x.shape == (self.dimension,) and x.dtype == np.float64:
+            p = x.tolist()
+            quad = 0.0
+            for i, j, q in self._q_terms:
+                quad += q * p[i] * p[j]
+            lin = 0.0
+            for i, z in enumerate(zeta):
+                lin += z * p[i]
+            return np.array((quad + lin,))
+        pts = _points(x, self.dimension)
+        cols = [pts[:, i] for i in range(self.dimension)]
+        total = np.zeros(pts.shape[0])
+        for i, j, q in self._q_terms:
+            total += q * cols[i] * cols[j]
+        linear = np.zeros(pts.shape[0])
+        for i, z in enumerate(zeta):
+            linear += z * cols[i]
+        return np.asarray(total + linear)
 
     def gradient(self, x: npt.ArrayLike, k: float) -> FloatArray:
         p = _points(x, self.dimension)
         return np.asarray(2.0 * p @ self.q + self.zeta(k))
 
     def minimiser(self, k: float) -> FloatArray:
-        return self.path.at(k)
+        return self._terms(k)[0].copy()
 
     def min_value(self, k: float) -> float:
-        xs = self.path.at(k)
+        xs = self._terms(k)[0]
         return float(-xs @ self.q @ xs)
 
 
