@@ -6,7 +6,8 @@ Topics:
     the scenario's sensor noise, dropout and faults, :class:`zo_field.world.sensing.Sensors`;
     a lost or faulty reading is sent as "no reading": temperature NaN, variance +inf),
     ``/field/minimiser`` (PointStamped x*_k) and ``/field/min_value`` (Temperature f*_k)
-    once per iteration, and readiness on ``/diagnostics``.
+    once per iteration, after its last measurement (or with the first pose of a later
+    iteration if one of k's never came), and readiness on ``/diagnostics``.
 
 Parameters:
     ``scenario`` (string, read-only): path of the scenario YAML (field, formation, dt).
@@ -57,7 +58,10 @@ class FieldNode(Node):
         self.scenario: Scenario = load(path)
         sc = self.scenario
         self.dt_ns = convert.dt_nanoseconds(sc.dt)
-        self.announced = -1
+        #: The ground truth's last iteration sent, the latest iteration with a pose, and
+        #: how many agents' poses of it were answered.
+        self.announced = self.current = -1
+        self.answered_now = 0
         self.started = False
         self.k_max = int(self.get_parameter("iterations").value) or sc.iterations
         self.refusals = runtime.Refusals()
@@ -124,16 +128,30 @@ class FieldNode(Node):
         if k <= self.answered[i]:
             return  # duplicate or stale
         self.answered[i] = k
-        f = self.scenario.field
-        y = self.sensors.read(i, k, float(f.value(x, k)[0]))
+        if k > self.current:  # the first pose of k: the ground truth of the last k is due
+            self.announce()
+            self.current, self.answered_now = k, 0
+        y = self.sensors.read(i, k, float(self.scenario.field.value(x, k)[0]))
         self.meas_pubs[i].publish(convert.encode_scalar(y, k, self.dt_ns) if math.isfinite(y)
                                   else convert.encode_no_reading(k, self.dt_ns))
-        if k > self.announced:
-            self.announced = k
-            self.min_pub.publish(convert.encode_point(f.minimiser(k), k, self.dt_ns))
-            fstar = f.min_value(k)
-            self.val_pub.publish(convert.encode_scalar(
-                fstar if math.isfinite(fstar) else math.nan, k, self.dt_ns))
+        if k == self.current:
+            self.answered_now += 1
+            if self.answered_now == self.scenario.n:
+                self.announce()
+
+    def announce(self) -> None:
+        """Publish the ground truth of the current iteration, once: after its last
+        measurement, off the agents' critical path (or, if a pose of it never came, at the
+        first pose of a later one)."""
+        k = self.current
+        if k <= self.announced:
+            return
+        self.announced = k
+        f = self.scenario.field
+        self.min_pub.publish(convert.encode_point(f.minimiser(k), k, self.dt_ns))
+        fstar = f.min_value(k)
+        self.val_pub.publish(convert.encode_scalar(
+            fstar if math.isfinite(fstar) else math.nan, k, self.dt_ns))
 
 
 def main(args: list[str] | None = None) -> int:
