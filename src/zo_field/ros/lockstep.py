@@ -84,7 +84,9 @@ class Lockstep:
         Raises:
             Refused: If ‖u‖ is not finite or exceeds ``max_step``.
         """
-        norm = float(np.linalg.norm(u))
+        # hypot of the floats: 0.2 µs against 1.4 µs for np.linalg.norm of a 2-vector, and
+        # max_step has room for the rounding in which the two may differ.
+        norm = math.hypot(*u.tolist())
         if not (math.isfinite(norm) and norm <= self.max_step):
             raise Refused(f"iteration {k}: command of agent {i} has |u| = {norm:.6g} "
                           f"(max {self.max_step:.6g})")
