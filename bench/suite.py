@@ -42,6 +42,12 @@ from zo_msgs_py.status import STATUS_FILE, StatusReader
 DOMAIN = 200 + os.getpid() % 30
 #: Lockstep rate as a fraction of the 3-process ring rate, the first goal set for it.
 GOAL = 0.12
+#: Iterations of each run of the graph alone and of the lockstep compared with it: the same
+#: count, so that both pay their first, slower second alike (in three lockstep runs of 3000
+#: iterations on 2026-12-21 the first second went at 0.75–0.85 of the rest; until then the
+#: lockstep ran 600 iterations against the graph's 2000, and that second weighed three
+#: times as much in its rate).
+GRAPH_ITERATIONS = 2000
 DEFAULT_DOC: dict[str, Any] = yaml.safe_load(scenario.builtin("default").read_text())
 
 
@@ -112,7 +118,7 @@ def deliveries_per_iteration(n: int, edges: int, clock: bool = False) -> int:
     return 7 * n + 4 * edges + 2 + (n + 1 if clock else 0)
 
 
-def skeleton(executor: str, iterations: int = 2000, clock_subscribers: bool = False,
+def skeleton(executor: str, iterations: int = GRAPH_ITERATIONS, clock_subscribers: bool = False,
              scheduling: str = children.DEFAULT_POLICY, essential: bool = False,
              per_process: dict[str, dict[str, float]] | None = None) -> tuple[float, float]:
     """Iterations per second of the lockstep's graph with callbacks that only count
@@ -811,7 +817,7 @@ def run(quick: bool) -> str:
               "| executor | one-hop latency | 3-ring rounds/s: median (range) | CPU per "
               "delivery: alone / 12 together | lockstep it/s (median) | runs | ratio to ring |",
               "|---|---|---|---|---|---|---|"]
-    runs_n, k_lock = (2, 300) if quick else (3, 600)
+    runs_n, k_lock = (2, 300) if quick else (3, GRAPH_ITERATIONS)
     lock: dict[str, list[dict[str, Any]]] = {}
     ring_rate: dict[str, float] = {}
     costs: dict[str, tuple[float, float]] = {}
@@ -842,13 +848,13 @@ def run(quick: bool) -> str:
                                    executor=ex))
             if ex == "events":
                 log("skeleton, and with the essential work")
-                bare.append(skeleton(ex, per_process=None if bare else bare_pp))
-                essential.append(skeleton(ex, essential=True,
+                bare.append(skeleton(ex, k_lock, per_process=None if bare else bare_pp))
+                essential.append(skeleton(ex, k_lock, essential=True,
                                           per_process=None if essential else essential_pp))
-                before.append(skeleton(ex, clock_subscribers=True))
+                before.append(skeleton(ex, k_lock, clock_subscribers=True))
                 if len(lock_normal) < 2:  # two of the three rounds: the bench stays under 20 min
                     log("skeleton and lockstep, normal scheduling")
-                    bare_normal.append(skeleton(ex, scheduling="normal"))
+                    bare_normal.append(skeleton(ex, k_lock, scheduling="normal"))
                     lock_normal.append(launch(DEFAULT_DOC, k_lock, scheduling="normal"))
                     log("lockstep, event threads kept under batch")
                     lock_keep.append(launch(DEFAULT_DOC, k_lock, extra_env=keep))
@@ -892,7 +898,8 @@ def run(quick: bool) -> str:
     lines += [f"The graph alone (`python -m bench.skeleton`: the same nine processes, "
               f"topics, types, QoS, executor and codecs, {deliveries} deliveries per iteration, "
               f"but callbacks that only count, no computation, recording or checks) runs at "
-              f"{bare_ips:.0f} it/s (median of {len(bare)} runs of 2000 iterations: "
+              f"{bare_ips:.0f} it/s (median of {len(bare)} runs of {k_lock} iterations, as "
+              f"the lockstep's: "
               f"{', '.join(f'{b[0]:.0f}' for b in bare)}), "
               f"{bare_ips / ring_rate['events']:.3f} of the ring rate, and costs {bare_ms:.1f} ms "
               f"of CPU per iteration over the nine processes. Before the field and the agents "
