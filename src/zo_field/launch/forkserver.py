@@ -8,10 +8,13 @@ modules and loads the step (never initialising rclpy or DDS) and then, for every
 forks a child that redirects its output to its log, leads a process group of its own (in
 the launcher's session, :mod:`zo_field.launch.children`) and runs the node's ``main``.
 Each node is still its own OS process with its own DDS participant, and
-``/proc/PID/environ`` shows the run's environment (the server was started with it).
+``/proc/PID/environ`` shows the run's environment (the server was started with it); a node
+started with another environment (a start of the whole system anew leaves out the injected
+faults, ``ZO_FAULT_*``) has the difference applied to ``os.environ`` before its ``main``.
 
 Protocol (JSON lines): the launcher writes ``{"id": N, "module": M, "argv": [...], "log":
-PATH}`` to the server's stdin; the server answers ``{"id": N, "pid": P}`` once forked, and
+PATH}`` (and ``"env"``: variables to set, ``"unset"``: names to remove) to the server's
+stdin; the server answers ``{"id": N, "pid": P}`` once forked, and
 ``{"pid": P, "exit": CODE}`` when a child ends (negative: killed by that signal, as
 :class:`subprocess.Popen` says it). The server ends when its stdin closes, after its
 children. If the launcher dies, the server gets SIGKILL (``PR_SET_PDEATHSIG``), and so do
@@ -85,6 +88,7 @@ class ForkServer:
     def __init__(self, env: dict[str, str], timeout: float = 30.0,
                  policy: str = children.DEFAULT_POLICY) -> None:
         self.timeout = timeout
+        self.env = dict(env)
         self.proc = subprocess.Popen([sys.executable, "-m", "zo_field.launch.forkserver"],
                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                      env=env, text=True, bufsize=1,
@@ -107,8 +111,12 @@ class ForkServer:
                     self._pids[int(msg["id"])] = int(msg["pid"])
                 self._lock.notify_all()
 
-    def spawn(self, module: str, argv: list[str], log: Path) -> ForkedProcess:
-        """Fork a node running ``module``'s ``main`` with ``argv``, its output to ``log``.
+    def spawn(self, module: str, argv: list[str], log: Path,
+              env: dict[str, str] | None = None) -> ForkedProcess:
+        """Fork a node running ``module``'s ``main`` with ``argv``, its output to ``log``;
+        ``env``: its environment, if not the server's (the child sets what differs and
+        unsets what ``env`` lacks before the node starts; ``/proc/PID/environ`` still
+        shows the server's).
 
         Raises:
             RuntimeError: If the server does not answer within ``timeout`` seconds.
@@ -117,8 +125,11 @@ class ForkServer:
         with self._lock:
             ident = self._next
             self._next += 1
-        self.proc.stdin.write(json.dumps({"id": ident, "module": module, "argv": argv,
-                                          "log": str(log)}) + "\n")
+        request = {"id": ident, "module": module, "argv": argv, "log": str(log)}
+        if env is not None:
+            request["env"] = {k: v for k, v in env.items() if self.env.get(k) != v}
+            request["unset"] = sorted(set(self.env) - set(env))
+        self.proc.stdin.write(json.dumps(request) + "\n")
         self.proc.stdin.flush()
         with self._lock:
             if not self._lock.wait_for(lambda: ident in self._pids, self.timeout):
@@ -160,6 +171,9 @@ def _child(request: dict[str, Any], keep: list[int]) -> None:
         sys.stderr = open(2, "w", buffering=1, closefd=False)
         signal.signal(signal.SIGINT, signal.default_int_handler)
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        for name in request.get("unset", ()):
+            os.environ.pop(name, None)
+        os.environ.update(request.get("env", {}))
         main = importlib.import_module(request["module"]).main
         argv = [request["module"], *request["argv"]]
         sys.argv = argv
