@@ -286,6 +286,8 @@ def launch(doc: dict[str, Any], iterations: int, *, executor: str = "events",
                 "startup_s": started, "wall_s": wall,
                 # Node processes the launcher restarted in start-up (zo_field.launch.stall).
                 "stall_restarts": out.count("; restarting it ("),
+                # Starts of the whole system anew (zo-launch --start-attempts).
+                "start_retries": out.count("starting every node anew"),
                 "n": n, "messages": facts["messages"], "topics": facts["topics"],
                 "bag_bytes_per_iteration": bag_bytes / max(k, 1), "rss_mib": rss,
                 "processes": len(pids), "pids": pids, "run_cpu_s": run_cpu,
@@ -733,11 +735,13 @@ def scale_section(quick: bool) -> list[str]:
               "its imports and an agent its compiled step (about a second of CPU). Stalled "
               "nodes restarted: node processes the launcher killed and started anew because "
               "the hub had not heard them for 10 s (a Fast DDS participant deadlocked in its "
-              "shared-memory transport, zo_field.launch.stall); the start-up includes them. "
-              "Agent-iterations held: iterations in which the hub held an agent in place for "
-              "want of its command; an agent ready but deaf from the start (its shared-memory "
-              "port re-created under it, another face of the same transport's fault, not "
-              "repaired) is held for all 40.", ""]
+              "shared-memory transport, zo_field.launch.stall); the start-up includes them, "
+              "and a start of the whole system anew if one was needed (zo-launch "
+              "--start-attempts). Agent-iterations held: iterations in which the hub held an "
+              "agent in place for want of its command; an agent ready but deaf from the start "
+              "(its shared-memory port re-created under it, another face of the same "
+              "transport's fault) is replaced in iteration 0 by one that catches up "
+              "(--catch-up, on from 16 node processes), so none is held.", ""]
     return lines
 
 

@@ -213,7 +213,9 @@ class Heartbeat:
 #: Environment variable that injects a fault for the tests: a comma-separated list of
 #: agent ids whose first process drops every input it receives, as a participant does
 #: whose shared-memory port Fast DDS re-created under it (:mod:`zo_field.launch.stall`).
-#: A replacement started with ``--catch-up`` hears again. Unset in every real run.
+#: A replacement started with ``--catch-up`` hears again, and the launcher leaves every
+#: ``ZO_FAULT_*`` variable out of a start of the whole system anew (``--start-attempts``).
+#: Unset in every real run.
 FAULT_DEAF = "ZO_FAULT_DEAF_AGENTS"
 
 

@@ -19,7 +19,10 @@ The hub appends one JSON object per line, each with ``event`` and ``time`` (Unix
   ``stepped_seconds`` (from iteration 0 to the last step, without the wait for the last
   messages in flight: the lockstep's own rate is ``k / stepped_seconds``), ``held``,
   ``refused``;
-* ``failed``: the run stopped early (the bag could not be written); ``reason``.
+* ``failed``: the run stopped early (the bag could not be written); ``reason``;
+* ``retry``: written by the launcher, not the hub: the nodes missed the start-up deadline,
+  every one was ended, and the system starts anew; ``attempt`` (2, …) of ``attempts``. The
+  events before it are the failed start's.
 
 The launcher, the benchmarks and the tests read it with :class:`StatusReader`; logs are for
 people and are parsed by nobody. A line is written whole and flushed, so a reader sees
@@ -36,7 +39,7 @@ from typing import Any, TextIO
 
 #: The file's name in a run folder.
 STATUS_FILE = "status.jsonl"
-EVENTS = ("waiting", "started", "unfed", "progress", "done", "failed")
+EVENTS = ("waiting", "started", "unfed", "progress", "done", "failed", "retry")
 #: Seconds without a status on /diagnostics after which the hub counts a node that has not
 #: started as silent (``waiting``'s ``silent``) and does not start on its old readiness. A
 #: node still starting says its readiness every 0.2 s (``zo_msgs_py.runtime.Heartbeat``).
@@ -96,6 +99,12 @@ class StatusReader:
         new = [json.loads(line) for line in data[:end].splitlines() if line.strip()]
         self.events += new
         return new
+
+    def skip(self) -> None:
+        """Read past the events written so far and forget them: from now on the reader
+        sees only newer ones (the launcher's, in a start anew)."""
+        self.poll()
+        self.events = []
 
     def last(self, event: str) -> dict[str, Any] | None:
         """The newest event of a kind read so far."""

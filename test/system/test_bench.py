@@ -128,6 +128,7 @@ def test_a_scale_run_reports_its_cpu_and_tracking(monkeypatch: pytest.MonkeyPatc
     assert r["n"] == 7 and r["processes"] == 6 and r["iterations"] == 30
     assert r["run_cpu_s"] > 0.0 and r["rss_mib"]
     assert r["stall_restarts"] == 0 and r["held"] == 0  # a small start: nothing stalled
+    assert r["start_retries"] == 0
     q = r["tracking"]
     assert q["equals_simulator"] is True
     assert q["iterations"] == 30 and q["min_pairwise_distance"] > 1.0

@@ -257,7 +257,7 @@ def test_a_run_and_a_ctrl_c_leave_clean_logs(launched) -> None:
 
 
 def test_a_node_that_never_gets_ready_ends_the_start_up_naming_it(launched) -> None:
-    run = launched("--startup-timeout", "8", name="stuck")
+    run = launched("--startup-timeout", "8", "--start-attempts", "1", name="stuck")
     wait_for(lambda: "agent_4" in run.pids(), 60, "the agents to start")
     os.kill(run.pids()["agent_4"], signal.SIGSTOP)  # alive, but never answers discovery
     pids = run.pids()
@@ -269,9 +269,35 @@ def test_a_node_that_never_gets_ready_ends_the_start_up_naming_it(launched) -> N
         assert thread_policies(pids["agent_0"]) == waiting
         time.sleep(0.2)
     assert run.wait(timeout=90) == 1, run.output
-    assert "did not all start within 8 s (--startup-timeout)" in run.output
+    assert "did not all start within 8 s (--startup-timeout, start 1/1); stopping the run" \
+        in run.output
     assert "/agent_4/agent" in run.output.split("Not ready:")[1]
     assert not any(alive(p) for p in pids.values())
+
+
+def test_a_start_that_misses_its_deadline_is_made_anew_and_the_run_is_whole(launched) -> None:
+    # Agent 4 never answers discovery in the first start, which the restart of single
+    # processes does not mend within the deadline (it waits 10 s): the launcher ends every
+    # node and starts the system anew (forked from the same fork server).
+    run = launched("--startup-timeout", "8", "--fork-server", "--iterations", "40",
+                   "--no-report", name="anew")
+    wait_for(lambda: "agent_4" in run.pids(), 60, "the agents to start")
+    first = run.pids()
+    os.kill(first["agent_4"], signal.SIGSTOP)
+    assert run.wait(timeout=180) == 0, run.output
+    assert "start 1/2); starting the system anew" in run.output
+    assert "starting every node anew (start 2/2, --start-attempts)" in run.output
+    assert not any(alive(p) for p in first.values())
+    again = run.pids()
+    assert set(again) == set(first) and not set(again.values()) & set(first.values())
+    events = [json.loads(line)["event"]
+              for line in (run.folder / "status.jsonl").read_text().splitlines()]
+    retry = events.index("retry")
+    assert "started" not in events[:retry] and events[retry + 1:].count("started") == 1
+    assert (run.folder / "logs" / "bag_of_start_1").is_dir()  # the failed start's, kept
+    sc, rec = bagtools.load_run(run.folder / "bag")
+    assert rec.iterations == 40
+    np.testing.assert_array_equal(rec.x, sim.simulate(sc, iterations=40).x)
 
 
 def test_noisy_lossy_faulty_sensors_give_the_simulator_s_run(launched) -> None:

@@ -24,7 +24,7 @@ from zo_field.launch import children, shm
 from zo_field.launch.launcher import main as launch_main
 from zo_field.world import scenario
 from zo_msgs_py import runtime
-from zo_msgs_py.status import START_GRACE, STATUS_FILE, StatusReader
+from zo_msgs_py.status import START_GRACE, STATUS_FILE, StatusReader, read_status
 
 from .conftest import LOCKSTEP_POLICIES, LaunchedRun, alive, thread_policies, wait_for
 
@@ -243,6 +243,41 @@ def test_an_agent_deaf_from_the_start_is_replaced_and_catches_up_on_iteration_0(
     assert {offered[t] for t in ("/agent_3/pose", "/agent_3/proximity",
                                  "/agent_3/measurement")} == {"transient_local"}
     assert offered["/agent_3/cmd_vel"] == "volatile"
+
+
+@pytest.mark.parametrize("fork", [False, True], ids=["cold", "forked"])
+def test_a_start_where_too_many_agents_hear_nothing_is_made_anew(launched, fork: bool) -> None:
+    """Every agent of the first start hears nothing (injected; seen once in the wild after
+    a restarted field came up with shared-memory errors): too many to replace one by one,
+    so the launcher ends every node and starts the system anew, where the injected fault
+    no longer holds (a forked node has it unset by the fork server). Nobody is held and the
+    run equals the simulator."""
+    k_total = 30
+    run = launched(*(["--fork-server"] if fork else []), "--iterations", str(k_total),
+                   "--no-report", "--catch-up", "on", name="alldeaf",
+                   env={runtime.FAULT_DEAF: ",".join(map(str, range(DEFAULT.n)))})
+    wait_for(lambda: "agent_6" in run.pids(), 60, "the nodes to start")
+    first = run.pids()
+    assert run.wait(timeout=240) == 0, run.output
+    assert (f"{DEFAULT.n} agents sent no command of iteration 0 within 3 s yet still say their "
+            "start-up status, too many to replace one by one") in run.output, run.output
+    assert "starting every node anew (start 2/2, --start-attempts)" in run.output
+    assert "catches up" not in run.output  # nobody was replaced one by one
+    again = run.pids()
+    assert not set(again.values()) & set(first.values())
+    assert not any(alive(p) for p in first.values())
+    for i in range(DEFAULT.n):  # the fault held in the first start only
+        log = (run.folder / "logs" / f"agent_{i}.log").read_text()
+        assert log.count(runtime.FAULT_DEAF) == 1, log
+    events = [e["event"] for e in read_status(run.folder / "status.jsonl")]
+    retry = events.index("retry")
+    assert "unfed" in events[:retry] and "unfed" not in events[retry:]
+    assert (run.folder / "logs" / "bag_of_start_1").is_dir()
+    run.status.poll()
+    done = run.status.last("done")
+    assert done is not None and done["held"] == 0, done
+    rec = read_run(run.folder / "bag", DEFAULT.n, DEFAULT.dimension, DEFAULT.dt)
+    np.testing.assert_array_equal(rec.x, sim.simulate(DEFAULT, iterations=k_total).x)
 
 
 def _offered_durability(bag: Path) -> dict[str, str]:

@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 from zo_field.launch.stall import (
     STALL_AFTER,
     StallWatch,
+    beyond_replacement,
     catch_up_restarts,
     idle,
     most_restarted,
@@ -144,6 +145,10 @@ def test_catch_up_restarts_nobody_when_many_are_unfed() -> None:
     four = [f"/agent_{i}/agent" for i in (1, 2, 3, 4)]
     assert catch_up_restarts(four, HOSTS, []) == []  # the fault is in what feeds them
     assert catch_up_restarts(["/agent_4/agent"], HOSTS, ["agent_1", "agent_2", "agent_3"]) == []
+    # Then the whole system is started anew (zo-launch --start-attempts).
+    assert beyond_replacement(four, HOSTS, []) and not beyond_replacement(three, HOSTS, [])
+    assert beyond_replacement(["/agent_4/agent"], HOSTS, ["agent_1", "agent_2", "agent_3"])
+    assert not beyond_replacement([], HOSTS, [])
 
 
 @given(st.sets(st.integers(0, 29)), st.sets(st.integers(0, 29)))
@@ -156,6 +161,9 @@ def test_catch_up_restarts_only_unfed_new_and_within_the_cap(unfed: set[int],
     assert not out or len(set(out) | set(done)) <= most_restarted(len(HOSTS))
     if len({f"agent_{i}" for i in unfed} | set(done)) <= most_restarted(len(HOSTS)):
         assert set(out) == {f"agent_{i}" for i in unfed} - set(done)
+        assert not beyond_replacement(names, HOSTS, done)
+    else:
+        assert out == [] and beyond_replacement(names, HOSTS, done)
 
 
 def test_catch_up_is_on_by_default_only_for_runs_of_many_processes() -> None:

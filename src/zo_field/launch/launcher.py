@@ -39,6 +39,13 @@
 * Before iteration 0, a node process whose nodes the hub has not heard for 10 s while the
   start-up stood still is killed and started anew, at most twice (a Fast DDS 2.14
   participant can deadlock in start-up and never reach the graph: :mod:`.stall`).
+* When a start fails in a way the restarts of single processes cannot mend (the nodes
+  miss ``--startup-timeout``, for instance with a third of the agents unheard after the hub
+  was restarted; or in iteration 0 more agents are unfed than may be replaced one by one,
+  :func:`stall.beyond_replacement`), every node is ended, their shared-memory ports
+  removed, and the whole system started anew, up to ``--start-attempts`` starts in all
+  (default 2; each gets the whole timeout). The failed start's bag goes to
+  ``logs/bag_of_start_N``; the status channel says ``retry``.
 * ``--catch-up auto|on|off``: in iteration 0, an agent that sends no command but still
   says its start-up status (its participant hears nothing, :mod:`.stall`) is stopped and
   replaced by one started with ``--catch-up``, which gets the iteration's inputs from the
@@ -86,12 +93,20 @@ from zo_field.world.scenario import (
 )
 from zo_field.world.timing import realtime_document
 from zo_msgs_py import environment, topics
-from zo_msgs_py.status import STATUS_FILE, UNFED_AFTER, StatusReader
+from zo_msgs_py.status import STATUS_FILE, UNFED_AFTER, StatusReader, StatusWriter
 
 #: Foxglove's default WebSocket port (zo_field.ros.live_view.DEFAULT_PORT, without importing
 #: foxglove-sdk into the launcher).
 LIVE_VIEW_PORT = 8765
 DEFAULT_GRACE = 5.0
+#: Starts of the whole system before the launcher gives up (``--start-attempts``).
+DEFAULT_START_ATTEMPTS = 2
+#: :meth:`Watch.run`'s result when the start failed: the nodes missed the start-up
+#: deadline, or too many agents heard nothing of iteration 0.
+START_FAILED = -1
+#: The environment variables of the faults that tests inject (``ZO_FAULT_DEAF_AGENTS``,
+#: :mod:`zo_msgs_py.runtime`): they hold for the system's first start only.
+FAULT_PREFIX = "ZO_FAULT_"
 
 
 #: Domain ids the launcher picks from: 1–101 (0 is every ROS shell's default, and ids
@@ -292,7 +307,7 @@ class Child:
         self.started_at = time.monotonic()
         argv = [*self.argv[:3], *extra, *self.argv[3:]]  # [python, -m, module, args...]
         if server is not None:
-            self.proc = server.spawn(argv[2], argv[3:], self.log_path)
+            self.proc = server.spawn(argv[2], argv[3:], self.log_path, env)
             return
         if self.log is not None:
             self.log.close()
@@ -433,6 +448,11 @@ def _parser() -> argparse.ArgumentParser:
                    help="seconds an agent waits for a silent neighbour")
     p.add_argument("--startup-timeout", type=float, default=60.0,
                    help="seconds for every node to start and match its peers (default 60)")
+    p.add_argument("--start-attempts", type=int, default=DEFAULT_START_ATTEMPTS,
+                   help="starts of the whole system: when the nodes miss --startup-timeout "
+                        "or too many agents hear nothing of iteration 0, every node is ended "
+                        "and the system started anew, up to this many starts in all (default "
+                        f"{DEFAULT_START_ATTEMPTS}; 1: never anew)")
     p.add_argument("--grace", type=float, default=DEFAULT_GRACE,
                    help="seconds between SIGINT and SIGTERM when stopping")
     p.add_argument("--no-report", action="store_true", help="skip summary.json and figures")
@@ -462,6 +482,7 @@ def _bad_argument(args: argparse.Namespace) -> str | None:
         (args.foxglove is None or 0 <= args.foxglove <= 65535,
          f"--foxglove port must be in 0..65535, got {args.foxglove}"),
         (args.startup_timeout > 0, f"--startup-timeout must be > 0, got {args.startup_timeout}"),
+        (args.start_attempts >= 1, f"--start-attempts must be ≥ 1, got {args.start_attempts}"),
         (args.max_respawns >= 0, f"--max-respawns must be ≥ 0, got {args.max_respawns}"),
         (args.domain_id is None or 0 <= args.domain_id <= 232,
          f"--domain-id must be in 0..232, got {args.domain_id}"),
@@ -616,11 +637,26 @@ def _run(args: argparse.Namespace, sc: Scenario, src: Path | dict[str, Any], ite
               "(numba caches it for later runs)", flush=True)
     server = ForkServer(env, policy=args.scheduling) if args.fork_server else None
     try:
-        for c in launch.children:
-            c.start(env, server)
-        _write_pids(folder, launch)
-        status = Watch(args, launch, folder, env, StatusReader(folder / STATUS_FILE),
-                       server=server).run()
+        for attempt in range(1, args.start_attempts + 1):
+            if attempt > 1:  # an injected fault is the first start's only
+                env = {k: v for k, v in env.items() if not k.startswith(FAULT_PREFIX)}
+            for c in launch.children:
+                c.start(env, server)
+            _write_pids(folder, launch)
+            reader = StatusReader(folder / STATUS_FILE)
+            if attempt > 1:
+                reader.skip()  # the failed start's events
+            status = Watch(args, launch, folder, env, reader, server=server,
+                           attempt=attempt).run()
+            if status != START_FAILED or attempt == args.start_attempts:
+                break
+            try:
+                ds = _start_anew(launch, folder, attempt + 1, args.start_attempts, args.grace,
+                                 ds)
+            except discovery_server.DiscoveryServerError as exc:
+                print(f"zo-launch: {exc}", file=sys.stderr, flush=True)
+                ds = None
+                break
     finally:
         launch.stop(args.grace)
         if server is not None:
@@ -629,6 +665,7 @@ def _run(args: argparse.Namespace, sc: Scenario, src: Path | dict[str, Any], ite
             ds.stop()
         for s, h in old.items():
             signal.signal(s, h)
+    status = 1 if status == START_FAILED else status
     wall = time.monotonic() - t0
     if status == 0 and not args.no_report:
         summary = summarise(folder)
@@ -643,6 +680,37 @@ def _run(args: argparse.Namespace, sc: Scenario, src: Path | dict[str, Any], ite
     elif status == 130:
         print(f"zo-launch: stopped; the bag in {folder / 'bag'} is closed", flush=True)
     return status
+
+
+def _start_anew(launch: Launch, folder: Path, attempt: int, attempts: int, grace: float,
+                ds: discovery_server.DiscoveryServer | None
+                ) -> discovery_server.DiscoveryServer | None:
+    """End every node of a start that failed (:data:`START_FAILED`), so that start
+    ``attempt`` begins as a fresh one: their shared-memory ports are removed once they are
+    gone (so nobody opens a dead listener's port, :mod:`.stall`), the discovery server (if
+    any) is started anew on its address, the failed start's bag (at most iteration 0) goes
+    to ``logs/``, and the status channel says ``retry``. Returns the discovery server."""
+    ports = [p for c in launch.children if c.proc is not None
+             for p in shm.listening_ports(c.proc.pid)]
+    launch.stop(grace)
+    shm.remove(ports)
+    bag = folder / "bag"
+    aside = folder / "logs" / f"bag_of_start_{attempt - 1}"
+    if bag.exists():
+        bag.rename(aside)
+    for c in launch.children:
+        c.stall_restarts, c.caught_up = 0, False
+    launch.lost = []
+    print(f"\nzo-launch: starting every node anew (start {attempt}/{attempts}, "
+          "--start-attempts)", flush=True)
+    writer = StatusWriter(folder / STATUS_FILE)
+    writer.write("retry", attempt=attempt, attempts=attempts)
+    writer.close()
+    if ds is None:
+        return None
+    ds.stop()
+    return discovery_server.DiscoveryServer(folder / "logs" / f"discovery_server_{attempt}.log",
+                                            ds.host, ds.port)
 
 
 def _stopped(proc: subprocess.Popen[bytes] | ForkedProcess, grace: float) -> bool:
@@ -671,6 +739,8 @@ class Watch:
     env: dict[str, str]
     status: StatusReader
     server: ForkServer | None = None
+    #: Which start of the whole system this is (``--start-attempts``).
+    attempt: int = 1
     t0: float = field(default_factory=time.monotonic)
     tty: bool = field(default_factory=sys.stdout.isatty)
     #: Nodes stalled in start-up, from the hub's "waiting" statuses (:mod:`.stall`), and
@@ -687,8 +757,8 @@ class Watch:
                                                  for n in c.nodes))
 
     def run(self) -> int:
-        """Until the hub ends the run (0), a node dies (1), start-up fails (1) or the
-        launcher is interrupted (130)."""
+        """Until the hub ends the run (0), a node dies (1), start-up fails
+        (:data:`START_FAILED`) or the launcher is interrupted (130)."""
         hub = self.launch.children[1]
         try:
             while True:
@@ -698,9 +768,11 @@ class Watch:
                 dead = [c for c in self.launch.children if not c.alive()]
                 if hub in dead and hub.proc is not None and hub.proc.returncode == 0:
                     return 0
-                if self.fatal(self.handle_agent_deaths(dead)) or self.late():
+                if self.fatal(self.handle_agent_deaths(dead)):
                     return 1
-                self.restart_stalled()
+                if self.late() or (self.restart_stalled()
+                                   and self.attempt < self.args.start_attempts):
+                    return START_FAILED
                 self.show_progress()
                 time.sleep(0.1)
         finally:
@@ -738,11 +810,13 @@ class Watch:
               f"\n--- last lines of {c.log_path} ---\n{c.tail()}", file=sys.stderr, flush=True)
         return True
 
-    def restart_stalled(self) -> None:
+    def restart_stalled(self) -> bool:
         """Before the run starts, restart the node processes whose nodes the hub has not
         heard for :data:`stall.STALL_AFTER` seconds while the start-up stood still (a
         participant stuck in Fast DDS, :mod:`zo_field.launch.stall`), each at most
-        :data:`stall.MAX_STALL_RESTARTS` times; the start-up deadline still holds."""
+        :data:`stall.MAX_STALL_RESTARTS` times; the start-up deadline still holds. In
+        iteration 0, :meth:`replace_unfed`. Whether the start cannot be mended so: too many
+        agents are unfed."""
         events = self.status.events
         if len(events) == self.seen:
             self.status.poll()
@@ -754,8 +828,7 @@ class Watch:
                 self.stalls.observe(now, e["silent"])
         self.seen = len(events)
         if self.status.last("started") is not None:
-            self.replace_unfed()
-            return
+            return self.replace_unfed()
         self.restart_stalled_hub(now)
         stalled = self.stalls.stalled(now)
         restarted: list[str] = []
@@ -777,18 +850,28 @@ class Watch:
         if restarted:
             self.stalls.restarted(restarted, time.monotonic())
             _write_pids(self.folder, self.launch)
+        return False
 
-    def replace_unfed(self) -> None:
+    def replace_unfed(self) -> bool:
         """In iteration 0, replace the agent processes the hub finds unfed (alive, yet
         without a command: a participant that hears nothing, :mod:`.stall`) by ones that
         catch up on its inputs (``--catch-up``), each once, and only if few are
-        (:func:`stall.catch_up_restarts`)."""
+        (:func:`stall.catch_up_restarts`). Whether too many are: then, if the start can
+        still be made anew (``--start-attempts``), it says so and the caller does it."""
         last, progress = self.status.last("unfed"), self.status.last("progress")
         if last is None or (progress is not None and progress["k"] > 0):
-            return  # nobody unfed, or iteration 0 is over
+            return False  # nobody unfed, or iteration 0 is over
         agents = {c.name: c for c in self.launch.children if c.name.startswith("agent")}
-        todo = stall.catch_up_restarts(last["nodes"], {n: c.nodes for n, c in agents.items()},
-                                       [n for n, c in agents.items() if c.caught_up])
+        hosts = {n: c.nodes for n, c in agents.items()}
+        replaced = [n for n, c in agents.items() if c.caught_up]
+        if stall.beyond_replacement(last["nodes"], hosts, replaced):
+            if self.attempt < self.args.start_attempts:
+                print(f"\nzo-launch: {len(last['nodes'])} agents sent no command of iteration "
+                      f"0 within {UNFED_AFTER:g} s yet still say their start-up status, too "
+                      "many to replace one by one: what feeds them (the hub or the field) most "
+                      "likely hears or sends nothing; starting the system anew", flush=True)
+            return True
+        todo = stall.catch_up_restarts(last["nodes"], hosts, replaced)
         for name in todo:
             c = agents[name]
             if not c.alive():
@@ -804,6 +887,7 @@ class Watch:
             self.replace(c, extra=["--catch-up"], graceful=True)
         if todo:
             _write_pids(self.folder, self.launch)
+        return False
 
     def restart_stalled_hub(self, now: float) -> None:
         """Restart the hub if it has said nothing for :data:`stall.STALL_AFTER` seconds and
@@ -877,8 +961,11 @@ class Watch:
         if time.monotonic() - self.t0 <= self.args.startup_timeout:
             return False
         waiting = self.status.last("waiting")
+        then = ("starting the system anew" if self.attempt < self.args.start_attempts
+                else "stopping the run")
         print(f"\nzo-launch: the nodes did not all start within "
-              f"{self.args.startup_timeout:g} s (--startup-timeout); stopping the run. "
+              f"{self.args.startup_timeout:g} s (--startup-timeout, start {self.attempt}/"
+              f"{self.args.start_attempts}); {then}. "
               f"Not ready: {waiting['waiting_for'] if waiting else 'no node heard yet'}",
               file=sys.stderr, flush=True)
         return True

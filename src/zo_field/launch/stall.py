@@ -177,9 +177,18 @@ def catch_up_restarts(unfed: Iterable[str], hosts: dict[str, tuple[str, ...]],
         :func:`most_restarted` allows of all of them: then the fault lies in what feeds
         them (the field or the hub), not in them.
     """
-    names = set(unfed)
-    hit = [p for p, nodes in hosts.items() if names.intersection(nodes)]
-    done = set(replaced)
-    if len(set(hit) | done) > most_restarted(len(hosts)):
+    if beyond_replacement(unfed, hosts, replaced):
         return []
-    return [p for p in hit if p not in done]
+    names, done = set(unfed), set(replaced)
+    return [p for p, nodes in hosts.items() if names.intersection(nodes) and p not in done]
+
+
+def beyond_replacement(unfed: Iterable[str], hosts: dict[str, tuple[str, ...]],
+                       replaced: Iterable[str]) -> bool:
+    """Whether more agent processes are unfed, those already replaced included, than
+    :func:`most_restarted` allows of all of them (arguments as :func:`catch_up_restarts`):
+    then the fault lies in what feeds them, and the launcher starts the whole system anew
+    (``zo-launch --start-attempts``)."""
+    names = set(unfed)
+    hit = {p for p, nodes in hosts.items() if names.intersection(nodes)}
+    return len(hit | set(replaced)) > most_restarted(len(hosts))
