@@ -46,8 +46,8 @@ GOAL = 0.12
 #: count, so that both pay their first, slower second alike (in three lockstep runs of 3000
 #: iterations on 2026-12-21 the first second went at 0.75–0.85 of the rest; until then the
 #: lockstep ran 600 iterations against the graph's 2000, and that second weighed three
-#: times as much in its rate).
-GRAPH_ITERATIONS = 2000
+#: times as much in its rate). 1000 each keeps the bench about as long as it was.
+GRAPH_ITERATIONS = 1000
 DEFAULT_DOC: dict[str, Any] = yaml.safe_load(scenario.builtin("default").read_text())
 
 
