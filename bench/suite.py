@@ -4,8 +4,10 @@
 machine and writes the figures, with the machine's description, as Markdown. Benchmarks
 print figures; nothing here passes or fails on a time.
 
-Every process gets ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and a ``ROS_DOMAIN_ID`` of
-the benchmark's own.
+Every process gets ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, a ``ROS_DOMAIN_ID`` of
+the benchmark's own and, as every node of a run, the project's Fast DDS profile
+(:func:`zo_msgs_py.environment.fastdds_profile`), so the graph alone and the ring use the
+middleware as the lockstep does.
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ from zo_field import sim
 from zo_field.analysis import paper
 from zo_field.launch import children
 from zo_field.world import scenario
+from zo_msgs_py import environment
 from zo_msgs_py.status import STATUS_FILE, StatusReader
 
 DOMAIN = 200 + os.getpid() % 30
@@ -57,8 +60,9 @@ ROOT = Path(__file__).resolve().parent.parent
 
 def _env(**extra: str) -> dict[str, str]:
     path = os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH", "")) if p)
-    return dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-                PYTHONUNBUFFERED="1", PYTHONPATH=path, **extra)
+    env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+               PYTHONUNBUFFERED="1", PYTHONPATH=path, **extra)
+    return environment.fastdds_profile(env)[0]
 
 
 def machine() -> str:

@@ -106,3 +106,31 @@ def _restartable() -> bool:
     """Whether this process was started by a command line that can be run again (a script,
     ``-m`` or ``-c``; not an interactive interpreter)."""
     return len(sys.orig_argv) > 1 and not sys.flags.interactive and sys.argv[0] != ""
+
+
+#: The variable Fast DDS 2.14 reads its XML profile file from.
+FASTDDS_PROFILES_VAR = "FASTRTPS_DEFAULT_PROFILES_FILE"
+#: The project's profile: each participant's shared-memory port holds 4096 messages, not 512.
+FASTDDS_PROFILES = Path(__file__).with_name("fastdds_profiles.xml")
+
+
+def fastdds_profile(env: Mapping[str, str]) -> tuple[dict[str, str], str | None]:
+    """(``env`` for a node process with the project's Fast DDS profile, a note or None).
+
+    Only under ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, where rmw_fastrtps adds its own
+    shared-memory and UDP transports to the profile's: under any other range the profile's
+    transport would be the participant's only one, and it reaches no other host. A profile
+    the caller already names in :data:`FASTDDS_PROFILES_VAR` is kept; the note says so,
+    since without the larger port a run of about 60 processes stands still for seconds at
+    a time (``fastdds_profiles.xml``).
+    """
+    out = dict(env)
+    if out.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "").upper() != "LOCALHOST":
+        return out, None
+    own = out.get(FASTDDS_PROFILES_VAR, "")
+    if own and Path(own).resolve() != FASTDDS_PROFILES.resolve():
+        return out, (f"keeping {FASTDDS_PROFILES_VAR}={own} from this shell instead of "
+                     f"{FASTDDS_PROFILES}; without its larger shared-memory port a run of "
+                     "about 60 processes stands still for seconds at a time")
+    out[FASTDDS_PROFILES_VAR] = str(FASTDDS_PROFILES)
+    return out, None

@@ -13,6 +13,7 @@ import pytest
 from zo_field.launch import children, discovery
 from zo_field.launch.launcher import DOMAIN_IDS, DomainLock, ros_env, run_folder, write_ros_env
 from zo_field.launch.launcher import main as launch_main
+from zo_msgs_py import environment
 
 
 def test_domain_locks_never_share_an_id_and_free_it_on_release(tmp_path: Path) -> None:
@@ -61,11 +62,18 @@ def test_discovery_server_environment(tmp_path: Path, monkeypatch) -> None:
     nodes are clients and ros_env.sh makes the ros2 CLI a super client."""
     monkeypatch.setenv(discovery.SERVER_VAR, "10.0.0.9:11811")
     monkeypatch.setenv(discovery.SUPER_CLIENT_VAR, "TRUE")
+    monkeypatch.delenv(environment.FASTDDS_PROFILES_VAR, raising=False)
     plain = ros_env(7, "localhost", None)
     assert discovery.SERVER_VAR not in plain and discovery.SUPER_CLIENT_VAR not in plain
     text = write_ros_env(tmp_path, plain).read_text()
     assert f"unset {discovery.SERVER_VAR}" in text
+    # The project's Fast DDS profile, for the nodes and for a tool that attaches.
+    profile = str(environment.FASTDDS_PROFILES)
+    assert plain[environment.FASTDDS_PROFILES_VAR] == profile
+    assert f"export {environment.FASTDDS_PROFILES_VAR}={profile}" in text
+    assert environment.FASTDDS_PROFILES_VAR not in ros_env(7, "subnet", None)
     served = discovery.client_env(ros_env(7, "server", None), "127.0.0.1:4242")
+    assert served[environment.FASTDDS_PROFILES_VAR] == profile
     assert served["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
     assert served[discovery.SERVER_VAR] == "127.0.0.1:4242"
     assert discovery.SUPER_CLIENT_VAR not in served

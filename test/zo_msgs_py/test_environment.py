@@ -66,3 +66,37 @@ def test_a_python_path_entry_alone_is_scrubbed_from_sys_path(tmp_path: Path) -> 
                             "--runs-dir", str(tmp_path / "runs")], env=env, capture_output=True,
                            text=True, timeout=120)
     assert check.returncode == 0, check.stderr
+
+
+def test_the_fastdds_profile_is_given_under_localhost_only(tmp_path: Path) -> None:
+    var = environment.FASTDDS_PROFILES_VAR
+    local, note = environment.fastdds_profile({"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"})
+    assert local[var] == str(environment.FASTDDS_PROFILES) and note is None
+    assert environment.fastdds_profile(local) == (local, None)  # given twice: the same
+    # Under any other range rmw_fastrtps adds no transport of its own, and the profile's
+    # shared memory alone would reach no other host.
+    for other in ("SUBNET", "OFF", ""):
+        env, note = environment.fastdds_profile({"ROS_AUTOMATIC_DISCOVERY_RANGE": other})
+        assert var not in env and note is None
+    own = tmp_path / "mine.xml"
+    kept, note = environment.fastdds_profile({"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
+                                              var: str(own)})
+    assert kept[var] == str(own)
+    assert note is not None and str(own) in note and str(environment.FASTDDS_PROFILES) in note
+
+
+def test_the_fastdds_profile_enlarges_the_shared_memory_port() -> None:
+    """The packaged file is what its docstring says: the default participant profile,
+    whose only user transport is shared memory with a 4096-message port."""
+    import xml.etree.ElementTree as ET
+
+    ns = {"d": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}
+    root = ET.parse(environment.FASTDDS_PROFILES).getroot()
+    (desc,) = root.findall("d:profiles/d:transport_descriptors/d:transport_descriptor", ns)
+    assert desc.findtext("d:type", namespaces=ns) == "SHM"
+    assert int(desc.findtext("d:port_queue_capacity", namespaces=ns) or 0) == 4096
+    (part,) = root.findall("d:profiles/d:participant", ns)
+    assert part.get("is_default_profile") == "true"
+    assert [t.text for t in part.findall("d:rtps/d:userTransports/d:transport_id", ns)] == [
+        desc.findtext("d:transport_id", namespaces=ns)]
+    assert part.findtext("d:rtps/d:useBuiltinTransports", namespaces=ns) == "false"

@@ -237,8 +237,9 @@ def catch_up_enabled(choice: str, sc: Scenario, agents_per_process: int) -> bool
 
 def ros_env(domain_id: int, discovery: str, peers: str | None,
             executor: str = "events") -> dict[str, str]:
-    """The environment of every child: isolated DDS, the executor, unbuffered output, and
-    no entry of another ROS install (:mod:`zo_msgs_py.environment`)."""
+    """The environment of every child: isolated DDS with the project's Fast DDS profile,
+    the executor, unbuffered output, and no entry of another ROS install
+    (:mod:`zo_msgs_py.environment`)."""
     env, _ = environment.clean(os.environ)
     env["ZO_EXECUTOR"] = executor
     env["ROS_DOMAIN_ID"] = str(domain_id)
@@ -254,7 +255,7 @@ def ros_env(domain_id: int, discovery: str, peers: str | None,
         env.pop("ROS_STATIC_PEERS", None)
     env["PYTHONUNBUFFERED"] = "1"
     env["RMW_IMPLEMENTATION"] = RMW_IMPLEMENTATION
-    return env
+    return environment.fastdds_profile(env)[0]
 
 
 #: The middleware of every run (the Fast DDS of the ROS 2 Jazzy wheels).
@@ -268,7 +269,7 @@ def write_ros_env(folder: Path, env: dict[str, str]) -> Path:
     if discovery_server.SERVER_VAR in env:  # a tool sees the whole graph as a super client
         env = discovery_server.super_client_env(env, env[discovery_server.SERVER_VAR])
     for key in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "RMW_IMPLEMENTATION",
-                "ROS_STATIC_PEERS", discovery_server.SERVER_VAR,
+                "ROS_STATIC_PEERS", environment.FASTDDS_PROFILES_VAR, discovery_server.SERVER_VAR,
                 discovery_server.SUPER_CLIENT_VAR):
         if key in env:
             lines.append(f"export {key}={shlex.quote(env[key])}")
@@ -595,6 +596,9 @@ def _announce(args: argparse.Namespace, sc: Scenario, launch: Launch, folder: Pa
         print("zo-launch: another ROS install is sourced in this shell; its entries are left "
               f"out of every node's environment (and of this process's import path): "
               f"{environment.describe(foreign)}", file=sys.stderr, flush=True)
+    note = environment.fastdds_profile(env)[1]
+    if note:
+        print(f"zo-launch: {note}", file=sys.stderr, flush=True)
     attach = write_ros_env(folder, env)
     print(f"zo-launch: {sc.name}: {sc.n} agents, {iterations} iterations, "
           f"{len(launch.children)} processes (scheduling {args.scheduling}), "
