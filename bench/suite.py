@@ -205,14 +205,16 @@ def launch(doc: dict[str, Any], iterations: int, *, executor: str = "events",
            sample_rss: bool = False, fork: bool = False, discovery: str = "localhost",
            quality: bool = False, startup_timeout: float = 180.0,
            scheduling: str = children.DEFAULT_POLICY,
-           extra_env: dict[str, str] | None = None) -> dict[str, Any]:
+           extra_env: dict[str, str] | None = None,
+           start_attempts: int | None = None) -> dict[str, Any]:
     """One distributed run; returns its figures. Everything is measured from outside: the
     status channel (start, iterations, seconds; ``ips`` is iterations over
     ``stepped_seconds``, iteration 0 to the last step), /proc (the hub's and every node's CPU from
     iteration 0 to the end, RSS), the bag; with ``profile`` every node runs under
     :mod:`bench.profiled`'s wrapper from the start of iteration 0 and leaves
     ``<pid>.prof`` there; with ``quality`` the run's tracking figures from its bag
-    (``zo_field.sim.metrics``, as summary.json has them)."""
+    (``zo_field.sim.metrics``, as summary.json has them); ``start_attempts``: zo-launch's
+    ``--start-attempts`` (None: its default)."""
     with tempfile.TemporaryDirectory() as tmp:
         src = Path(tmp) / "scenario.yaml"
         src.write_text(yaml.safe_dump(doc))
@@ -227,7 +229,8 @@ def launch(doc: dict[str, Any], iterations: int, *, executor: str = "events",
              "--iterations", str(iterations), "--executor", executor, "--agents-per-process",
              str(per_process), "--no-report", "--domain-id", str(DOMAIN), "--discovery",
              discovery, "--startup-timeout", str(startup_timeout), "--scheduling", scheduling,
-             *(["--fork-server"] if fork else [])],
+             *(["--fork-server"] if fork else []),
+             *([] if start_attempts is None else ["--start-attempts", str(start_attempts)])],
             env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
         folder = Path(tmp) / "b"
         status = StatusReader(folder / STATUS_FILE)
@@ -626,6 +629,10 @@ SCALE_STARTUP = 60.0
 #: Start-up deadline of the 61-agent start-up table, whose 63 cold interpreters with
 #: simple discovery take about a minute.
 STARTUP_TABLE_DEADLINE = 120.0
+#: Participants beyond which Fast DDS 2.14 on this machine never matched them all
+#: (eProsima/Fast-DDS#6359): such a start is tried once, since a second start would only
+#: wait out the deadline again (60 s more of the bench).
+PARTICIPANT_LIMIT = 100
 
 
 class RunFailed(RuntimeError):
@@ -683,19 +690,26 @@ def scale_section(quick: bool) -> list[str]:
              "start-up + discovery s | median RSS / process MiB | bag bytes / iteration | "
              "in shape from | error / shape's | ‖centroid − x*‖ | closest pair | = simulator |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    #: The 61-agent run of one process per agent, which is also the start-up table's
+    #: "forked, server, batch" row (the same launch, so it is not run twice).
+    sixty_one: dict[str, Any] | None = None
     for rings, n in SCALE_SIZES[:2] if quick else SCALE_SIZES:
         doc = scale_doc(rings, k)
         group = math.ceil(n / 4)
         for per in (1, group):
+            processes = math.ceil(n / per) + 2
             try:
                 r = launch(doc, k, per_process=per, sample_rss=True, fork=True,
-                           discovery="server", quality=True, startup_timeout=SCALE_STARTUP)
+                           discovery="server", quality=True, startup_timeout=SCALE_STARTUP,
+                           start_attempts=1 if processes > PARTICIPANT_LIMIT else None)
             except RunFailed as exc:  # said in the table, not hidden
-                lines.append(f"| {n} | {per} | {math.ceil(n / per) + 2} | did not start: "
+                lines.append(f"| {n} | {per} | {processes} | did not start: "
                              f"{exc.ready} of {n} agents matched every endpoint within "
                              f"{SCALE_STARTUP:.0f} s | | | | | | | | | |")
                 continue
             lines.append(_scale_row("1" if per == 1 else str(per), r, k))
+            if n == 61 and per == 1:
+                sixty_one = r
     form = scenario.parse(scale_doc(1)).formation
     lines += ["", "Deliveries per iteration (subscriber callbacks) are 7n + 4|E| + 2 "
               f"({deliveries_per_iteration(form.n, len(form.edges()))} for n = 7): each pose "
@@ -709,7 +723,10 @@ def scale_section(quick: bool) -> list[str]:
               "(`--fork-server`), and discovery between every pair of participants (simple "
               "discovery, `--discovery localhost`) or through one Fast DDS discovery server "
               "(`--discovery server`); the last row with the nodes under `SCHED_OTHER` "
-              "(`--scheduling normal`, section 1–2) instead of the default batch:", "",
+              "(`--scheduling normal`, section 1–2) instead of the default batch. 40 "
+              "iterations each, but the third row is the scale table's run above (forked, "
+              f"with a server, batch, {k} iterations, {SCALE_STARTUP:.0f} s per start), "
+              "the same launch, not run twice:", "",
               "| nodes started as | discovery | scheduling | start-up + discovery s | it/s | "
               "median RSS / process MiB | CPU µs / agent-iteration | stalled nodes restarted "
               "| agent-iterations held |",
@@ -721,8 +738,11 @@ def scale_section(quick: bool) -> list[str]:
                               (True, "server", "batch"), (True, "server", "normal")):
         started = "forked" if fork else "cold interpreters"
         try:
-            r = launch(doc, 40, per_process=1, sample_rss=True, fork=fork, discovery=how,
-                       scheduling=policy, startup_timeout=STARTUP_TABLE_DEADLINE)
+            if (fork, how, policy) == (True, "server", "batch") and sixty_one is not None:
+                r = sixty_one  # the scale table's run: the same launch
+            else:
+                r = launch(doc, 40, per_process=1, sample_rss=True, fork=fork, discovery=how,
+                           scheduling=policy, startup_timeout=STARTUP_TABLE_DEADLINE)
         except RunFailed as exc:  # said in the table, not hidden
             lines.append(f"| {started} | {how} | {policy} | did not start: {exc.ready} of 61 "
                          f"agents matched every endpoint within {STARTUP_TABLE_DEADLINE:.0f} s "
@@ -731,7 +751,8 @@ def scale_section(quick: bool) -> list[str]:
         mem = statistics.median(r["rss_mib"].values()) if r["rss_mib"] else math.nan
         lines.append(f"| {started} | {how} | {policy} | "
                      f"{r['startup_s']:.1f} | {r['ips']:.1f} | {mem:.0f} | "
-                     f"{r['run_cpu_s'] / (r['n'] * 40) * 1e6:.0f} | {r['stall_restarts']} | "
+                     f"{r['run_cpu_s'] / (r['n'] * r['iterations']) * 1e6:.0f} | "
+                     f"{r['stall_restarts']} | "
                      f"{r['held']} |")
     lines += ["", "Simple discovery has every participant announce itself and every endpoint "
               "to every other, so its traffic grows with the square of the processes; with a "
