@@ -130,7 +130,7 @@ def fastdds_profile(env: Mapping[str, str]) -> tuple[dict[str, str], str | None]
     own = out.get(FASTDDS_PROFILES_VAR, "")
     if own and Path(own).resolve() != FASTDDS_PROFILES.resolve():
         return out, (f"keeping {FASTDDS_PROFILES_VAR}={own} from this shell instead of "
-                     f"{FASTDDS_PROFILES}; without its larger shared-memory port a run of "
-                     "about 60 processes stands still for seconds at a time")
+                     f"{FASTDDS_PROFILES}; without the project's larger shared-memory port "
+                     "a run of about 60 processes stands still for seconds at a time")
     out[FASTDDS_PROFILES_VAR] = str(FASTDDS_PROFILES)
     return out, None

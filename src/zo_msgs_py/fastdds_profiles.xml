@@ -9,7 +9,8 @@
   the field's ports: every writer's heartbeat to each of its readers is answered by an
   acknowledgement, and the hub's writers (61 poses to about 8 readers each, 61 range readings)
   draw about 550 of them at once. In a run of 200 iterations, 10 to 12 of them stood still
-  for about 3 s each, half of the run; with this port none did (docs/benchmarks.md).
+  for about 3 s each, half of the run; with this port none did (docs/ros_graph.md,
+  "Discovery").
 
   Under ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST rmw_fastrtps adds its own shared-memory and
   UDP transports after these; this port is opened first, so it is the one the participant
