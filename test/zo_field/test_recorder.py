@@ -21,9 +21,13 @@ from zo_field.bag.recorder import (
     BatchWriter,
     Recorder,
     RecorderError,
+    bag_metadata,
+    read_metadata,
     recover,
+    write_metadata,
 )
 from zo_msgs_py import convert, topics
+from zo_msgs_py.qos import LOCKSTEP
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 
@@ -225,3 +229,20 @@ def test_the_packed_message_index_is_mcaps_own_record(entries: int) -> None:
     PackedMessageIndex(3, records).write(ours)
     MessageIndex(3, records).write(theirs)
     assert ours.end() == theirs.end()
+
+
+def test_metadata_round_trip_and_unreadable_metadata(tmp_path: Path) -> None:
+    """``metadata.yaml`` written (libyaml's dumper) reads back (libyaml's loader) as written,
+    the same text PyYAML's own dumper gives; a missing or broken file reads as empty."""
+    topics_ = [(f"/agent_{i}/pose", "geometry_msgs/msg/PoseStamped", LOCKSTEP, i)
+               for i in range(50)]
+    write_metadata(tmp_path, topics_, 10, 2_000_000_000, {"mode": "lockstep"})
+    text = (tmp_path / "metadata.yaml").read_text()
+    want = bag_metadata(topics_, 10, 2_000_000_000, {"mode": "lockstep"})
+    assert text == yaml.safe_dump(want, sort_keys=False)
+    assert read_metadata(tmp_path) == want["rosbag2_bagfile_information"]
+    assert read_metadata(tmp_path / "absent") == {}
+    (tmp_path / "metadata.yaml").write_text("rosbag2_bagfile_information: [unclosed")
+    assert read_metadata(tmp_path) == {}
+    (tmp_path / "metadata.yaml").write_text("- a list, not a mapping\n")
+    assert read_metadata(tmp_path) == {}

@@ -27,7 +27,6 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
-import yaml
 
 from zo_field import sim
 from zo_field.analysis import figures
@@ -35,7 +34,7 @@ from zo_field.analysis.paper import clean_json
 from zo_field.analysis.timing import realtime_timing, timing_lines
 from zo_field.bag.provenance import tool_provenance
 from zo_field.bag.reader import RunRecord, load_run, to_result
-from zo_field.bag.recorder import METADATA_FILE
+from zo_field.bag.recorder import read_metadata
 from zo_field.world.scenario import Scenario, ScenarioError
 from zo_msgs_py import topics
 
@@ -198,11 +197,7 @@ def run_provenance_of(bag: Path | None) -> dict[str, str]:
     """The provenance the hub stored in the bag's metadata (empty for other bags)."""
     if bag is None:
         return {}
-    try:
-        info = yaml.safe_load((Path(bag) / METADATA_FILE).read_text())
-        custom = info["rosbag2_bagfile_information"].get("custom_data") or {}
-    except (OSError, KeyError, TypeError, yaml.YAMLError):
-        return {}
+    custom = read_metadata(Path(bag)).get("custom_data") or {}
     return {k.removeprefix("provenance."): str(v) for k, v in custom.items()
             if str(k).startswith("provenance.")}
 

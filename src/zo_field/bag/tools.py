@@ -22,17 +22,16 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 from rosbags.highlevel import AnyReader
 
 from zo_agent.core.step import AgentParams, agent_step, realtime_params
 from zo_field.bag.reader import ParameterChange, RunRecord, load_run
 from zo_field.bag.recorder import (
     BAG_FILE,
-    METADATA_FILE,
     SCENARIO_ATTACHMENT,
     RecorderError,
     read_attachments,
+    read_metadata,
     recover,
 )
 from zo_field.world.scenario import Scenario, ScenarioError
@@ -234,11 +233,7 @@ def verify_realtime(sc: Scenario, run: RunRecord,
 
 def _custom_data(bag: Path) -> dict[str, str]:
     """The ``custom_data`` of a bag's metadata.yaml (empty when it has none)."""
-    try:
-        info = yaml.safe_load((Path(bag) / METADATA_FILE).read_text())
-        return dict(info["rosbag2_bagfile_information"].get("custom_data") or {})
-    except (OSError, KeyError, TypeError, AttributeError, yaml.YAMLError):
-        return {}
+    return dict(read_metadata(bag).get("custom_data") or {})
 
 
 def with_changes(params: AgentParams, changes: list[ParameterChange]) -> AgentParams:
