@@ -1205,8 +1205,10 @@ def run(quick: bool) -> str:
                                "speed": 0.05}}
     k_track = 1500 if quick else 3000
     for doc in (DEFAULT_DOC, other):
+        # One worker process per core: the timing sections are over, and the runs are the
+        # same in any number of processes (paper.run_seeds).
         table, _, _ = paper.run_seeds(scenario.parse(doc), list(range(5)), list(sim.METHODS),
-                                      k_track)
+                                      k_track, jobs=os.cpu_count() or 1)
         lines += [f"**{doc['name']}** ({doc['field']['kind']} field, {k_track} iterations)", "",
                   "| method | readings / agent-iteration | mean f − f* | mean ‖x̄ − x*‖ | "
                   "min distance |", "|---|---|---|---|---|"]

@@ -213,3 +213,5 @@ def test_reproduce_takes_set_too(tmp_path: Path, capsys) -> None:
                            "--set", "formation.shape=hexagon", "--out", str(tmp_path)]) == 0
     assert reproduce_main(["--set", "algorithm.c=0", "--out", str(tmp_path / "x")]) == 2
     assert "'algorithm.c' must be > 0, got 0" in capsys.readouterr().err
+    assert reproduce_main(["--jobs", "0", "--out", str(tmp_path / "y")]) == 2
+    assert "--jobs must be ≥ 1, got 0" in capsys.readouterr().err

@@ -150,6 +150,21 @@ def test_reproduction_writes_every_figure_and_the_table(tmp_path) -> None:
     assert by_text["the group forms before it tracks"]
 
 
+def test_run_seeds_in_worker_processes_gives_the_same_runs() -> None:
+    """zo-reproduce --jobs: the runs in two worker processes are those of one process, in
+    the same order, bit for bit."""
+    sc = parse(copy.deepcopy(DEFAULT))
+    seeds, methods = [3, 1], ["paper", "no_formation", "centralised"]
+    one, first1, sc1 = paper.run_seeds(sc, seeds, methods, iterations=60)
+    two, first2, sc2 = paper.run_seeds(sc, seeds, methods, iterations=60, jobs=2)
+    assert one == two and [r["seed"] for r in two["paper"]] == seeds
+    assert sc1.seed == sc2.seed == 3 and sorted(first2) == sorted(methods)
+    for m in methods:
+        assert np.array_equal(first1[m].x, first2[m].x)
+    with pytest.raises(ValueError, match="jobs must be >= 1, got 0"):
+        paper.run_seeds(sc, seeds, methods, jobs=0)
+
+
 def test_coincident_agents_separate_within_a_few_iterations_deterministically() -> None:
     doc = copy.deepcopy(DEFAULT)
     pos = parse(doc).initial.copy()

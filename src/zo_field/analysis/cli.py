@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -91,6 +92,9 @@ def reproduce_main(argv: list[str] | None = None) -> int:
                    help="comma-separated methods to tabulate")
     p.add_argument("--out", type=Path, default=Path("runs/paper"))
     p.add_argument("--strict", action="store_true", help="exit 1 if a claim fails")
+    p.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
+                   help="worker processes (default: one per core); the results do not "
+                        "depend on it")
     args = p.parse_args(argv)
     methods = [m for m in args.methods.split(",") if m]
     unknown = [m for m in methods if m not in sim.METHODS]
@@ -101,13 +105,17 @@ def reproduce_main(argv: list[str] | None = None) -> int:
     if args.seeds < 1:
         print(f"zo-reproduce: --seeds must be ≥ 1, got {args.seeds}", file=sys.stderr)
         return 2
+    if args.jobs < 1:
+        print(f"zo-reproduce: --jobs must be ≥ 1, got {args.jobs}", file=sys.stderr)
+        return 2
     try:
         sc = _load(args.scenario, args.set, args.iterations)
     except ScenarioError as exc:
         print(f"zo-reproduce: {exc}", file=sys.stderr)
         return 2
     t0 = time.perf_counter()
-    claims = paper.reproduce(sc, args.out, seeds=list(range(args.seeds)), methods=methods)
+    claims = paper.reproduce(sc, args.out, seeds=list(range(args.seeds)), methods=methods,
+                             jobs=args.jobs)
     print((args.out / "table.md").read_text())
     print(f"zo-reproduce: wrote {args.out} in {time.perf_counter() - t0:.0f} s")
     if args.strict and not all(c.holds for c in claims):

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import math
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -58,28 +59,38 @@ def _fmt(v: Any) -> str:
 
 
 def run_seeds(base: Scenario, seeds: list[int], methods: list[str],
-              iterations: int | None = None) -> tuple[dict[str, list[dict[str, Any]]],
-                                                       dict[str, sim.SimResult], Scenario]:
-    """Run ``methods`` for each seed; return metrics per method, and the first seed's
-    results and scenario (for the figures)."""
-    table: dict[str, list[dict[str, Any]]] = {m: [] for m in methods}
-    first: dict[str, sim.SimResult] = {}
-    first_sc: Scenario | None = None
+              iterations: int | None = None, jobs: int = 1
+              ) -> tuple[dict[str, list[dict[str, Any]]], dict[str, sim.SimResult], Scenario]:
+    """Run ``methods`` for each seed; return metrics per method (in the order of
+    ``seeds``), and the first seed's results and scenario (for the figures). ``jobs`` > 1
+    runs them in that many worker processes, with the same results: each run is its
+    scenario's own, seeded by it."""
+    if jobs < 1:
+        raise ValueError(f"jobs must be >= 1, got {jobs}")
     if iterations is not None:
         base = base.replace(iterations=iterations)
-    for s in seeds:
-        sc = base.replace(seed=s)
-        for m in methods:
-            res = sim.simulate(sc, m)
-            row = sim.metrics(res, sc)
-            row["seed"] = s
-            table[m].append(row)
-            if s == seeds[0]:
-                first[m] = res
-        if first_sc is None:
-            first_sc = sc
-    assert first_sc is not None
-    return table, first, first_sc
+    runs = [(base.replace(seed=s), m, s == seeds[0]) for s in seeds for m in methods]
+    if jobs > 1 and len(runs) > 1:
+        with ProcessPoolExecutor(max_workers=min(jobs, len(runs))) as pool:
+            done = list(pool.map(_run_one, *zip(*runs, strict=True)))
+    else:
+        done = [_run_one(*r) for r in runs]
+    table: dict[str, list[dict[str, Any]]] = {m: [] for m in methods}
+    first: dict[str, sim.SimResult] = {}
+    for (_, m, _), (row, res) in zip(runs, done, strict=True):
+        table[m].append(row)
+        if res is not None:
+            first[m] = res
+    return table, first, base.replace(seed=seeds[0])
+
+
+def _run_one(sc: Scenario, method: str, keep: bool
+             ) -> tuple[dict[str, Any], sim.SimResult | None]:
+    """One run of :func:`run_seeds`: its metrics, and its result if ``keep``."""
+    res = sim.simulate(sc, method)
+    row = sim.metrics(res, sc)
+    row["seed"] = sc.seed
+    return row, res if keep else None
 
 
 def check_claims(table: dict[str, list[dict[str, Any]]], sc: Scenario) -> list[Claim]:
@@ -154,8 +165,10 @@ def markdown(table: dict[str, list[dict[str, Any]]], claims: list[Claim], sc: Sc
 
 
 def reproduce(base: Scenario, out: Path, *, seeds: list[int] | None = None,
-              methods: list[str] | None = None, iterations: int | None = None) -> list[Claim]:
-    """Run, draw, tabulate and check; write everything under ``out``.
+              methods: list[str] | None = None, iterations: int | None = None,
+              jobs: int = 1) -> list[Claim]:
+    """Run (``jobs`` worker processes, :func:`run_seeds`), draw, tabulate and check; write
+    everything under ``out``.
 
     Returns:
         The checked claims.
@@ -166,7 +179,7 @@ def reproduce(base: Scenario, out: Path, *, seeds: list[int] | None = None,
         if needed not in methods:
             methods.insert(0, needed)
     out.mkdir(parents=True, exist_ok=True)
-    table, first, sc = run_seeds(base, seeds, methods, iterations)
+    table, first, sc = run_seeds(base, seeds, methods, iterations, jobs)
     edges = sc.formation.edges()
     s0 = seeds[0]
     figures.trajectories(out / "fig1_trajectories_formation.png", first["paper"].x,
