@@ -131,8 +131,8 @@ def skeleton(executor: str, iterations: int = GRAPH_ITERATIONS, clock_subscriber
     subscribed to /clock; ``scheduling``: the processes' policy, as ``zo-launch
     --scheduling`` sets it; ``essential``: the callbacks do the product's essential work
     (recording, f_k, the step) as well. ``per_process``, if given, is filled with each
-    process's :func:`_threads` figures per iteration, as :func:`cpu_per_iteration` gives
-    them for the real run, over the middle of the run (from 1 s after the hub started to
+    process's :func:`_threads` figures per iteration, as :func:`launch` gives them for the
+    real run, over the middle of the run (from 1 s after the hub started to
     1 s before the rate says it ends)."""
     env = _env(ZO_EXECUTOR=executor)
     cmd = [sys.executable, "-m", "bench.skeleton",
@@ -206,7 +206,8 @@ def launch(doc: dict[str, Any], iterations: int, *, executor: str = "events",
            quality: bool = False, startup_timeout: float = 180.0,
            scheduling: str = children.DEFAULT_POLICY,
            extra_env: dict[str, str] | None = None,
-           start_attempts: int | None = None) -> dict[str, Any]:
+           start_attempts: int | None = None,
+           threads: dict[str, dict[str, float]] | None = None) -> dict[str, Any]:
     """One distributed run; returns its figures. Everything is measured from outside: the
     status channel (start, iterations, seconds; ``ips`` is iterations over
     ``stepped_seconds``, iteration 0 to the last step), /proc (the hub's and every node's CPU from
@@ -214,7 +215,11 @@ def launch(doc: dict[str, Any], iterations: int, *, executor: str = "events",
     :mod:`bench.profiled`'s wrapper from the start of iteration 0 and leaves
     ``<pid>.prof`` there; with ``quality`` the run's tracking figures from its bag
     (``zo_field.sim.metrics``, as summary.json has them); ``start_attempts``: zo-launch's
-    ``--start-attempts`` (None: its default)."""
+    ``--start-attempts`` (None: its default). ``threads``, if given, is filled with each
+    process's :func:`_threads` figures per iteration over the middle of the run (sampled
+    every 0.5 s, from 1 s after iteration 0 to 1 s before the last step, a fifth of the
+    run in a run shorter than 5 s), as
+    :func:`skeleton` takes them for its graph."""
     with tempfile.TemporaryDirectory() as tmp:
         src = Path(tmp) / "scenario.yaml"
         src.write_text(yaml.safe_dump(doc))
@@ -240,6 +245,7 @@ def launch(doc: dict[str, Any], iterations: int, *, executor: str = "events",
         pids: dict[str, int] = {}
         cpu_start: dict[int, float] = {}
         run_cpu = math.nan
+        sampled: list[tuple[float, dict[str, tuple[float, float, int, int]]]] = []
         while proc.poll() is None:
             status.poll()
             if started is None and status.last("started") is not None:
@@ -255,6 +261,10 @@ def launch(doc: dict[str, Any], iterations: int, *, executor: str = "events",
                 cpu = _process_cpu(pids["hub"])
                 if cpu is not None:
                     hub_cpu.append(cpu)
+                if threads is not None and (not sampled
+                                            or time.monotonic() - sampled[-1][0] >= 0.5):
+                    sampled.append((time.monotonic(),
+                                    {r: _threads(pid) for r, pid in pids.items()}))
             if sample_rss and started is not None and not rss and status.last("progress"):
                 rss = _rss(folder)
             time.sleep(0.05)
@@ -272,6 +282,17 @@ def launch(doc: dict[str, Any], iterations: int, *, executor: str = "events",
         # The lockstep's rate, as the skeleton's: from iteration 0 to the last step, without
         # the run's end (the wait for the last telemetry in flight, the bag's close).
         stepped = float(done["stepped_seconds"])
+        if threads is not None and started is not None:
+            # The iterations ran from the hub's "started" (seen within 0.05 s) for
+            # ``stepped`` seconds.
+            first, margin = t0 + started, min(1.0, stepped / 5)
+            window = [x for x in sampled
+                      if first + margin <= x[0] <= first + stepped - margin]
+            if len(window) < 2:
+                raise RuntimeError(f"a run of {stepped:.1f} s is too short to sample its "
+                                   "threads over its middle")
+            (ta, a), (tb, b) = window[0], window[-1]
+            threads.update(_per_iteration(a, b, (tb - ta) * k / stepped))
         from zo_field.bag.tools import info
 
         facts = info(folder / "bag")
@@ -474,43 +495,6 @@ def _threads(pid: int) -> tuple[float, float, int, int]:
         with contextlib.suppress(OSError, IndexError, ValueError):
             slices += int((task / "schedstat").read_text().split()[2])
     return total, dds, switches, slices
-
-
-def cpu_per_iteration(doc: dict[str, Any], seconds: float = 8.0,
-                      scheduling: str = children.DEFAULT_POLICY,
-                      extra_env: dict[str, str] | None = None
-                      ) -> tuple[dict[str, dict[str, float]], float]:
-    """Per process and iteration of a running run, from /proc (no profiler), over
-    ``seconds``: ``cpu_ms`` (all threads), ``dds_ms`` (Fast DDS's threads) and ``wakeups``
-    (voluntary context switches, all threads); and the run's iterations per second over
-    the same seconds."""
-    with tempfile.TemporaryDirectory() as tmp:
-        src = Path(tmp) / "scenario.yaml"
-        src.write_text(yaml.safe_dump(doc))
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "zo_field.launch", str(src), "--runs-dir", tmp, "--name", "c",
-             "--iterations", "1000000", "--no-report", "--domain-id", str(DOMAIN),
-             "--scheduling", scheduling],
-            env=_env(**(extra_env or {})), stdout=subprocess.DEVNULL,
-            stderr=subprocess.DEVNULL)
-        folder = Path(tmp) / "c"
-        status = StatusReader(folder / STATUS_FILE)
-        try:
-            def k() -> int:
-                status.poll()
-                return max(status.iteration(), 0)
-            deadline = time.monotonic() + 120
-            while k() < 50 and time.monotonic() < deadline:
-                time.sleep(0.1)
-            pids = json.loads((folder / "pids.json").read_text())
-            t0, k0, c0 = time.monotonic(), k(), {n: _threads(p) for n, p in pids.items()}
-            time.sleep(seconds)
-            t1, k1, c1 = time.monotonic(), k(), {n: _threads(p) for n, p in pids.items()}
-        finally:
-            proc.send_signal(2)
-            proc.wait(timeout=60)
-    it = max(k1 - k0, 1)
-    return _per_iteration(c0, c1, it), it / (t1 - t0)
 
 
 def _per_iteration(c0: dict[str, tuple[float, float, int, int]],
@@ -863,6 +847,10 @@ def run(quick: bool) -> str:
 
     keep = {runtime.EVENT_THREADS_VAR: "keep"}
     lock_keep: list[dict[str, Any]] = []
+    # Per process and iteration, from /proc over the middle of the first run of each kind.
+    cpu: dict[str, dict[str, float]] = {}
+    cpu_normal: dict[str, dict[str, float]] = {}
+    cpu_keep: dict[str, dict[str, float]] = {}
     for ex in ("events", "single"):
         log(f"ring, {ex}")
         two, _ = ring(2, ex)
@@ -873,20 +861,24 @@ def run(quick: bool) -> str:
         for _ in range(runs_n if ex == "events" else 1):
             log(f"ring and lockstep, {ex}")
             threes.append(ring(3, ex)[0])
+            # The first default run also gives the CPU per process (cpu, below).
             lock[ex].append(launch(DEFAULT_DOC, k_lock if ex == "events" else 300,
-                                   executor=ex))
+                                   executor=ex,
+                                   threads=cpu if ex == "events" and not cpu else None))
             if ex == "events":
                 log("skeleton, and with the essential work")
                 bare.append(skeleton(ex, k_lock, per_process=None if bare else bare_pp))
                 essential.append(skeleton(ex, k_lock, essential=True,
                                           per_process=None if essential else essential_pp))
-                before.append(skeleton(ex, k_lock, clock_subscribers=True))
                 if len(lock_normal) < 2:  # two of the three rounds: the bench stays under 20 min
+                    before.append(skeleton(ex, k_lock, clock_subscribers=True))
                     log("skeleton and lockstep, normal scheduling")
                     bare_normal.append(skeleton(ex, k_lock, scheduling="normal"))
-                    lock_normal.append(launch(DEFAULT_DOC, k_lock, scheduling="normal"))
+                    lock_normal.append(launch(DEFAULT_DOC, k_lock, scheduling="normal",
+                                              threads=None if cpu_normal else cpu_normal))
                     log("lockstep, event threads kept under batch")
-                    lock_keep.append(launch(DEFAULT_DOC, k_lock, extra_env=keep))
+                    lock_keep.append(launch(DEFAULT_DOC, k_lock, extra_env=keep,
+                                            threads=None if cpu_keep else cpu_keep))
         three = statistics.median(threes)
         ring_rate[ex], costs[ex] = three, (alone, batched)
         med = statistics.median(r["ips"] for r in lock[ex])
@@ -906,10 +898,7 @@ def run(quick: bool) -> str:
               "runs on this machine (a shared virtual machine), so compare ratios taken in one "
               "run.", ""]
 
-    log("cpu per iteration")
-    cpu, cpu_ips = cpu_per_iteration(DEFAULT_DOC)
-    cpu_normal, _ = cpu_per_iteration(DEFAULT_DOC, scheduling="normal")
-    cpu_keep, _ = cpu_per_iteration(DEFAULT_DOC, extra_env=keep)
+    cpu_ips = lock["events"][0]["ips"]
     total_ms = sum(v["cpu_ms"] for v in cpu.values())
     dds_ms = sum(v["dds_ms"] for v in cpu.values())
     wakeups = sum(v["wakeups"] for v in cpu.values())
@@ -954,8 +943,8 @@ def run(quick: bool) -> str:
               f"above), {ess_bare:.2f} of the graph alone (round by round "
               f"{_listed(ess_bare_each)}): that is as high as lockstep/skeleton can go with "
               f"this work, and the lockstep reaches {lock_ess:.2f} of it "
-              f"({_listed(lock_ess_each)}). Per process and iteration, the lockstep in "
-              f"a run of its own (below) against the first run of each graph (from `/proc`, "
+              f"({_listed(lock_ess_each)}). Per process and iteration, the first lockstep "
+              f"run against the first run of each graph (from `/proc`, sampled every 0.5 s, "
               f"over the middle of the run; *scheduled*: times a thread got a core, "
               f"preemptions included):", "",
               "| process | lockstep CPU ms | essential | skeleton | lockstep wake-ups | "
@@ -987,8 +976,8 @@ def run(quick: bool) -> str:
     lines += [f"Why: one lockstep iteration of the default scenario has {deliveries} "
               f"deliveries (section 3 counts them) and costs {total_ms:.1f} ms of CPU over the "
               f"9 processes, {per_delivery * 1e6:.0f} µs per delivery with computation and "
-              f"recording included (measured in a run of its own, which went at "
-              f"{cpu_ips:.0f} it/s and kept the {cores} cores "
+              f"recording included (measured over the middle of the first lockstep run, "
+              f"which went at {cpu_ips:.0f} it/s and kept the {cores} cores "
               f"{cpu_ips * total_ms * 1e-3 / cores:.0%} busy), so {cores} cores allow at most "
               f"{cores * 1e3 / total_ms:.0f} it/s: the lockstep is bound by CPU, the ring by "
               f"latency with cores idle. {GOAL:.2f} of the ring's {ring_rate['events']:.0f} "
@@ -1052,8 +1041,8 @@ def run(quick: bool) -> str:
               "lockstep ran 1.15× as fast (four alternating rounds of 1500 iterations on "
               "2026-12-18, not measured by this bench; `zo_field.launch.children`). "
               "Both policies, alternating in the runs above (it/s: median and runs; CPU and "
-              "wake-ups per iteration over all nine processes, from `/proc` in a run of each "
-              "of its own):", "",
+              "wake-ups per iteration over all nine processes, from `/proc` over the middle of "
+              "the first run of each):", "",
               "| nodes' scheduling | graph alone it/s | lockstep it/s | lockstep/skeleton | "
               "CPU ms / iteration | wake-ups / iteration |", "|---|---|---|---|---|---|",
               sched_row("batch (default)", bare, lock["events"], cpu),
@@ -1066,7 +1055,7 @@ def run(quick: bool) -> str:
               f"{keep_ips:.1f} it/s ({keep_runs}) "
               f"against {lock_ips:.1f}; with the threads demoted the lockstep is "
               f"{keep_gain:.2f}× as fast (round by round {_listed(keep_gain_each)}); "
-              f"per iteration over the nine processes, in a run of each of its own, "
+              f"per iteration over the nine processes, over the middle of the first run of each, "
               f"{sum(v['cpu_ms'] for v in cpu_keep.values()):.1f} against {total_ms:.1f} ms "
               f"of CPU, and the threads got a core "
               f"{sum(v['slices'] for v in cpu_keep.values()):.0f} against "
@@ -1091,8 +1080,8 @@ def run(quick: bool) -> str:
                 f"{statistics.mean(v['slices'] for v in vals):.0f} |")
 
     lines += ["### Where the time goes", "",
-              "Per iteration of each process, from `/proc` while the default run goes (no "
-              "profiler): CPU of all threads, the part in Fast DDS's own threads (`dds.*`: "
+              "Per iteration of each process, from `/proc` over the middle of the first default "
+              "run (no profiler): CPU of all threads, the part in Fast DDS's own threads (`dds.*`: "
               "receive, events), wake-ups (voluntary context switches) and times scheduled "
               "(a thread got a core: wake-ups and the resumptions after a preemption):", "",
               "| process | CPU ms / iteration | of which DDS threads | wake-ups / iteration | "

@@ -137,6 +137,25 @@ def test_a_scale_run_reports_its_cpu_and_tracking(monkeypatch: pytest.MonkeyPatc
     assert row.startswith("| 7 | 2 | 6 |") and row.endswith("| yes |")
 
 
+def test_a_lockstep_run_reports_each_process_over_its_middle(
+        monkeypatch: pytest.MonkeyPatch, domain: int) -> None:
+    """The default run with ``threads``: each of its nine processes' CPU, wake-ups and
+    times scheduled per iteration, as the skeleton's, from /proc while it runs."""
+    monkeypatch.setattr(bench, "DOMAIN", domain)
+    per: dict[str, dict[str, float]] = {}
+    r = bench.launch(bench.DEFAULT_DOC, 600, threads=per)
+    assert r["iterations"] == 600
+    assert set(per) == {"hub", "field", *(f"agent_{i}" for i in range(7))}
+    for figures in per.values():
+        assert figures["cpu_ms"] > 0.0 and figures["slices"] >= 0.9 * figures["wakeups"] > 0.0
+        assert 0.0 <= figures["dds_ms"] <= figures["cpu_ms"]
+    # The hub steps, integrates and records: it works more per iteration than an agent
+    # does, and an iteration's CPU over the nine cannot exceed the cores' wall time (with
+    # room for the window's own error).
+    assert per["hub"]["cpu_ms"] > per["agent_0"]["cpu_ms"]
+    assert sum(f["cpu_ms"] for f in per.values()) < (os.cpu_count() or 1) * 1e3 / r["ips"] * 1.5
+
+
 def test_the_agent_step_benchmark_times_both_paths() -> None:
     rows = bench.agent_step_cost(repeat=1, number=3)
     assert [(d, m) for d, m, _, _ in rows] == [(2, 3), (2, 6), (3, 3), (3, 6)]
