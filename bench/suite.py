@@ -65,6 +65,19 @@ def _env(**extra: str) -> dict[str, str]:
     return environment.fastdds_profile(env)[0]
 
 
+def host_speed(repeat: int = 3) -> float:
+    """Seconds of a fixed pure-Python loop (5 million additions), the best of ``repeat``:
+    how fast this host runs Python now, to set beside the bench's figures."""
+    best = math.inf
+    for _ in range(repeat):
+        t = time.perf_counter()
+        total = 0
+        for i in range(5_000_000):
+            total += i
+        best = min(best, time.perf_counter() - t)
+    return best
+
+
 def machine() -> str:
     cpu = "unknown CPU"
     try:
@@ -610,8 +623,11 @@ SCALE_ITERATIONS = 200
 #: with a discovery server), and 127 processes never are (Fast DDS's participant limit),
 #: so waiting longer only lengthens the bench.
 SCALE_STARTUP = 60.0
-#: Start-up deadline of the 61-agent start-up table, whose 63 cold interpreters with
-#: simple discovery take about a minute.
+#: Start-up deadline of the 61-agent start-up table's cold interpreters with simple
+#: discovery (51-129 s in the benches of 2026-12-15 to 21); its forked starts have
+#: SCALE_STARTUP (13-42 s in those benches, but for starts that needed a second start). Each
+#: start is tried once: a start that misses its deadline is reported as such, and a second
+#: start (zo-launch's fault recovery, not its start-up) would only lengthen the bench.
 STARTUP_TABLE_DEADLINE = 120.0
 #: Participants beyond which Fast DDS 2.14 on this machine never matched them all
 #: (eProsima/Fast-DDS#6359): such a start is tried once, since a second start would only
@@ -708,7 +724,9 @@ def scale_section(quick: bool) -> list[str]:
               "discovery, `--discovery localhost`) or through one Fast DDS discovery server "
               "(`--discovery server`); the last row with the nodes under `SCHED_OTHER` "
               "(`--scheduling normal`, section 1–2) instead of the default batch. 40 "
-              "iterations each, but the third row is the scale table's run above (forked, "
+              "iterations each and one start each (`--start-attempts 1`) with a deadline of "
+              f"{STARTUP_TABLE_DEADLINE:.0f} s for cold interpreters and {SCALE_STARTUP:.0f} "
+              "s for forked ones, but the third row is the scale table's run above (forked, "
               f"with a server, batch, {k} iterations, {SCALE_STARTUP:.0f} s per start), "
               "the same launch, not run twice:", "",
               "| nodes started as | discovery | scheduling | start-up + discovery s | it/s | "
@@ -721,15 +739,16 @@ def scale_section(quick: bool) -> list[str]:
     for fork, how, policy in ((False, "localhost", "batch"), (True, "localhost", "batch"),
                               (True, "server", "batch"), (True, "server", "normal")):
         started = "forked" if fork else "cold interpreters"
+        deadline = SCALE_STARTUP if fork else STARTUP_TABLE_DEADLINE
         try:
             if (fork, how, policy) == (True, "server", "batch") and sixty_one is not None:
                 r = sixty_one  # the scale table's run: the same launch
             else:
                 r = launch(doc, 40, per_process=1, sample_rss=True, fork=fork, discovery=how,
-                           scheduling=policy, startup_timeout=STARTUP_TABLE_DEADLINE)
+                           scheduling=policy, startup_timeout=deadline, start_attempts=1)
         except RunFailed as exc:  # said in the table, not hidden
             lines.append(f"| {started} | {how} | {policy} | did not start: {exc.ready} of 61 "
-                         f"agents matched every endpoint within {STARTUP_TABLE_DEADLINE:.0f} s "
+                         f"agents matched every endpoint within {deadline:.0f} s (one start) "
                          "| | | | | |")
             continue
         mem = statistics.median(r["rss_mib"].values()) if r["rss_mib"] else math.nan
@@ -811,9 +830,17 @@ def run(quick: bool) -> str:
              f"Produced by `python -m bench{' --quick' if quick else ''}` on "
              f"{time.strftime('%Y-%m-%d')}; every figure below comes from that run.", ""]
     t_bench = time.monotonic()
+    probe_start = host_speed()
+    started: list[tuple[str, float]] = []  # (section, when it began), for its duration
 
     def log(msg: str) -> None:
         print(f"[{time.monotonic() - t_bench:6.0f} s] {msg}", flush=True)
+
+    def section(name: str) -> None:
+        started.append((name, time.monotonic()))
+        log(f"section: {name}")
+
+    section("1–2. the ring, the lockstep rounds and their graphs")
 
     # 1 & 2: the limit and the lockstep, per executor. The ring rate drifts on a shared
     # machine, so a 3-ring is measured right before every lockstep run and the ratio is
@@ -876,9 +903,10 @@ def run(quick: bool) -> str:
                     bare_normal.append(skeleton(ex, k_lock, scheduling="normal"))
                     lock_normal.append(launch(DEFAULT_DOC, k_lock, scheduling="normal",
                                               threads=None if cpu_normal else cpu_normal))
+                if not lock_keep:  # one round: its effect is within this host's noise
                     log("lockstep, event threads kept under batch")
                     lock_keep.append(launch(DEFAULT_DOC, k_lock, extra_env=keep,
-                                            threads=None if cpu_keep else cpu_keep))
+                                            threads=cpu_keep))
         three = statistics.median(threes)
         ring_rate[ex], costs[ex] = three, (alone, batched)
         med = statistics.median(r["ips"] for r in lock[ex])
@@ -955,7 +983,7 @@ def run(quick: bool) -> str:
                       [bare_pp.get("field")]),
               _pp_row("each agent (mean)", *[[d.get(r) for r in d if r.startswith("agent")]
                                               for d in (cpu, essential_pp, bare_pp)]), ""]
-    log("in-process")
+    section("1–2. in one process, the profile, the spin loop")
     inproc = inprocess_costs()
     lines += ["Python alone: the same three graphs in one process each, their callbacks "
               "called directly, message for message, without DDS (`python -m "
@@ -1051,10 +1079,11 @@ def run(quick: bool) -> str:
               f"{bare_ips / bare_normal_ips:.2f}×; batch {gap} ({r_batch:.2f} against "
               f"{r_normal:.2f}).", "",
               f"Batch with the event threads left under batch (`ZO_EVENT_THREADS=keep`, "
-              f"{len(lock_keep)} runs alternating with those above): the lockstep "
-              f"{keep_ips:.1f} it/s ({keep_runs}) "
+              f"{len(lock_keep)} run{'s' if len(lock_keep) > 1 else ''} after the first "
+              f"round's): the lockstep {keep_ips:.1f} it/s ({keep_runs}) "
               f"against {lock_ips:.1f}; with the threads demoted the lockstep is "
-              f"{keep_gain:.2f}× as fast (round by round {_listed(keep_gain_each)}); "
+              f"{keep_gain:.2f}× as fast (that round's run over it: "
+              f"{_listed(keep_gain_each)}); "
               f"per iteration over the nine processes, over the middle of the first run of each, "
               f"{sum(v['cpu_ms'] for v in cpu_keep.values()):.1f} against {total_ms:.1f} ms "
               f"of CPU, and the threads got a core "
@@ -1128,7 +1157,7 @@ def run(quick: bool) -> str:
     lines += [""]
 
     # 3: scale
-    log("scale")
+    section("3. scale")
     lines += scale_section(quick)
 
     # 4: recording
@@ -1145,7 +1174,7 @@ def run(quick: bool) -> str:
               f"{r['compression']:.2f} | {record_share:.0%} |", ""]
 
     # 5: simulator
-    log("simulator")
+    section("4–5. recording, the simulator, one agent's step")
     lines += ["## 5. Reference simulator", "",
               "Agent-iterations per second with certificates on the scale table's lattices "
               "(best of 3 runs each), per-agent engine (what the nodes run, bit-exact: "
@@ -1182,7 +1211,7 @@ def run(quick: bool) -> str:
               f"simulator {t_sim:.2f} s, ratio {t_dist / t_sim:.1f}.", ""]
 
     # 6: tracking quality
-    log("tracking quality")
+    section("6. tracking quality")
     lines += ["## 6. Tracking quality (reference simulator, 5 seeds)", "",
               "Steady state = the last third of the run. Readings per agent per iteration: "
               "1 for the paper's method, no formation and centralised; 0 (a gradient instead) "
@@ -1209,7 +1238,7 @@ def run(quick: bool) -> str:
         lines.append("")
 
     # 7: replay
-    log("replay")
+    section("7. replay")
     rates = [1.0, 2.0, 5.0, 10.0] if quick else [1.0, 2.0, 5.0, 10.0, 20.0, 50.0]
     lines += ["## 7. Replay (zo-replay)", "", f"A recorded {REPLAY_ITERATIONS}-iteration "
               "default run replayed "
@@ -1217,6 +1246,19 @@ def run(quick: bool) -> str:
               "| rate | sent | received | lost |", "|---|---|---|---|"]
     for rate, sent, got in replay_loss(DEFAULT_DOC, rates):
         lines.append(f"| {rate:g}× | {sent} | {got} | {sent - got} |")
+    lines.append("")
+
+    probe_end = host_speed()
+    t_end = time.monotonic()
+    ends = [t for _, t in started[1:]] + [t_end]
+    lines += ["## Duration", "",
+              f"The whole bench: {(t_end - t_bench) / 60:.1f} minutes (the goal: under 20). "
+              f"This host's speed changes by up to 2× within an hour; a fixed pure-Python loop "
+              f"(`bench.suite.host_speed`, best of 3) took {probe_start:.2f} s at the start "
+              f"and {probe_end:.2f} s at the end.", "",
+              "| section | seconds |", "|---|---|"]
+    lines += [f"| {name} | {end - t:.0f} |"
+              for (name, t), end in zip(started, ends, strict=True)]
     lines.append("")
     return "\n".join(lines)
 

@@ -156,6 +156,12 @@ def test_a_lockstep_run_reports_each_process_over_its_middle(
     assert sum(f["cpu_ms"] for f in per.values()) < (os.cpu_count() or 1) * 1e3 / r["ips"] * 1.5
 
 
+def test_the_host_speed_probe_times_its_loop() -> None:
+    """The probe printed beside the bench's figures: seconds of a fixed loop, best of N."""
+    t = bench.host_speed(repeat=2)
+    assert 0.0 < t < 60.0
+
+
 def test_the_agent_step_benchmark_times_both_paths() -> None:
     rows = bench.agent_step_cost(repeat=1, number=3)
     assert [(d, m) for d, m, _, _ in rows] == [(2, 3), (2, 6), (3, 3), (3, 6)]
