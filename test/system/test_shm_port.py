@@ -81,10 +81,16 @@ def _burst(env: dict[str, str]) -> int:
         pub.stdin.flush()
         assert pub.stdout.readline().strip() == "sent"
         os.kill(sub.pid, signal.SIGCONT)
-        got, end = 0, time.monotonic() + 2.0
+        got, end, partial = 0, time.monotonic() + 2.0, ""
         os.set_blocking(sub.stdout.fileno(), False)
         while time.monotonic() < end and got < BURST:
-            line = sub.stdout.readline()
+            # A non-blocking read can return part of a line: parse whole lines only.
+            line = partial + sub.stdout.readline()
+            if line and not line.endswith("\n"):
+                partial = line
+                time.sleep(0.02)
+                continue
+            partial = ""
             if line.startswith("got"):
                 got = int(line.split()[1])
             elif not line:
