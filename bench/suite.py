@@ -145,8 +145,7 @@ def skeleton(executor: str, iterations: int = GRAPH_ITERATIONS, clock_subscriber
     --scheduling`` sets it; ``essential``: the callbacks do the product's essential work
     (recording, f_k, the step) as well. ``per_process``, if given, is filled with each
     process's :func:`_threads` figures per iteration, as :func:`launch` gives them for the
-    real run, over the middle of the run (from 1 s after the hub started to
-    1 s before the rate says it ends)."""
+    real run, over the middle of the run (:func:`_sampled_per_iteration`)."""
     env = _env(ZO_EXECUTOR=executor)
     cmd = [sys.executable, "-m", "bench.skeleton",
            *(["--clock-subscribers"] if clock_subscribers else []),
@@ -193,11 +192,7 @@ def skeleton(executor: str, iterations: int = GRAPH_ITERATIONS, clock_subscriber
         cpu += float(mo.group(2))
     if per_process is not None:
         # The iterations ran in the last ``seconds`` before the hub ended.
-        start = t_end - seconds
-        window = [x for x in sampled if start + 1.0 <= x[0] <= t_end - 1.0]
-        if len(window) >= 2:
-            (ta, a), (tb, b) = window[0], window[-1]
-            per_process.update(_per_iteration(a, b, (tb - ta) * k / seconds))
+        per_process.update(_sampled_per_iteration(sampled, t_end - seconds, seconds, k))
     return k / seconds, cpu / k * 1e3
 
 
@@ -230,9 +225,8 @@ def launch(doc: dict[str, Any], iterations: int, *, executor: str = "events",
     (``zo_field.sim.metrics``, as summary.json has them); ``start_attempts``: zo-launch's
     ``--start-attempts`` (None: its default). ``threads``, if given, is filled with each
     process's :func:`_threads` figures per iteration over the middle of the run (sampled
-    every 0.5 s, from 1 s after iteration 0 to 1 s before the last step, a fifth of the
-    run in a run shorter than 5 s), as
-    :func:`skeleton` takes them for its graph."""
+    every 0.5 s, :func:`_sampled_per_iteration`), as :func:`skeleton` takes them for its
+    graph."""
     with tempfile.TemporaryDirectory() as tmp:
         src = Path(tmp) / "scenario.yaml"
         src.write_text(yaml.safe_dump(doc))
@@ -298,14 +292,7 @@ def launch(doc: dict[str, Any], iterations: int, *, executor: str = "events",
         if threads is not None and started is not None:
             # The iterations ran from the hub's "started" (seen within 0.05 s) for
             # ``stepped`` seconds.
-            first, margin = t0 + started, min(1.0, stepped / 5)
-            window = [x for x in sampled
-                      if first + margin <= x[0] <= first + stepped - margin]
-            if len(window) < 2:
-                raise RuntimeError(f"a run of {stepped:.1f} s is too short to sample its "
-                                   "threads over its middle")
-            (ta, a), (tb, b) = window[0], window[-1]
-            threads.update(_per_iteration(a, b, (tb - ta) * k / stepped))
+            threads.update(_sampled_per_iteration(sampled, t0 + started, stepped, k))
         from zo_field.bag.tools import info
 
         facts = info(folder / "bag")
@@ -519,6 +506,24 @@ def _per_iteration(c0: dict[str, tuple[float, float, int, int]],
                 "dds_ms": (c1[n][1] - c0[n][1]) / it * 1e3,
                 "wakeups": (c1[n][2] - c0[n][2]) / it,
                 "slices": (c1[n][3] - c0[n][3]) / it} for n in c1 if n in c0}
+
+
+def _sampled_per_iteration(sampled: list[tuple[float, dict[str, tuple[float, float, int, int]]]],
+                           first: float, seconds: float,
+                           k: int) -> dict[str, dict[str, float]]:
+    """Per process, the :func:`_threads` figures per iteration of a run whose ``k``
+    iterations ran for ``seconds`` from monotonic time ``first``, from ``sampled``
+    (time, figures) pairs: between the first and the last sample over the run's middle,
+    a margin of 1 s (a fifth of a run shorter than 5 s) left off at each end, so that
+    neither the start-up nor the end counts; the iterations between them in proportion
+    to the time."""
+    margin = min(1.0, seconds / 5)
+    window = [x for x in sampled if first + margin <= x[0] <= first + seconds - margin]
+    if len(window) < 2:
+        raise RuntimeError(f"a run of {seconds:.1f} s has {len(window)} samples of its "
+                           "threads over its middle, too few to measure it")
+    (ta, a), (tb, b) = window[0], window[-1]
+    return _per_iteration(a, b, (tb - ta) * k / seconds)
 
 
 # --------------------------------------------------------------------- 5. the simulator

@@ -41,6 +41,24 @@ def test_thread_accounting_of_this_process() -> None:
     assert switches >= 0 and slices >= 1  # this thread is running now
 
 
+def test_per_iteration_figures_come_from_the_middle_of_the_run() -> None:
+    # Samples every 0.5 s of one process whose CPU grows 1 ms per iteration inside the run
+    # (10 iterations per second from t = 10 to t = 20) and 1 s per sample outside it: only
+    # the samples over the middle, 1 s in from each end, may count.
+    def sample(t: float) -> tuple[float, dict[str, tuple[float, float, int, int]]]:
+        inside = min(max(t - 10.0, 0.0), 10.0)
+        cpu = inside * 10 * 1e-3 + (t - inside) * 2.0
+        return t, {"p": (cpu, cpu / 4, int(inside * 10 * 3), int(inside * 10 * 4))}
+
+    sampled = [sample(t / 2) for t in range(0, 61)]
+    got = bench._sampled_per_iteration(sampled, 10.0, 10.0, 100)["p"]
+    assert got == pytest.approx({"cpu_ms": 1.0, "dds_ms": 0.25, "wakeups": 3.0,
+                                 "slices": 4.0})
+    # A run of 1 s has a margin of 0.2 s and a single sample in it: too few.
+    with pytest.raises(RuntimeError, match=r"1\.0 s has 1 samples"):
+        bench._sampled_per_iteration(sampled, 10.0, 1.0, 10)
+
+
 @pytest.mark.parametrize("clock_subscribers", [False, True])
 def test_skeleton_runs_the_lockstep_graph(monkeypatch: pytest.MonkeyPatch, domain: int,
                                           clock_subscribers: bool) -> None:
