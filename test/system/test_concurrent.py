@@ -21,6 +21,12 @@ DEFAULT = scenario.load(scenario.builtin("default"))
 ITERATIONS = 80
 
 
+def _log_ends(folder: Path, lines: int = 8) -> dict[str, list[str]]:
+    """The last lines of each node's log in a run folder."""
+    return {f.stem: f.read_text(errors="replace").splitlines()[-lines:]
+            for f in sorted((folder / "logs").glob("*.log"))}
+
+
 @pytest.mark.parametrize("runs", [2, 4])
 def test_default_runs_started_together_all_finish_with_correct_bags(tmp_path: Path,
                                                                     runs: int) -> None:
@@ -50,7 +56,11 @@ def test_default_runs_started_together_all_finish_with_correct_bags(tmp_path: Pa
         with (bag / "bag.mcap").open("rb") as f:
             assert make_reader(f).get_summary() is not None  # closed, valid
         facts = info(bag)
-        assert all(facts["agents"][str(i)]["cmd_vel"] == ITERATIONS for i in range(DEFAULT.n))
+        # Should a run stall, say where: each agent's topic counts (its poses from the hub,
+        # its measurements from the field, its commands) and the ends of the logs.
+        assert all(facts["agents"][str(i)]["cmd_vel"] == ITERATIONS
+                   for i in range(DEFAULT.n)), (facts["agents"], facts["faults"][:5],
+                                                _log_ends(folder))
         assert not facts["faults"], facts["faults"]  # no run heard another's messages
         rec = read_run(bag, DEFAULT.n, DEFAULT.dimension, DEFAULT.dt)
         np.testing.assert_allclose(rec.x, expected, rtol=0, atol=1e-9)
