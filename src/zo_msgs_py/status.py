@@ -12,6 +12,11 @@ The hub appends one JSON object per line, each with ``event`` and ``time`` (Unix
   still say their start-up status), most likely deaf: their participant hears nothing.
   The launcher replaces them (:mod:`zo_field.launch.stall`), and the hub waits for them up
   to :data:`START_GRACE` seconds from iteration 0's start before it holds them;
+* ``field_silent``: during the run, when the field has sent no ground truth of the current
+  iteration ``k``, nor of any other, for ``seconds`` (at least :data:`FIELD_SILENT_AFTER`),
+  said once until it is heard again: its process lives (else the launcher would have ended
+  the run) but its participant is most likely stuck, and the launcher restarts it
+  (:mod:`zo_field.launch.stall`);
 * ``progress``: about once a second; ``k``, ``iterations``, ``ips`` (iterations per
   second since the start), ``centroid_error`` (‖centroid − x*‖, null before x* is heard),
   ``held`` (agent-iterations held in place);
@@ -39,7 +44,8 @@ from typing import Any, TextIO
 
 #: The file's name in a run folder.
 STATUS_FILE = "status.jsonl"
-EVENTS = ("waiting", "started", "unfed", "progress", "done", "failed", "retry")
+EVENTS = ("waiting", "started", "unfed", "field_silent", "progress", "done", "failed",
+          "retry")
 #: Seconds without a status on /diagnostics after which the hub counts a node that has not
 #: started as silent (``waiting``'s ``silent``) and does not start on its old readiness. A
 #: node still starting says its readiness every 0.2 s (``zo_msgs_py.runtime.Heartbeat``).
@@ -53,6 +59,11 @@ UNFED_AFTER = 3.0
 #: launcher replaces) before it holds it, instead of ``command_timeout``: time for the
 #: replacement to start, be discovered by every other process and catch up.
 START_GRACE = 60.0
+#: Seconds during the run after which the hub counts the field as silent (``field_silent``)
+#: when it has sent no ground truth of the current iteration, nor of any other. A field
+#: that works answers every pose within milliseconds, and the hub sends poses at least every
+#: ``command_timeout`` (5 s by default), even with every agent held.
+FIELD_SILENT_AFTER = 10.0
 
 
 class StatusWriter:

@@ -168,6 +168,52 @@ def test_the_field_killed_ends_the_run_naming_it_with_a_valid_bag(launched) -> N
 
 
 
+def test_a_field_stuck_during_the_run_is_restarted_and_the_agents_step_again(
+        launched) -> None:
+    """A field whose participant gets stuck in the middle of the run (zo_field.launch.stall),
+    here stopped (SIGSTOP) once the run is under way: no agent gets its reading, so every
+    one is held in every iteration. After 10 s without ground truth the hub says the field
+    is silent, and the launcher kills it and starts it anew; the new field answers the next
+    poses, and the agents step again to the end of the run."""
+    k_total = 2000
+    run = launched("--iterations", str(k_total), "--no-report", name="stuck_field")
+    wait_for(lambda: run.iteration() >= 20, 60, "iteration 20")
+    before = run.pids()
+    os.kill(before["field"], signal.SIGSTOP)
+    assert run.wait(timeout=240) == 0, run.output
+    said = re.findall(r"the field \(pid (\d+)\) has answered no pose for ([\d.]+) s in "
+                      r"iteration (\d+), though its process lives; restarting it \((\d)/2\)",
+                      run.output)
+    assert [(pid, restart) for pid, _, _, restart in said] == [(str(before["field"]), "1")], (
+        run.output)
+    assert float(said[0][1]) >= 10  # FIELD_SILENT_AFTER
+    after = run.pids()
+    assert after["field"] != before["field"] and not alive(before["field"])
+    assert {k: v for k, v in after.items() if k != "field"} == {
+        k: v for k, v in before.items() if k != "field"}  # nobody else restarted
+    run.status.poll()
+    done = run.status.last("done")
+    assert done is not None and done["k"] == k_total, done
+    facts = info(run.folder / "bag")
+    events = [f for f in facts["faults"] if "the field" in f]
+    assert len(events) == 2 and "has not answered its poses" in events[0], facts["faults"]
+    assert "the field answers again" in events[1], facts["faults"]
+    # An agent-iteration is either commanded or held (and a command may come late for
+    # an iteration it was held in: at most one such iteration, at the field's return).
+    commands = sum(facts["agents"][str(i)]["cmd_vel"] for i in range(DEFAULT.n))
+    unheld = DEFAULT.n * k_total - done["held"]
+    assert done["held"] >= DEFAULT.n and unheld <= commands < unheld + DEFAULT.n, (
+        facts["agents"], done)
+    # The iterations the field missed stand still, one after the other, from the one the
+    # field was stopped in (in the iterations at either end some agents may have had their
+    # readings); the group moved in every other.
+    rec = read_run(run.folder / "bag", DEFAULT.n, DEFAULT.dimension, DEFAULT.dt)
+    still = [k for k in range(k_total) if np.array_equal(rec.x[k + 1], rec.x[k])]
+    assert still and still == list(range(still[0], still[0] + len(still))), still
+    assert 20 <= still[0] <= int(said[0][2]) <= still[-1] + 1, (still, said)
+    assert DEFAULT.n * len(still) <= done["held"] <= DEFAULT.n * (len(still) + 2), (still, done)
+
+
 @pytest.mark.parametrize("victim", ["agent_3", "hub"])
 def test_a_node_stalled_in_start_up_is_restarted_and_the_run_is_whole(launched,
                                                                        victim: str) -> None:

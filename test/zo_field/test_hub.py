@@ -18,7 +18,13 @@ from rclpy.serialization import serialize_message
 from zo_field.ros.hub import HubNode
 from zo_field.world import scenario
 from zo_msgs_py import convert, runtime, topics
-from zo_msgs_py.status import SILENT_AFTER, START_GRACE, UNFED_AFTER, read_status
+from zo_msgs_py.status import (
+    FIELD_SILENT_AFTER,
+    SILENT_AFTER,
+    START_GRACE,
+    UNFED_AFTER,
+    read_status,
+)
 
 SC = scenario.load(scenario.builtin("default"))
 DT_NS = convert.dt_nanoseconds(SC.dt)
@@ -47,7 +53,8 @@ def waiting_hub(tmp_path: Path) -> Iterator[HubNode]:
 
 @pytest.fixture
 def hub(waiting_hub: HubNode) -> HubNode:
-    waiting_hub.publish_iteration(0)  # as if every node were ready
+    waiting_hub.t_start = time.monotonic()  # as if every node were ready (maybe_start)
+    waiting_hub.publish_iteration(0)
     return waiting_hub
 
 
@@ -55,6 +62,7 @@ def hub(waiting_hub: HubNode) -> HubNode:
 def catch_up_hub(tmp_path: Path) -> Iterator[HubNode]:
     """A hub in iteration 0 of a run with catch-up (``zo-launch --catch-up``)."""
     for node in _hubs(tmp_path, catch_up=True):
+        node.t_start = time.monotonic()
         node.publish_iteration(0)
         yield node
 
@@ -147,6 +155,63 @@ def test_when_every_agent_is_absent_it_is_said_once_not_every_iteration(
                         "until they are heard again",
                         "iteration 4: every agent is absent; each iteration now takes 0.01 s "
                         "with all held until one is heard again"]
+
+
+def _ground_truth(k: int) -> bytes:
+    return convert.encode_point(np.zeros(SC.dimension), k, DT_NS)
+
+
+def test_a_field_that_answers_nothing_is_said_silent_once_until_heard_again(
+        hub: HubNode, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    said: list[tuple[str, str]] = []
+    monkeypatch.setattr(hub, "report", lambda level, message, values: said.append(
+        (values["event"], message)))
+    hub.on_minimiser(_ground_truth(0), 0)  # the field answered iteration 0
+    for i in range(SC.n):
+        hub.on_command(i, _cmd([0.0, 0.1], 0), 0)
+    assert hub.lockstep.k == 1
+    now = time.monotonic()
+    hub.check_field(now + FIELD_SILENT_AFTER + 5)  # answered long ago, but not iteration 1
+    hub.check_field(now + FIELD_SILENT_AFTER + 6)  # said once
+    assert said == [("field_silent", "iteration 1: the field has not answered its poses (no "
+                     f"ground truth for {FIELD_SILENT_AFTER + 5:.0f} s); no agent has its "
+                     "reading, so every agent is held until the field answers again")]
+    statuses = [e for e in read_status(tmp_path / "status.jsonl")
+                if e["event"] == "field_silent"]
+    assert [(e["k"], e["seconds"] >= FIELD_SILENT_AFTER) for e in statuses] == [(1, True)]
+    # Meanwhile every agent is held after the command timeout, and becomes absent.
+    hub.set_parameters([Parameter("command_timeout", value=0.01)])
+    hub.lockstep.sent_at -= 1.0
+    hub.check_silent(time.monotonic())
+    assert hub.lockstep.k == 2 and hub.lockstep.absent == set(range(SC.n))
+    hub.on_minimiser(_ground_truth(1), 0)  # a new field answers (late, but it answers)
+    hub.on_minimiser(_ground_truth(2), 0)
+    assert said[-1] == ("field_back", "iteration 2: the field answers again; every agent is "
+                        "waited for again")
+    assert [e for e, _ in said] == ["field_silent", "absent", "all_absent", "field_back"]
+    # Every agent is waited for again: the first command does not complete the iteration.
+    assert hub.lockstep.absent == set()
+    hub.on_command(3, _cmd([0.0, 0.1], 2), 0)
+    assert hub.lockstep.k == 2
+    hub.check_field(time.monotonic() + FIELD_SILENT_AFTER + 5)  # it has answered iteration 2
+    for i in range(SC.n):
+        hub.on_command(i, _cmd([0.0, 0.1], 2), 0)
+    assert hub.lockstep.k == 3 and len(said) == 4
+    hub.check_field(time.monotonic() + FIELD_SILENT_AFTER - 1)  # not silent for long enough
+    assert len(said) == 4
+    hub.check_field(time.monotonic() + FIELD_SILENT_AFTER + 1)  # silent again: said again
+    assert [e for e, _ in said[4:]] == ["field_silent"]
+
+
+def test_a_field_that_answers_each_iteration_is_never_said_silent(
+        hub: HubNode, monkeypatch: pytest.MonkeyPatch) -> None:
+    said: list[str] = []
+    monkeypatch.setattr(hub, "report", lambda level, message, values: said.append(
+        values["event"]))
+    hub.on_minimiser(_ground_truth(0), 0)
+    # However long the hub then waits for the agents' commands (a long command_timeout).
+    hub.check_field(time.monotonic() + 10 * FIELD_SILENT_AFTER)
+    assert said == []
 
 
 def test_run_time_parameters_are_validated(hub: HubNode) -> None:

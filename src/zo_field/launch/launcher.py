@@ -819,18 +819,23 @@ class Watch:
         heard for :data:`stall.STALL_AFTER` seconds while the start-up stood still (a
         participant stuck in Fast DDS, :mod:`zo_field.launch.stall`), each at most
         :data:`stall.MAX_STALL_RESTARTS` times; the start-up deadline still holds. In
-        iteration 0, :meth:`replace_unfed`. Whether the start cannot be mended so: too many
-        agents are unfed."""
+        iteration 0, :meth:`replace_unfed`; during the run, :meth:`restart_silent_field`.
+        Whether the start cannot be mended so: too many agents are unfed."""
         events = self.status.events
         if len(events) == self.seen:
             self.status.poll()
         now = time.monotonic()
         if len(events) > self.seen:
             self.hub_heard_at = now
+        field_silent = None
         for e in events[self.seen:]:
             if e["event"] == "waiting" and "silent" in e:
                 self.stalls.observe(now, e["silent"])
+            elif e["event"] == "field_silent":
+                field_silent = e
         self.seen = len(events)
+        if field_silent is not None:
+            self.restart_silent_field(field_silent)
         if self.status.last("started") is not None:
             return self.replace_unfed()
         self.restart_stalled_hub(now)
@@ -892,6 +897,33 @@ class Watch:
         if todo:
             _write_pids(self.folder, self.launch)
         return False
+
+    def restart_silent_field(self, event: dict[str, Any]) -> None:
+        """During the run, restart the field's process when the hub says the field has
+        answered nothing for :data:`zo_msgs_py.status.FIELD_SILENT_AFTER` seconds
+        (``field_silent``) while the process lives: its participant is most likely stuck
+        (seen once: four runs started together on a slowed host, and in one of them, from
+        the moment the others' agents started, no agent was fed again). The new field
+        answers the next poses the hub sends (they come at least every command timeout,
+        every agent being held), and so the agents step again; the held iterations stay
+        held. The stuck process is killed as in start-up (:meth:`replace`); at most
+        :data:`stall.MAX_STALL_RESTARTS` times in all."""
+        c = next(c for c in self.launch.children if c.name == "field")
+        if not c.alive():
+            return  # a dead field ends the run (fatal)
+        if c.stall_restarts >= stall.MAX_STALL_RESTARTS:
+            print(f"\nzo-launch: the field (pid {c.proc.pid if c.proc else '?'}) has answered "
+                  f"nothing for {event['seconds']:g} s again; not restarting it: it was "
+                  f"restarted {c.stall_restarts} times already", flush=True)
+            return
+        c.stall_restarts += 1
+        print(f"\nzo-launch: the field (pid {c.proc.pid if c.proc else '?'}) has answered no "
+              f"pose for {event['seconds']:g} s in iteration {event['k']}, though its process "
+              f"lives; restarting it ({c.stall_restarts}/{stall.MAX_STALL_RESTARTS}): its DDS "
+              "participant is probably stuck (a Fast DDS 2.14 shared-memory deadlock, "
+              "eProsima/Fast-DDS#6485; zo_field.launch.stall)", flush=True)
+        self.replace(c)
+        _write_pids(self.folder, self.launch)
 
     def restart_stalled_hub(self, now: float) -> None:
         """Restart the hub if it has said nothing for :data:`stall.STALL_AFTER` seconds and

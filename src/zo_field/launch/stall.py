@@ -58,6 +58,20 @@ processes still have open. Before the kill it unlinks the lock files of the old 
 shared-memory ports (:func:`zo_field.launch.shm.release`), so that no other process takes
 them for zombies and runs into the same loop.
 
+The field can get stuck during the run too. Seen once (2026-12-21): four default runs
+started together on a slowed host, and in the first of them, from the moment the other
+runs' agents started, no agent sent a command again; every iteration waited out the
+command timeout with all agents held, to the end. The field is the one node whose silence
+starves every agent (none has its reading), and the hub tells it from its ground truth,
+which the field sends once per iteration: when none has come for
+:data:`zo_msgs_py.status.FIELD_SILENT_AFTER` seconds and the current iteration is not
+answered, the hub says ``field_silent``, and the launcher replaces the field's process as
+above (:meth:`zo_field.launch.launcher.Watch.restart_silent_field`). The new field answers
+the next poses (the hub sends them at least every command timeout), and the agents step
+again; the iterations in between stay held. The readings are a function of the seed, the
+agent and the iteration (:class:`zo_field.world.sensing.Sensors`), so a new field reads
+what the old one would have.
+
 The hub itself can stall too (seen once, in ``create_publisher``): it then writes no status
 at all. The launcher restarts it when it has written none for :data:`STALL_AFTER` seconds
 and has used no CPU meanwhile (:func:`idle`); its bag, which holds nothing of the run yet,

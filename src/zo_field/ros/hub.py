@@ -49,7 +49,11 @@ the bag). A command that is not a TwistStamped of an iteration, not finite, or l
 come, and if none does within ``command_timeout`` the agent is held. Refusals are counted
 (``refused`` on ``/diagnostics`` at most once a second, and in the bag's metadata). Once a
 second the hub checks that each ``/agent_i/cmd_vel`` has one publisher and flags any other
-on ``/diagnostics``.
+on ``/diagnostics``. A field that sends no ground truth for
+:data:`zo_msgs_py.status.FIELD_SILENT_AFTER` seconds while the current iteration waits
+for it is said to be silent (WARN, and ``field_silent`` in the status: the launcher
+restarts it), and said to answer again when it does; every agent is then waited for
+again, the absent ones too.
 """
 
 from __future__ import annotations
@@ -87,7 +91,13 @@ from zo_field.world.scenario import Scenario, ScenarioError, load
 from zo_field.world.sensing import sensed_all
 from zo_msgs_py import convert, qos, runtime, topics
 from zo_msgs_py.qos import Qos
-from zo_msgs_py.status import SILENT_AFTER, START_GRACE, UNFED_AFTER, StatusWriter
+from zo_msgs_py.status import (
+    FIELD_SILENT_AFTER,
+    SILENT_AFTER,
+    START_GRACE,
+    UNFED_AFTER,
+    StatusWriter,
+)
 
 #: The hub's timer (start, command timeouts, the end of the drain, progress): each callback
 #: costs about 0.2 ms of CPU, so 10 Hz rather than the 50 Hz it had (timeouts are seconds).
@@ -138,6 +148,12 @@ class HubNode(Node):
         self.expected = {topics.agent_node_fqn(i) for i in range(self.n)} | {
             "/" + topics.FIELD_NODE}
         self.x_star: np.ndarray | None = None
+        #: The last iteration whose ground truth (``/field/minimiser``) the field sent,
+        #: when the hub heard it (monotonic s), and whether the hub has said the field is
+        #: silent (:meth:`check_field`) since.
+        self.field_k = -1
+        self.field_heard_at = 0.0
+        self.field_silent_said = False
         self.refusals = runtime.Refusals()
         #: Set when the bag could not be written (the run then ends).
         self.write_error: BagWriteError | None = None
@@ -345,9 +361,21 @@ class HubNode(Node):
 
     def on_minimiser(self, data: bytes, _t: int) -> None:
         try:
-            _, self.x_star = convert.decode_point(data, self.d, self.dt_ns)
+            k, self.x_star = convert.decode_point(data, self.d, self.dt_ns)
         except convert.ConversionError as exc:
             self.get_logger().warning(f"minimiser refused: {exc}")
+            return
+        self.field_k = max(self.field_k, k)
+        self.field_heard_at = time.monotonic()
+        if self.field_silent_said:
+            # The agents were absent for want of their readings, which come again: each is
+            # waited for in this iteration, rather than held once more while its command,
+            # which comes after the first agent's, is on its way.
+            self.field_silent_said = self.all_absent_said = False
+            self.lockstep.wait_for_all()
+            self.report(DiagnosticStatus.WARN, f"iteration {self.lockstep.k}: the field "
+                        "answers again; every agent is waited for again",
+                        {"iteration": str(self.lockstep.k), "event": "field_back"})
 
     def on_command(self, i: int, data: bytes, _t: int) -> None:
         step = self.lockstep
@@ -401,6 +429,7 @@ class HubNode(Node):
             self.maybe_start(now)
             return
         self.check_silent(now)
+        self.check_field(now)
         if now - self.last_progress >= float(self.get_parameter("progress_period").value):
             self.progress(now)
 
@@ -458,6 +487,27 @@ class HubNode(Node):
                         {"iteration": str(self.lockstep.k), "event": "all_absent"})
         if self.lockstep.complete:
             self.advance()
+
+    def check_field(self, now: float) -> None:
+        """Say once (again after the field is heard anew) that the field has sent no
+        ground truth of the current iteration, nor of any other, for
+        :data:`FIELD_SILENT_AFTER` seconds: a WARN on ``/diagnostics`` and
+        ``field_silent`` in the status, on which the launcher restarts the field's process
+        (its participant is most likely stuck, :mod:`zo_field.launch.stall`). Meanwhile no
+        agent has its reading, so every agent is held in every iteration."""
+        if self.field_silent_said or self.field_k >= self.lockstep.k:
+            return
+        quiet = now - max(self.field_heard_at, self.t_start)
+        if quiet < FIELD_SILENT_AFTER:
+            return
+        self.field_silent_said = True
+        k = self.lockstep.k
+        self.report(DiagnosticStatus.WARN,
+                    f"iteration {k}: the field has not answered its poses (no ground truth "
+                    f"for {quiet:.0f} s); no agent has its reading, so every agent is held "
+                    "until the field answers again", {"iteration": str(k),
+                                                      "event": "field_silent"})
+        self.status.write("field_silent", k=k, seconds=round(quiet, 1))
 
     def maybe_start(self, now: float) -> None:
         """Start iteration 0 once every node and the hub's own endpoints are ready; until

@@ -113,6 +113,11 @@ class Lockstep:
         self.absent.update(silent)
         return silent
 
+    def wait_for_all(self) -> None:
+        """Wait for every agent again from this iteration on, the absent ones too: what
+        kept them silent is mended (the field answers again, and so they all can step)."""
+        self.absent.clear()
+
     @property
     def complete(self) -> bool:
         """Whether every agent is heard or absent in this iteration."""
