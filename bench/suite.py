@@ -628,12 +628,13 @@ SCALE_ITERATIONS = 200
 #: with a discovery server), and 127 processes never are (Fast DDS's participant limit),
 #: so waiting longer only lengthens the bench.
 SCALE_STARTUP = 60.0
-#: Start-up deadline of the 61-agent start-up table's cold interpreters with simple
-#: discovery (51-129 s in the benches of 2026-12-15 to 21); its forked starts have
-#: SCALE_STARTUP (13-42 s in those benches, but for starts that needed a second start). Each
-#: start is tried once: a start that misses its deadline is reported as such, and a second
-#: start (zo-launch's fault recovery, not its start-up) would only lengthen the bench.
-STARTUP_TABLE_DEADLINE = 120.0
+#: Start-up deadline of each row of the 61-agent start-up table: SCALE_STARTUP, the forked
+#: starts' (13-42 s in the benches of 2026-12-15 to 21, but for starts that needed a second
+#: start), for the cold interpreters with simple discovery too (51-129 s in those benches):
+#: a start that misses it is reported as such, and waiting twice as long for the row that
+#: is there to be slow cost the bench 2 minutes. Each start is tried once: a second start
+#: (zo-launch's fault recovery, not its start-up) would only lengthen the bench.
+STARTUP_TABLE_DEADLINE = SCALE_STARTUP
 #: Participants beyond which Fast DDS 2.14 on this machine never matched them all
 #: (eProsima/Fast-DDS#6359): such a start is tried once, since a second start would only
 #: wait out the deadline again (60 s more of the bench).
@@ -730,8 +731,9 @@ def scale_section(quick: bool) -> list[str]:
               "(`--discovery server`); the last row with the nodes under `SCHED_OTHER` "
               "(`--scheduling normal`, section 1–2) instead of the default batch. 40 "
               "iterations each and one start each (`--start-attempts 1`) with a deadline of "
-              f"{STARTUP_TABLE_DEADLINE:.0f} s for cold interpreters and {SCALE_STARTUP:.0f} "
-              "s for forked ones, but the third row is the scale table's run above (forked, "
+              f"{STARTUP_TABLE_DEADLINE:.0f} s (cold interpreters with simple discovery took "
+              "51-129 s in the benches of 2026-12-15 to 21), but the third row is the scale "
+              "table's run above (forked, "
               f"with a server, batch, {k} iterations, {SCALE_STARTUP:.0f} s per start), "
               "the same launch, not run twice:", "",
               "| nodes started as | discovery | scheduling | start-up + discovery s | it/s | "
@@ -744,7 +746,7 @@ def scale_section(quick: bool) -> list[str]:
     for fork, how, policy in ((False, "localhost", "batch"), (True, "localhost", "batch"),
                               (True, "server", "batch"), (True, "server", "normal")):
         started = "forked" if fork else "cold interpreters"
-        deadline = SCALE_STARTUP if fork else STARTUP_TABLE_DEADLINE
+        deadline = STARTUP_TABLE_DEADLINE
         try:
             if (fork, how, policy) == (True, "server", "batch") and sixty_one is not None:
                 r = sixty_one  # the scale table's run: the same launch
@@ -862,7 +864,8 @@ def run(quick: bool) -> str:
               "| executor | one-hop latency | 3-ring rounds/s: median (range) | CPU per "
               "delivery: alone / 12 together | lockstep it/s (median) | runs | ratio to ring |",
               "|---|---|---|---|---|---|---|"]
-    runs_n, k_lock = (2, 300) if quick else (3, GRAPH_ITERATIONS)
+    # Five rounds: their ratios ran from 0.64 to 1.15 in one bench of three on this host.
+    runs_n, k_lock = (2, 300) if quick else (5, GRAPH_ITERATIONS)
     lock: dict[str, list[dict[str, Any]]] = {}
     ring_rate: dict[str, float] = {}
     costs: dict[str, tuple[float, float]] = {}
@@ -902,8 +905,9 @@ def run(quick: bool) -> str:
                 bare.append(skeleton(ex, k_lock, per_process=None if bare else bare_pp))
                 essential.append(skeleton(ex, k_lock, essential=True,
                                           per_process=None if essential else essential_pp))
-                if len(lock_normal) < 2:  # two of the three rounds: the bench stays under 20 min
+                if len(before) < 2:  # two rounds of the five: the bench stays short
                     before.append(skeleton(ex, k_lock, clock_subscribers=True))
+                if not lock_normal:  # one round: batch gained 1.2-1.5x in every bench
                     log("skeleton and lockstep, normal scheduling")
                     bare_normal.append(skeleton(ex, k_lock, scheduling="normal"))
                     lock_normal.append(launch(DEFAULT_DOC, k_lock, scheduling="normal",
