@@ -54,6 +54,8 @@ def test_an_agent_killed_at_a_random_iteration(launched, run_index: int) -> None
     wait_for(lambda: run.iteration() >= 0, 60, "the run to start")
     before = run.pids()
     wait_for(lambda: _hub_k(run.folder) >= at, 60, f"iteration {at}")
+    dead_ports = set(shm.listening_ports(before[f"agent_{victim}"]))
+    assert dead_ports  # its participant's UDP and shared-memory ports
     os.kill(before[f"agent_{victim}"], signal.SIGKILL)
     if respawn:
         back = re.compile(rf"agent {victim} is back at iteration (\d+)")
@@ -65,6 +67,10 @@ def test_an_agent_killed_at_a_random_iteration(launched, run_index: int) -> None
             raise AssertionError(f"{exc}\n--- agent log ---\n{log.read_text()[-3000:]}"
                                  f"\n--- hub log ---\n{_hub_log(run.folder)[-3000:]}") from exc
         k_back = int(back.findall(_hub_log(run.folder))[-1])
+        # The new process got port numbers of its own: with the dead one's, it once matched
+        # every peer and heard nothing (zo_field.launch.shm.reserved).
+        new_ports = set(shm.listening_ports(run.pids()[f"agent_{victim}"]))
+        assert new_ports and not new_ports & dead_ports, (new_ports, dead_ports)
         wait_for(lambda: _hub_k(run.folder) >= k_back + 20, 60, f"iteration {k_back + 20}")
         run.proc.send_signal(signal.SIGINT)
         assert run.wait(timeout=60) == 130, run.output

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import fcntl
 import os
+import socket
 import subprocess
 import sys
 import time
@@ -113,3 +114,44 @@ def test_release_unlinks_only_the_lock_files_and_remove_every_file(tmp_path: Pat
     shm.remove([7020, 7022, 7026], tmp_path)  # 7026 has no files: nothing to do
     assert not any(p.exists() for p in first + second)
     assert all(p.exists() for p in other)
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _can_bind(port: int, host: str) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        try:
+            s.bind((host, port))
+        except OSError:
+            return False
+        return True
+
+
+def test_reserved_ports_cannot_be_bound_until_the_block_ends() -> None:
+    mine, theirs = _free_udp_port(), _free_udp_port()
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as other:
+        other.bind(("127.0.0.1", theirs))  # bound by someone else: skipped, still theirs
+        with shm.reserved([mine, theirs]) as held:
+            assert held == [mine]
+            # A participant binds its unicast ports on every address (0.0.0.0).
+            assert not _can_bind(mine, "0.0.0.0") and not _can_bind(mine, "127.0.0.1")
+        assert _can_bind(mine, "0.0.0.0")
+        assert not _can_bind(theirs, "127.0.0.1")
+
+
+def test_bound_ports_are_a_process_s_own_udp_ports_without_the_shared_multicast_ones() -> None:
+    unicast = _free_udp_port()
+    # Offset 1 of a domain's ports: its user multicast port, which every participant shares.
+    multicast = next(p for d in range(200, 233)
+                     if _can_bind(p := shm.PORT_BASE + shm.DOMAIN_GAIN * d + 1, "127.0.0.1"))
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as a, \
+            socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as b:
+        a.bind(("127.0.0.1", unicast))
+        b.bind(("127.0.0.1", multicast))
+        ports = shm.bound_ports(os.getpid())
+    assert unicast in ports and multicast not in ports
+    assert shm.bound_ports(2**22 + 7) == []  # no such process

@@ -300,6 +300,12 @@ class Child:
     started_at: float = 0.0
     stall_restarts: int = 0
     caught_up: bool = False
+    #: Its participant's shared-memory ports (:func:`shm.listening_ports`) and UDP ports
+    #: (:func:`shm.bound_ports`), noted once the run has begun and after each new start:
+    #: should it die, the first are removed and the second kept from its successor
+    #: (:meth:`Watch.respawn`).
+    ports: tuple[int, ...] = ()
+    udp_ports: tuple[int, ...] = ()
 
     def start(self, env: dict[str, str], server: ForkServer | None = None,
               extra: Sequence[str] = ()) -> None:
@@ -319,6 +325,13 @@ class Child:
 
     def alive(self) -> bool:
         return self.proc is not None and self.proc.poll() is None
+
+    def note_ports(self) -> None:
+        """Note its participant's port numbers now (none if it is not alive)."""
+        alive = self.proc is not None and self.alive()
+        pid = self.proc.pid if self.proc is not None else -1
+        self.ports = tuple(shm.listening_ports(pid)) if alive else ()
+        self.udp_ports = tuple(shm.bound_ports(pid)) if alive else ()
 
     def signal(self, sig: int) -> None:
         if self.alive():
@@ -755,6 +768,8 @@ class Watch:
     #: sampled since (:func:`stall.idle`), until the run starts.
     hub_heard_at: float = 0.0
     hub_cpu: list[tuple[float, float]] = field(default_factory=list)
+    #: Whether every node process's ports have been noted (once the run has begun).
+    ports_noted: bool = False
 
     def __post_init__(self) -> None:
         self.stalls = stall.StallWatch(frozenset(n for c in self.launch.children
@@ -798,7 +813,7 @@ class Watch:
                 c.respawns += 1
                 print(f"\nzo-launch: node {c.name} exited with status {code}; restarting it "
                       f"({c.respawns}/{self.args.max_respawns})", flush=True)
-                c.start(self.env, self.server)
+                self.respawn(c)
                 revived.append(c)
         if revived:
             _write_pids(self.folder, self.launch)
@@ -837,6 +852,10 @@ class Watch:
         if field_silent is not None:
             self.restart_silent_field(field_silent)
         if self.status.last("started") is not None:
+            if not self.ports_noted:
+                self.ports_noted = True
+                for c in self.launch.children:
+                    c.note_ports()
             return self.replace_unfed()
         self.restart_stalled_hub(now)
         stalled = self.stalls.stalled(now)
@@ -973,12 +992,7 @@ class Watch:
             before_start()
         try:
             c.start(self.env, self.server, extra)
-            new = c.proc.pid if c.proc is not None else None
-            deadline = time.monotonic() + stall.REPLACEMENT_WAIT
-            while (new is not None and c.alive() and not self.launch.interrupted
-                   and time.monotonic() < deadline
-                   and f"started (pid {new})" not in c.tail(200)):
-                time.sleep(0.05)
+            self.await_participant(c)
         finally:
             if old is not None:
                 if not (graceful and _stopped(old, DEFAULT_GRACE)):
@@ -988,6 +1002,31 @@ class Watch:
                     with contextlib.suppress(subprocess.TimeoutExpired):
                         old.wait(timeout=5.0)
                 shm.remove(ports)
+        if self.ports_noted:
+            c.note_ports()
+
+    def respawn(self, c: Child) -> None:
+        """Start the process of a node that died anew (``--on-agent-death respawn``): the
+        dead one's UDP ports are kept from the new one until its participant exists
+        (:func:`shm.reserved`), so that it cannot take the dead one's shared-memory port,
+        which its peers still have open; the files of those ports are removed first, so
+        that nobody takes them for a live port, nor recovers them as a zombie
+        (:func:`shm.release`)."""
+        shm.remove(c.ports)
+        with shm.reserved(c.udp_ports):
+            c.start(self.env, self.server)
+            self.await_participant(c)
+        c.note_ports()
+
+    def await_participant(self, c: Child) -> None:
+        """Wait until ``c``'s new process says ``started`` (its participant exists), dies,
+        or :data:`stall.REPLACEMENT_WAIT` seconds pass, or the launcher is interrupted."""
+        new = c.proc.pid if c.proc is not None else None
+        deadline = time.monotonic() + stall.REPLACEMENT_WAIT
+        while (new is not None and c.alive() and not self.launch.interrupted
+               and time.monotonic() < deadline
+               and f"started (pid {new})" not in c.tail(200)):
+            time.sleep(0.05)
 
     def late(self) -> bool:
         """Whether the nodes missed the start-up deadline (said so)."""

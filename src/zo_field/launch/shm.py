@@ -31,8 +31,9 @@ import contextlib
 import fcntl
 import os
 import re
+import socket
 import time
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 #: Where Fast DDS keeps its SHM files on Linux.
@@ -117,12 +118,27 @@ def listening_ports(pid: int, proc: Path = Path("/proc")) -> list[int]:
     """The SHM ports process ``pid`` listens on: those whose lock file it holds open and
     whose number it has bound as a UDP port too (a participant listens on both with the
     same numbers), so never another process's port that it only happens to be testing."""
+    locks, sockets = _open_ports(pid, proc)
+    return sorted(locks & udp_ports(sockets, proc))
+
+
+def bound_ports(pid: int, proc: Path = Path("/proc")) -> list[int]:
+    """The UDP ports process ``pid`` has bound that are its participant's alone: all but
+    the ports every participant of a domain shares, its multicast ports (offsets 0 and 1
+    of the domain's 250)."""
+    _, sockets = _open_ports(pid, proc)
+    return sorted(p for p in udp_ports(sockets, proc)
+                  if p < PORT_BASE or (p - PORT_BASE) % DOMAIN_GAIN > 1)
+
+
+def _open_ports(pid: int, proc: Path) -> tuple[set[int], set[int]]:
+    """(SHM ports whose lock file process ``pid`` holds open, inodes of its sockets)."""
     locks: set[int] = set()
     sockets: set[int] = set()
     try:
         fds = list((proc / str(pid) / "fd").iterdir())
     except OSError:  # gone, or not ours to read
-        return []
+        return locks, sockets
     for fd in fds:
         try:
             target = os.readlink(fd)
@@ -134,7 +150,7 @@ def listening_ports(pid: int, proc: Path = Path("/proc")) -> list[int]:
         m = _SOCKET.fullmatch(target)
         if m is not None:
             sockets.add(int(m.group(1)))
-    return sorted(locks & udp_ports(sockets, proc))
+    return locks, sockets
 
 
 _LOCK_TARGET = re.compile(r".*/fastrtps_port(\d+)(?:_el|_sl)")
@@ -176,3 +192,36 @@ def remove(ports: Iterable[int], shm_dir: Path = SHM_DIR) -> None:
         for p in port_files(shm_dir, port):
             with contextlib.suppress(FileNotFoundError):
                 p.unlink()
+
+
+@contextlib.contextmanager
+def reserved(ports: Iterable[int], host: str = "127.0.0.1") -> Iterator[list[int]]:
+    """Keep the port numbers of a participant that has died from the next one to start,
+    while the block runs; yields the ports it holds.
+
+    A participant takes the first port numbers it can bind: a process's participant ids
+    count from 0, and Fast DDS moves on to the next numbers while a port is taken
+    (``RTPSDomainImpl::reserve_participant_id``, the port mutation of its receivers). A
+    process that dies frees its UDP ports at once, so the agent started in its place
+    could get its numbers, and with them the dead one's shared-memory port, which its
+    peers still have open: seen once (2026-12-21), a respawned agent logged
+    ``Failed init_port …: open_and_lock_file failed``, matched every peer and heard
+    nothing for the rest of the run. Binding each UDP port here (on ``host``: it
+    conflicts with a participant's bind to any address of the port) makes the new
+    participant take other numbers, as a replacement started while the old process still
+    lives does (:meth:`zo_field.launch.launcher.Watch.replace`). A port someone else has
+    bound meanwhile is theirs and is skipped."""
+    held: list[socket.socket] = []
+    try:
+        for port in ports:
+            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            try:
+                sock.bind((host, port))
+            except OSError:
+                sock.close()
+                continue
+            held.append(sock)
+        yield [sock.getsockname()[1] for sock in held]
+    finally:
+        for sock in held:
+            sock.close()
