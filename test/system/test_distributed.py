@@ -259,8 +259,11 @@ def test_a_run_and_a_ctrl_c_leave_clean_logs(launched) -> None:
 def test_a_node_that_never_gets_ready_ends_the_start_up_naming_it(launched) -> None:
     # The deadline leaves room for the checks below on a slow host: on 2026-12-21, with the
     # host slowed about 2.5x, agent 0's participant came so late that 8 s ran out during
-    # the 3 s of checks, and the stopping nodes' threads were read.
-    run = launched("--startup-timeout", "20", "--start-attempts", "1", name="stuck")
+    # the 3 s of checks, and the stopping nodes' threads were read. It must also end the
+    # start before the launcher can mend it: agent 4, silent for 10 s, is restarted
+    # (zo_field.launch.stall), and with a deadline of 20 s its replacement was once ready
+    # in time and the run began (restarted after 12 s).
+    run = launched("--startup-timeout", "13", "--start-attempts", "1", name="stuck")
     wait_for(lambda: "agent_4" in run.pids(), 60, "the agents to start")
     os.kill(run.pids()["agent_4"], signal.SIGSTOP)  # alive, but never answers discovery
     pids = run.pids()
@@ -272,7 +275,7 @@ def test_a_node_that_never_gets_ready_ends_the_start_up_naming_it(launched) -> N
         assert thread_policies(pids["agent_0"]) == waiting
         time.sleep(0.2)
     assert run.wait(timeout=90) == 1, run.output
-    assert "did not all start within 20 s (--startup-timeout, start 1/1); stopping the run" \
+    assert "did not all start within 13 s (--startup-timeout, start 1/1); stopping the run" \
         in run.output
     assert "/agent_4/agent" in run.output.split("Not ready:")[1]
     assert not any(alive(p) for p in pids.values())
