@@ -31,6 +31,11 @@ from .conftest import LOCKSTEP_POLICIES, LaunchedRun, alive, thread_policies, wa
 DEFAULT = scenario.load(scenario.builtin("default"))
 
 
+def _ports(pid: int) -> tuple[set[int], set[int]]:
+    """Process ``pid``'s shared-memory ports and UDP ports."""
+    return set(shm.lock_ports(pid)), set(shm.bound_ports(pid))
+
+
 @pytest.mark.parametrize("run_index", range(10))
 def test_an_agent_killed_at_a_random_iteration(launched, run_index: int) -> None:
     """Even runs restart the agent (--respawn), odd runs leave it dead.
@@ -54,8 +59,8 @@ def test_an_agent_killed_at_a_random_iteration(launched, run_index: int) -> None
     wait_for(lambda: run.iteration() >= 0, 60, "the run to start")
     before = run.pids()
     wait_for(lambda: _hub_k(run.folder) >= at, 60, f"iteration {at}")
-    dead_ports = set(shm.listening_ports(before[f"agent_{victim}"]))
-    assert dead_ports  # its participant's UDP and shared-memory ports
+    dead_ports = _ports(before[f"agent_{victim}"])
+    assert all(dead_ports), dead_ports  # its participant's shared-memory and UDP ports
     os.kill(before[f"agent_{victim}"], signal.SIGKILL)
     if respawn:
         back = re.compile(rf"agent {victim} is back at iteration (\d+)")
@@ -68,9 +73,11 @@ def test_an_agent_killed_at_a_random_iteration(launched, run_index: int) -> None
                                  f"\n--- hub log ---\n{_hub_log(run.folder)[-3000:]}") from exc
         k_back = int(back.findall(_hub_log(run.folder))[-1])
         # The new process got port numbers of its own: with the dead one's, it once matched
-        # every peer and heard nothing (zo_field.launch.shm.reserved).
-        new_ports = set(shm.listening_ports(run.pids()[f"agent_{victim}"]))
-        assert new_ports and not new_ports & dead_ports, (new_ports, dead_ports)
+        # every peer and heard nothing (zo_field.launch.shm.reserved, shm.held).
+        new_ports = _ports(run.pids()[f"agent_{victim}"])
+        shared = [a & b for a, b in zip(new_ports, dead_ports, strict=True)]
+        assert new_ports[0] and not any(shared), (
+            f"new (shared memory, UDP): {new_ports}, dead: {dead_ports}")
         wait_for(lambda: _hub_k(run.folder) >= k_back + 20, 60, f"iteration {k_back + 20}")
         run.proc.send_signal(signal.SIGINT)
         assert run.wait(timeout=60) == 130, run.output
@@ -267,7 +274,9 @@ def test_an_agent_deaf_from_the_start_is_replaced_and_catches_up_on_iteration_0(
     run = launched(*(["--fork-server"] if fork else []), "--iterations", str(k_total),
                    "--no-report", "--catch-up", "on", name="deaf",
                    env={runtime.FAULT_DEAF: "3"})
-    wait_for(lambda: "agent_3" in run.pids(), 30, "the nodes to start")
+    # The processes once the run has begun: before that, on a slow host, the launcher may
+    # restart a node it finds stalled in start-up (seen once, the field, in a CI run).
+    wait_for(lambda: run.iteration() >= 0, 60, "the run to start")
     before = run.pids()
     assert run.wait(timeout=180) == 0, run.output
     said = re.findall(r"(\S+) \((\S+), pid (\d+)\) sent no command of iteration 0 within 3 s"
@@ -276,7 +285,7 @@ def test_an_agent_deaf_from_the_start_is_replaced_and_catches_up_on_iteration_0(
     after = run.pids()
     assert after["agent_3"] != before["agent_3"] and not alive(before["agent_3"])
     assert {k: v for k, v in after.items() if k != "agent_3"} == {
-        k: v for k, v in before.items() if k != "agent_3"}
+        k: v for k, v in before.items() if k != "agent_3"}, run.output
     log = (run.folder / "logs" / "agent_3.log").read_text()
     assert log.count(runtime.FAULT_DEAF) == 1, log  # the first process only
     # The deaf one stopped cleanly (its participant said it was leaving), then the new one.

@@ -68,40 +68,59 @@ def test_a_missing_directory_has_no_zombies(tmp_path: Path) -> None:
 
 
 _LISTENER = """
-import fcntl, socket, sys, time
-socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(3)]
-for s in socks:
-    s.bind(("127.0.0.1", 0))
-print(*(s.getsockname()[1] for s in socks), flush=True)
-files = [open(p, "rb") for p in sys.stdin.readline().split()]
-for f in files:
-    fcntl.flock(f, fcntl.LOCK_EX)
+import fcntl, sys, time
+locked = [open(p, "rb") for p in sys.stdin.readline().split()]
+opened = [open(p, "rb") for p in sys.stdin.readline().split()]
+for f in locked:
+    fcntl.flock(f, fcntl.LOCK_EX if f.name.endswith("_el") else fcntl.LOCK_SH)
 print("held", flush=True)
 time.sleep(60)
 """
 
 
-def test_the_ports_a_process_listens_on_are_its_udp_ports_whose_lock_files_it_holds(
+def test_the_ports_a_process_listens_on_are_those_whose_lock_files_it_holds_locked(
         tmp_path: Path) -> None:
-    """A real child process, as a Fast DDS participant: it binds UDP ports and holds the
-    SHM lock files of two of them. A lock file of a port it has not bound (one it might be
-    testing for a zombie) and a plain segment it maps are not its ports."""
+    """A real child process, as a Fast DDS participant: it holds the exclusive lock of one
+    port's lock file and the shared lock of another's. A lock file it only has open (as
+    when it tests another's port for a zombie) and a segment it maps are not its ports."""
     child = subprocess.Popen([sys.executable, "-c", _LISTENER], stdin=subprocess.PIPE,
                              stdout=subprocess.PIPE, text=True)
     try:
         assert child.stdout is not None and child.stdin is not None
-        a, b, unlocked = map(int, child.stdout.readline().split())
-        foreign = next(p for p in range(40000, 41000) if p not in (a, b, unlocked))
-        held = [_port(tmp_path, a)[-1], _port(tmp_path, b, lock="_sl")[-1],
-                _port(tmp_path, foreign)[-1], _port(tmp_path, unlocked, lock=None)[0]]
-        child.stdin.write(" ".join(map(str, held)) + "\n")
+        locked = [_port(tmp_path, 7003)[-1], _port(tmp_path, 52411, lock="_sl")[-1]]
+        opened = [_port(tmp_path, 52413)[-1], _port(tmp_path, 52415, lock=None)[0]]
+        child.stdin.write(" ".join(map(str, locked)) + "\n" + " ".join(map(str, opened)) + "\n")
         child.stdin.flush()
         assert child.stdout.readline() == "held\n"
-        assert shm.listening_ports(child.pid) == sorted([a, b])
+        assert shm.lock_ports(child.pid) == [7003, 52411]
+        assert shm.lock_ports(os.getpid()) == []  # it holds no lock of these
     finally:
         child.kill()
         child.wait()
-    assert shm.listening_ports(child.pid) == []  # gone: nothing to read
+    assert shm.lock_ports(child.pid) == []  # gone: nothing to read
+
+
+def test_held_ports_keep_their_number_from_a_listener_then_every_file_goes(
+        tmp_path: Path) -> None:
+    """A dead listener's port (lock file unlocked), one that has lost its lock files, and a
+    live listener's: the first two are held, so a listener testing them as Fast DDS does
+    (an exclusive or shared ``flock``, not waiting) cannot take them, and then removed;
+    the live one is left as it is."""
+    dead = _port(tmp_path, 7004)
+    lockless = _port(tmp_path, 52417, lock=None)
+    live = _port(tmp_path, 52419)
+    with open(live[-1], "rb") as owner:
+        fcntl.flock(owner, fcntl.LOCK_EX)
+        with shm.held([7004, 52417, 52419, 52421], tmp_path) as ports:
+            assert ports == [7004, 52417, 52421]  # 52421: no files, held all the same
+            for port in ports:
+                for suffix, mode in (("_el", fcntl.LOCK_EX), ("_sl", fcntl.LOCK_SH)):
+                    with open(tmp_path / f"fastrtps_port{port}{suffix}", "rb") as f, \
+                            pytest.raises(BlockingIOError):
+                        fcntl.flock(f, mode | fcntl.LOCK_NB)
+        assert not any(p.exists() for p in dead + lockless)
+        assert not any(tmp_path.glob("fastrtps_port52421*"))
+        assert all(p.exists() for p in live)
 
 
 def test_release_unlinks_only_the_lock_files_and_remove_every_file(tmp_path: Path) -> None:

@@ -300,10 +300,9 @@ class Child:
     started_at: float = 0.0
     stall_restarts: int = 0
     caught_up: bool = False
-    #: Its participant's shared-memory ports (:func:`shm.listening_ports`) and UDP ports
+    #: Its participant's shared-memory ports (:func:`shm.lock_ports`) and UDP ports
     #: (:func:`shm.bound_ports`), noted once the run has begun and after each new start:
-    #: should it die, the first are removed and the second kept from its successor
-    #: (:meth:`Watch.respawn`).
+    #: should it die, both are kept from its successor (:meth:`Watch.respawn`).
     ports: tuple[int, ...] = ()
     udp_ports: tuple[int, ...] = ()
 
@@ -328,9 +327,9 @@ class Child:
 
     def note_ports(self) -> None:
         """Note its participant's port numbers now (none if it is not alive)."""
-        alive = self.proc is not None and self.alive()
+        alive = self.alive()
         pid = self.proc.pid if self.proc is not None else -1
-        self.ports = tuple(shm.listening_ports(pid)) if alive else ()
+        self.ports = tuple(shm.lock_ports(pid)) if alive else ()
         self.udp_ports = tuple(shm.bound_ports(pid)) if alive else ()
 
     def signal(self, sig: int) -> None:
@@ -708,7 +707,7 @@ def _start_anew(launch: Launch, folder: Path, attempt: int, attempts: int, grace
     any) is started anew on its address, the failed start's bag (at most iteration 0) goes
     to ``logs/``, and the status channel says ``retry``. Returns the discovery server."""
     ports = [p for c in launch.children if c.proc is not None
-             for p in shm.listening_ports(c.proc.pid)]
+             for p in shm.lock_ports(c.proc.pid)]
     launch.stop(grace)
     shm.remove(ports)
     bag = folder / "bag"
@@ -987,7 +986,7 @@ class Watch:
         :data:`DEFAULT_GRACE` seconds. The old process's shared-memory ports go with it
         (:func:`shm.release`, :func:`shm.remove`)."""
         old = c.proc
-        ports = shm.listening_ports(old.pid) if old is not None else []
+        ports = shm.lock_ports(old.pid) if old is not None else []
         if before_start is not None:
             before_start()
         try:
@@ -1007,13 +1006,11 @@ class Watch:
 
     def respawn(self, c: Child) -> None:
         """Start the process of a node that died anew (``--on-agent-death respawn``): the
-        dead one's UDP ports are kept from the new one until its participant exists
-        (:func:`shm.reserved`), so that it cannot take the dead one's shared-memory port,
-        which its peers still have open; the files of those ports are removed first, so
-        that nobody takes them for a live port, nor recovers them as a zombie
-        (:func:`shm.release`)."""
-        shm.remove(c.ports)
-        with shm.reserved(c.udp_ports):
+        dead one's port numbers are kept from the new one until its participant exists,
+        its UDP ports (:func:`shm.reserved`) and its shared-memory ports
+        (:func:`shm.held`), so that it cannot take a shared-memory port that its peers
+        still have open as the dead one's; then every file of those goes."""
+        with shm.reserved(c.udp_ports), shm.held(c.ports):
             c.start(self.env, self.server)
             self.await_participant(c)
         c.note_ports()

@@ -35,6 +35,7 @@ import socket
 import time
 from collections.abc import Iterable, Iterator
 from pathlib import Path
+from typing import BinaryIO
 
 #: Where Fast DDS keeps its SHM files on Linux.
 SHM_DIR = Path("/dev/shm")
@@ -114,12 +115,18 @@ def clean(ranges: Iterable[range], shm_dir: Path = SHM_DIR, min_age: float = MIN
     return ports
 
 
-def listening_ports(pid: int, proc: Path = Path("/proc")) -> list[int]:
-    """The SHM ports process ``pid`` listens on: those whose lock file it holds open and
-    whose number it has bound as a UDP port too (a participant listens on both with the
-    same numbers), so never another process's port that it only happens to be testing."""
-    locks, sockets = _open_ports(pid, proc)
-    return sorted(locks & udp_ports(sockets, proc))
+def lock_ports(pid: int, proc: Path = Path("/proc")) -> list[int]:
+    """The SHM ports process ``pid`` listens on: those whose lock file it holds locked
+    (``flock``, as ``/proc/locks`` lists it), so never a port whose lock file it has only
+    open for a moment, testing another's port for a zombie (``Port::is_zombie``).
+
+    Not only the numbers of its UDP ports: a participant's shared-memory and UDP receivers
+    move past taken numbers each on its own (``RTPSParticipantImpl::createReceiverResources``),
+    and seen here (2026-12-21), in 5 of 5 respawns the agent's port of the host-wide range
+    (:data:`HOST_PORTS`) had one number for its shared memory and another for UDP."""
+    locks, _ = _open_ports(pid, proc)
+    held = _flocked_inodes(pid, proc)
+    return sorted({port for port, inode in locks if inode in held})
 
 
 def bound_ports(pid: int, proc: Path = Path("/proc")) -> list[int]:
@@ -131,9 +138,10 @@ def bound_ports(pid: int, proc: Path = Path("/proc")) -> list[int]:
                   if p < PORT_BASE or (p - PORT_BASE) % DOMAIN_GAIN > 1)
 
 
-def _open_ports(pid: int, proc: Path) -> tuple[set[int], set[int]]:
-    """(SHM ports whose lock file process ``pid`` holds open, inodes of its sockets)."""
-    locks: set[int] = set()
+def _open_ports(pid: int, proc: Path) -> tuple[set[tuple[int, int]], set[int]]:
+    """((SHM port, inode) of each lock file process ``pid`` has open, inodes of its
+    sockets)."""
+    locks: set[tuple[int, int]] = set()
     sockets: set[int] = set()
     try:
         fds = list((proc / str(pid) / "fd").iterdir())
@@ -142,15 +150,30 @@ def _open_ports(pid: int, proc: Path) -> tuple[set[int], set[int]]:
     for fd in fds:
         try:
             target = os.readlink(fd)
-        except OSError:
+            m = _LOCK_TARGET.fullmatch(target)
+            if m is not None:
+                locks.add((int(m.group(1)), fd.stat().st_ino))
+        except OSError:  # closed meanwhile
             continue
-        m = _LOCK_TARGET.fullmatch(target)
-        if m is not None:
-            locks.add(int(m.group(1)))
         m = _SOCKET.fullmatch(target)
         if m is not None:
             sockets.add(int(m.group(1)))
     return locks, sockets
+
+
+def _flocked_inodes(pid: int, proc: Path) -> set[int]:
+    """The inodes of the files process ``pid`` holds an ``flock`` on (``/proc/locks``:
+    ``N: FLOCK ADVISORY WRITE|READ PID MAJ:MIN:INODE …``; a waiter's line has ``->``)."""
+    try:
+        lines = (proc / "locks").read_text().splitlines()
+    except OSError:
+        return set()
+    out: set[int] = set()
+    for line in lines:
+        f = line.split()
+        if len(f) > 5 and f[1] == "FLOCK" and f[4] == str(pid):
+            out.add(int(f[5].rsplit(":", 1)[1]))
+    return out
 
 
 _LOCK_TARGET = re.compile(r".*/fastrtps_port(\d+)(?:_el|_sl)")
@@ -195,22 +218,74 @@ def remove(ports: Iterable[int], shm_dir: Path = SHM_DIR) -> None:
 
 
 @contextlib.contextmanager
+def held(ports: Iterable[int], shm_dir: Path = SHM_DIR) -> Iterator[list[int]]:
+    """Keep the SHM port numbers of a participant that has died from the next one to
+    start, while the block runs, then remove every file of them; yields the ports held.
+
+    Fast DDS re-creates a port whose lock file nobody holds (a zombie,
+    ``SharedMemGlobal::open_port_internal``), but moves past one whose lock is held. So
+    the block holds an exclusive ``flock`` on each port's lock files, ``_el`` and ``_sl``,
+    creating those that are missing once the existing ones are held. A port whose lock
+    another process holds now is theirs: skipped, and left as it is. On leaving, the
+    lock files are unlinked while still held, so that nobody takes the port for a zombie
+    in between (:func:`release`), then its other files (:func:`remove`)."""
+    kept: dict[int, list[tuple[Path, BinaryIO]]] = {}
+    try:
+        for port in ports:
+            paths = [shm_dir / f"fastrtps_port{port}{s}" for s in _LOCKS]
+            mine = _hold([p for p in paths if p.exists()], create=False)
+            if mine is not None:
+                more = _hold([p for p in paths if not p.exists()], create=True)
+                kept[port] = mine + (more or [])
+        yield sorted(kept)
+    finally:
+        for files in kept.values():
+            for path, f in files:
+                with contextlib.suppress(FileNotFoundError):
+                    path.unlink()
+                f.close()
+        remove(kept, shm_dir)
+
+
+def _hold(paths: list[Path], create: bool) -> list[tuple[Path, BinaryIO]] | None:
+    """Take an exclusive ``flock`` on each of ``paths`` (opening it, or creating it with
+    ``create``); ``None``, with none held, if another process holds one of them."""
+    out: list[tuple[Path, BinaryIO]] = []
+    for path in paths:
+        try:
+            f = open(path, "ab" if create else "rb")
+        except FileNotFoundError:  # removed meanwhile: nothing to hold
+            continue
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            f.close()
+            for _, g in out:
+                g.close()
+            return None
+        out.append((path, f))
+    return out
+
+
+@contextlib.contextmanager
 def reserved(ports: Iterable[int], host: str = "127.0.0.1") -> Iterator[list[int]]:
     """Keep the port numbers of a participant that has died from the next one to start,
     while the block runs; yields the ports it holds.
 
     A participant takes the first port numbers it can bind: a process's participant ids
     count from 0, and Fast DDS moves on to the next numbers while a port is taken
-    (``RTPSDomainImpl::reserve_participant_id``, the port mutation of its receivers). A
+    (the port mutation of ``RTPSParticipantImpl::createReceiverResources``). A
     process that dies frees its UDP ports at once, so the agent started in its place
     could get its numbers, and with them the dead one's shared-memory port, which its
     peers still have open: seen once (2026-12-21), a respawned agent logged
     ``Failed init_port …: open_and_lock_file failed``, matched every peer and heard
     nothing for the rest of the run. Binding each UDP port here (on ``host``: it
     conflicts with a participant's bind to any address of the port) makes the new
-    participant take other numbers, as a replacement started while the old process still
-    lives does (:meth:`zo_field.launch.launcher.Watch.replace`). A port someone else has
-    bound meanwhile is theirs and is skipped."""
+    participant's UDP receivers take other numbers, as a replacement started while the
+    old process still lives does (:meth:`zo_field.launch.launcher.Watch.replace`); its
+    shared-memory receivers pick their numbers on their own, and :func:`held` keeps the
+    dead one's from them. A port someone else has bound meanwhile is theirs and is
+    skipped."""
     held: list[socket.socket] = []
     try:
         for port in ports:
