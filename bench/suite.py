@@ -22,6 +22,7 @@ import os
 import platform
 import pstats
 import re
+import shutil
 import signal
 import statistics
 import subprocess
@@ -280,6 +281,9 @@ def launch(doc: dict[str, Any], iterations: int, *, executor: str = "events",
         if proc.returncode != 0:
             ready = sum("ready: every endpoint matched" in f.read_text(errors="replace")
                         for f in (folder / "logs").glob("agent_*.log"))
+            kept = _keep_failed(folder)
+            print(f"bench: a run failed ({proc.returncode}); its logs and status: {kept}; "
+                  f"the launcher's last words: {out[-600:]}", file=sys.stderr, flush=True)
             raise RunFailed(f"run failed ({proc.returncode}): {out[-2000:]}", ready)
         status.poll()
         pids = pids or json.loads((folder / "pids.json").read_text())  # a run too short to see
@@ -639,6 +643,18 @@ STARTUP_TABLE_DEADLINE = SCALE_STARTUP
 #: (eProsima/Fast-DDS#6359): such a start is tried once, since a second start would only
 #: wait out the deadline again (60 s more of the bench).
 PARTICIPANT_LIMIT = 100
+
+
+def _keep_failed(folder: Path) -> Path:
+    """Copy a failed run's logs and status channel out of its temporary folder, which
+    goes with the run, so that the failure can be read afterwards; returns the copy."""
+    kept = Path(tempfile.mkdtemp(prefix="zo_bench_failed_"))
+    if (folder / "logs").is_dir():
+        shutil.copytree(folder / "logs", kept / "logs")
+    for name in (STATUS_FILE, "pids.json"):
+        if (folder / name).exists():
+            shutil.copy2(folder / name, kept / name)
+    return kept
 
 
 class RunFailed(RuntimeError):

@@ -8,12 +8,15 @@ graph completes its iterations in every node, and that bad arguments are refused
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 
 import numpy as np
 import pytest
 from bench import suite as bench
+
+from zo_msgs_py.status import STATUS_FILE
 
 
 @pytest.mark.parametrize(("roles", "fan"), [(3, 1), (2, 4)])
@@ -211,3 +214,17 @@ def test_the_idle_benchmark_measures_every_case(monkeypatch: pytest.MonkeyPatch,
     rows = spin.idle_process(bench._env(), seconds=1.0)
     assert [(t, hz) for t, hz, _ in rows] == list(spin.IDLE_CASES)
     assert all(ms > 0.0 for _, _, ms in rows)
+
+
+def test_a_failed_run_keeps_its_logs_and_status(tmp_path) -> None:
+    folder = tmp_path / "b"
+    (folder / "logs").mkdir(parents=True)
+    (folder / "logs" / "hub.log").write_text("waiting for: /agent_3/agent\n")
+    (folder / STATUS_FILE).write_text('{"event": "waiting"}\n')
+    kept = bench._keep_failed(folder)
+    try:
+        assert (kept / "logs" / "hub.log").read_text() == "waiting for: /agent_3/agent\n"
+        assert (kept / STATUS_FILE).read_text() == '{"event": "waiting"}\n'
+        assert not (kept / "pids.json").exists()  # none written: none copied
+    finally:
+        shutil.rmtree(kept)
