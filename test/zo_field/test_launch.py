@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import functools
 import os
 import subprocess
@@ -10,10 +11,20 @@ from pathlib import Path
 
 import pytest
 
-from zo_field.launch import children, discovery
-from zo_field.launch.launcher import DOMAIN_IDS, DomainLock, ros_env, run_folder, write_ros_env
+from zo_field.launch import children, discovery, stall
+from zo_field.launch.launcher import (
+    DOMAIN_IDS,
+    Child,
+    DomainLock,
+    Launch,
+    Watch,
+    ros_env,
+    run_folder,
+    write_ros_env,
+)
 from zo_field.launch.launcher import main as launch_main
 from zo_msgs_py import environment
+from zo_msgs_py.status import STATUS_FILE, StatusReader
 
 
 def test_domain_locks_never_share_an_id_and_free_it_on_release(tmp_path: Path) -> None:
@@ -136,3 +147,27 @@ def test_an_unknown_scheduling_policy_is_refused_naming_it(tmp_path: Path, capsy
         launch_main(["--scheduling", "fifo", "--check", "--runs-dir", str(tmp_path / "runs")])
     assert exc.value.code == 2 and "'fifo'" in capsys.readouterr().err
     assert not (tmp_path / "runs").exists()
+
+
+def test_a_silent_field_is_restarted_at_most_twice_during_the_run_whatever_its_start_up(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    """Its restarts in start-up (here the two it may have) do not count against the two it
+    may have during the run; a third ``field_silent`` is said, not acted on."""
+    field = Child("field", [sys.executable, "-c", "pass"], tmp_path / "field.log")
+    field.proc = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    field.stall_restarts = stall.MAX_STALL_RESTARTS
+    watch = Watch(argparse.Namespace(), Launch([field]), tmp_path, {},
+                  StatusReader(tmp_path / STATUS_FILE))
+    replaced: list[str] = []
+    monkeypatch.setattr(watch, "replace", lambda c: replaced.append(c.name))
+    try:
+        for k in range(3):
+            watch.restart_silent_field({"k": k, "seconds": 10.0})
+    finally:
+        field.proc.kill()
+        field.proc.wait()
+    assert replaced == ["field", "field"]
+    out = capsys.readouterr().out
+    assert "restarting it (1/2)" in out and "restarting it (2/2)" in out
+    assert "not restarting it: it was restarted 2 times already" in out

@@ -93,6 +93,7 @@ def test_the_ports_a_process_listens_on_are_those_whose_lock_files_it_holds_lock
         child.stdin.flush()
         assert child.stdout.readline() == "held\n"
         assert shm.lock_ports(child.pid) == [7003, 52411]
+        assert shm.participant_ports(child.pid) == ([7003, 52411], [])  # it binds no UDP
         assert shm.lock_ports(os.getpid()) == []  # it holds no lock of these
     finally:
         child.kill()
@@ -162,15 +163,23 @@ def test_reserved_ports_cannot_be_bound_until_the_block_ends() -> None:
         assert not _can_bind(theirs, "127.0.0.1")
 
 
+def _bound(sock: socket.socket, port: int) -> bool:
+    try:
+        sock.bind(("127.0.0.1", port))
+    except OSError:
+        return False
+    return True
+
+
 def test_bound_ports_are_a_process_s_own_udp_ports_without_the_shared_multicast_ones() -> None:
-    unicast = _free_udp_port()
-    # Offset 1 of a domain's ports: its user multicast port, which every participant shares.
-    multicast = next(p for d in range(200, 233)
-                     if _can_bind(p := shm.PORT_BASE + shm.DOMAIN_GAIN * d + 1, "127.0.0.1"))
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as a, \
             socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as b:
-        a.bind(("127.0.0.1", unicast))
-        b.bind(("127.0.0.1", multicast))
+        a.bind(("127.0.0.1", 0))  # no gap between finding a free port and binding it
+        unicast = a.getsockname()[1]
+        # Offset 1 of a domain's ports: its user multicast port, which every participant
+        # shares.
+        multicast = next(p for d in range(200, 233)
+                         if _bound(b, p := shm.PORT_BASE + shm.DOMAIN_GAIN * d + 1))
         ports = shm.bound_ports(os.getpid())
-    assert unicast in ports and multicast not in ports
+    assert unicast in ports and multicast not in ports, (unicast, multicast, ports)
     assert shm.bound_ports(2**22 + 7) == []  # no such process

@@ -295,10 +295,12 @@ class Child:
     policy: str = children.DEFAULT_POLICY
     #: The nodes it hosts whose readiness the hub waits for (fully qualified names).
     nodes: tuple[str, ...] = ()
-    #: When it was last started (monotonic s), its restarts in start-up for a stall, and
-    #: whether it was replaced for an unfed agent (``--catch-up``, :mod:`.stall`).
+    #: When it was last started (monotonic s), its restarts in start-up for a stall, its
+    #: restarts during the run for silence (the field's, :meth:`Watch.restart_silent_field`),
+    #: and whether it was replaced for an unfed agent (``--catch-up``, :mod:`.stall`).
     started_at: float = 0.0
     stall_restarts: int = 0
+    silent_restarts: int = 0
     caught_up: bool = False
     #: Its participant's shared-memory ports (:func:`shm.lock_ports`) and UDP ports
     #: (:func:`shm.bound_ports`), noted once the run has begun and after each new start:
@@ -327,10 +329,11 @@ class Child:
 
     def note_ports(self) -> None:
         """Note its participant's port numbers now (none if it is not alive)."""
-        alive = self.alive()
-        pid = self.proc.pid if self.proc is not None else -1
-        self.ports = tuple(shm.lock_ports(pid)) if alive else ()
-        self.udp_ports = tuple(shm.bound_ports(pid)) if alive else ()
+        if self.proc is None or not self.alive():
+            self.ports = self.udp_ports = ()
+            return
+        ports, udp = shm.participant_ports(self.proc.pid)
+        self.ports, self.udp_ports = tuple(ports), tuple(udp)
 
     def signal(self, sig: int) -> None:
         if self.alive():
@@ -715,7 +718,7 @@ def _start_anew(launch: Launch, folder: Path, attempt: int, attempts: int, grace
     if bag.exists():
         bag.rename(aside)
     for c in launch.children:
-        c.stall_restarts, c.caught_up = 0, False
+        c.stall_restarts, c.silent_restarts, c.caught_up = 0, 0, False
     launch.lost = []
     print(f"\nzo-launch: starting every node anew (start {attempt}/{attempts}, "
           "--start-attempts)", flush=True)
@@ -925,19 +928,20 @@ class Watch:
         answers the next poses the hub sends (they come at least every command timeout,
         every agent being held), and so the agents step again; the held iterations stay
         held. The stuck process is killed as in start-up (:meth:`replace`); at most
-        :data:`stall.MAX_STALL_RESTARTS` times in all."""
+        :data:`stall.MAX_STALL_RESTARTS` times during the run (its restarts in start-up
+        are counted apart)."""
         c = next(c for c in self.launch.children if c.name == "field")
         if not c.alive():
             return  # a dead field ends the run (fatal)
-        if c.stall_restarts >= stall.MAX_STALL_RESTARTS:
+        if c.silent_restarts >= stall.MAX_STALL_RESTARTS:
             print(f"\nzo-launch: the field (pid {c.proc.pid if c.proc else '?'}) has answered "
                   f"nothing for {event['seconds']:g} s again; not restarting it: it was "
-                  f"restarted {c.stall_restarts} times already", flush=True)
+                  f"restarted {c.silent_restarts} times already", flush=True)
             return
-        c.stall_restarts += 1
+        c.silent_restarts += 1
         print(f"\nzo-launch: the field (pid {c.proc.pid if c.proc else '?'}) has answered no "
               f"pose for {event['seconds']:g} s in iteration {event['k']}, though its process "
-              f"lives; restarting it ({c.stall_restarts}/{stall.MAX_STALL_RESTARTS}): its DDS "
+              f"lives; restarting it ({c.silent_restarts}/{stall.MAX_STALL_RESTARTS}): its DDS "
               "participant is probably stuck (a Fast DDS 2.14 shared-memory deadlock, "
               "eProsima/Fast-DDS#6485; zo_field.launch.stall)", flush=True)
         self.replace(c)

@@ -124,18 +124,24 @@ def lock_ports(pid: int, proc: Path = Path("/proc")) -> list[int]:
     move past taken numbers each on its own (``RTPSParticipantImpl::createReceiverResources``),
     and seen here (2026-12-21), in 5 of 5 respawns the agent's port of the host-wide range
     (:data:`HOST_PORTS`) had one number for its shared memory and another for UDP."""
-    locks, _ = _open_ports(pid, proc)
-    held = _flocked_inodes(pid, proc)
-    return sorted({port for port, inode in locks if inode in held})
+    return participant_ports(pid, proc)[0]
 
 
 def bound_ports(pid: int, proc: Path = Path("/proc")) -> list[int]:
     """The UDP ports process ``pid`` has bound that are its participant's alone: all but
     the ports every participant of a domain shares, its multicast ports (offsets 0 and 1
     of the domain's 250)."""
-    _, sockets = _open_ports(pid, proc)
-    return sorted(p for p in udp_ports(sockets, proc)
-                  if p < PORT_BASE or (p - PORT_BASE) % DOMAIN_GAIN > 1)
+    return participant_ports(pid, proc)[1]
+
+
+def participant_ports(pid: int, proc: Path = Path("/proc")) -> tuple[list[int], list[int]]:
+    """Process ``pid``'s :func:`lock_ports` and :func:`bound_ports`, from one look at its
+    open files."""
+    locks, sockets = _open_ports(pid, proc)
+    held = _flocked_inodes(pid, proc) if locks else set()
+    udp = udp_ports(sockets, proc) if sockets else set()
+    return (sorted({port for port, inode in locks if inode in held}),
+            sorted(p for p in udp if p < PORT_BASE or (p - PORT_BASE) % DOMAIN_GAIN > 1))
 
 
 def _open_ports(pid: int, proc: Path) -> tuple[set[tuple[int, int]], set[int]]:
