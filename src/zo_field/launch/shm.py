@@ -121,9 +121,11 @@ def lock_ports(pid: int, proc: Path = Path("/proc")) -> list[int]:
     open for a moment, testing another's port for a zombie (``Port::is_zombie``).
 
     Not only the numbers of its UDP ports: a participant's shared-memory and UDP receivers
-    move past taken numbers each on its own (``RTPSParticipantImpl::createReceiverResources``),
-    and seen here (2026-12-21), in 5 of 5 respawns the agent's port of the host-wide range
-    (:data:`HOST_PORTS`) had one number for its shared memory and another for UDP."""
+    move past taken numbers each on its own (``RTPSParticipantImpl::createReceiverResources``).
+    Seen here (2026-12-21): in a default run, two of the nine processes had their port of
+    the host-wide range (:data:`HOST_PORTS`) at one number for shared memory and another for
+    UDP (7002 and 7003, 7003 and 7002), and so had each of 5 agents respawned before
+    :func:`held` kept the dead one's numbers (7008 and 7009, for example)."""
     return participant_ports(pid, proc)[0]
 
 
@@ -245,10 +247,9 @@ def held(ports: Iterable[int], shm_dir: Path = SHM_DIR) -> Iterator[list[int]]:
                 kept[port] = mine + (more or [])
         yield sorted(kept)
     finally:
+        release(kept, shm_dir)  # while still held
         for files in kept.values():
-            for path, f in files:
-                with contextlib.suppress(FileNotFoundError):
-                    path.unlink()
+            for _, f in files:
                 f.close()
         remove(kept, shm_dir)
 
@@ -292,7 +293,7 @@ def reserved(ports: Iterable[int], host: str = "127.0.0.1") -> Iterator[list[int
     shared-memory receivers pick their numbers on their own, and :func:`held` keeps the
     dead one's from them. A port someone else has bound meanwhile is theirs and is
     skipped."""
-    held: list[socket.socket] = []
+    socks: list[socket.socket] = []
     try:
         for port in ports:
             sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -301,8 +302,8 @@ def reserved(ports: Iterable[int], host: str = "127.0.0.1") -> Iterator[list[int
             except OSError:
                 sock.close()
                 continue
-            held.append(sock)
-        yield [sock.getsockname()[1] for sock in held]
+            socks.append(sock)
+        yield [sock.getsockname()[1] for sock in socks]
     finally:
-        for sock in held:
+        for sock in socks:
             sock.close()
