@@ -74,6 +74,10 @@ def test_an_agent_killed_at_a_random_iteration(launched, run_index: int) -> None
         k_back = int(back.findall(_hub_log(run.folder))[-1])
         # The new process got port numbers of its own: with the dead one's, it once matched
         # every peer and heard nothing (zo_field.launch.shm.reserved, shm.held).
+        # The launcher writes the new PID after it has seen the new participant start, which can
+        # come after the hub has heard it (seen once: 37 ms after its "started").
+        wait_for(lambda: run.pids()[f"agent_{victim}"] != before[f"agent_{victim}"], 10,
+                 f"the new agent {victim}'s PID")
         new_ports = _ports(run.pids()[f"agent_{victim}"])
         shared = [a & b for a, b in zip(new_ports, dead_ports, strict=True)]
         assert new_ports[0] and not any(shared), (
