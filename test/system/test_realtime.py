@@ -66,6 +66,33 @@ def test_a_realtime_run_forms_tracks_and_its_bag_verifies(launched, capsys) -> N
     assert "## Real time" in (run.folder / "report.md").read_text()
 
 
+def absences(events: list[str], agent: int) -> list[tuple[int, int | None]]:
+    """The (tick found absent, tick back) of each of the agent's absences, in order, as
+    the hub says them on /diagnostics; None for one not ended."""
+    spans: list[tuple[int, int | None]] = []
+    for m in events:
+        if re.search(rf"no command from agents \[.*\b{agent}\b.*\]", m):
+            if not spans or spans[-1][1] is not None:
+                spans.append((int(re.search(r"tick (\d+)", m).group(1)), None))
+        elif spans and spans[-1][1] is None and f"agent {agent} is back" in m:
+            spans[-1] = (spans[-1][0], int(re.search(r"at tick (\d+)", m).group(1)))
+    return spans
+
+
+def test_absences_pairs_each_absence_with_the_back_that_ends_it() -> None:
+    events = ["tick 9: no command from agents [3] within 0.5 s; held",
+              "agent 3 is back at tick 12",
+              "tick 72: no command from agents [3] within 0.5 s; held",
+              "agent 3 is back at tick 104",
+              "tick 110: no command from agents [13, 3] within 0.5 s; held",
+              "tick 111: no command from agents [1] within 0.5 s; held",
+              "agent 3 is back at tick 140",
+              "tick 200: no command from agents [3] within 0.5 s; held"]
+    assert absences(events, 3) == [(9, 12), (72, 104), (110, 140), (200, None)]
+    assert absences(events, 1) == [(111, None)]
+    assert absences(events, 2) == []
+
+
 @pytest.mark.parametrize("death", ["continue", "respawn"])
 def test_a_killed_agent_is_held_and_the_run_goes_on(launched, death: str) -> None:
     """As in lockstep: the hub holds the dead agent in place and says so; with --respawn
@@ -79,6 +106,7 @@ def test_a_killed_agent_is_held_and_the_run_goes_on(launched, death: str) -> Non
     assert {n: os.sched_getscheduler(p) for n, p in pids.items()} == dict.fromkeys(
         pids, os.SCHED_OTHER)
     wait_for(lambda: run.iteration() >= 60, 60, "tick 60")
+    k_kill = run.iteration()
     os.kill(pids[f"agent_{victim}"], signal.SIGKILL)
     assert run.wait(timeout=120) == 0, run.output
     assert "(scheduling normal)" in run.output
@@ -87,22 +115,23 @@ def test_a_killed_agent_is_held_and_the_run_goes_on(launched, death: str) -> Non
     assert not any(alive(p) for p in run.pids().values())
     sc, rec = load_run(run.folder / "bag")
     events = [m for _, m in rec.events]
-    absent = [m for m in events if re.search(rf"no command from agents \[.*{victim}.*\]", m)]
-    assert absent, events
-    k_gone = int(re.search(r"tick (\d+)", absent[0]).group(1))
     last = max(k for k, _ in rec.velocity)
     for i in range(sc.n):  # the others went on commanding to the end
         if i != victim:
             assert max(k for k, a in rec.velocity if a == i) >= last - 4, i
-    back = [m for m in events if f"agent {victim} is back" in m]
+    # Every absence, the kill's and any other (a slow start, or a respawned agent silent
+    # again for the timeout on a loaded host), is held in place until the "back" that
+    # ends it, or to the end.
+    spans = absences(events, victim)
+    for k_from, k_to in spans:
+        held = rec.x[k_from + 1:k_to, victim]  # (empty if back on a command sent before)
+        np.testing.assert_array_equal(held, np.broadcast_to(held[:1], held.shape),
+                                      err_msg=f"ticks {k_from + 1}..{k_to}: {events}")
+    after = [(a, b) for a, b in spans if a >= k_kill]
+    assert after, events
     if death == "continue":
-        assert not back
-        x = rec.x[k_gone + 1:, victim]  # held in place from the timeout on
-        np.testing.assert_array_equal(x, np.broadcast_to(x[0], x.shape))
+        assert after == [(after[0][0], None)], events
     else:
-        assert back, events
-        k_back = int(re.search(r"at tick (\d+)", back[-1]).group(1))
-        assert k_back > k_gone
-        held = rec.x[k_gone + 1:k_back, victim]  # in place while it was away
-        np.testing.assert_array_equal(held, np.broadcast_to(held[0], held.shape))
+        assert after[0][1] is not None and after[0][1] > after[0][0], events
+        assert after[-1][1] is not None, events  # and back at the end
         assert max(k for k, a in rec.velocity if a == victim) >= last - 4
