@@ -61,7 +61,8 @@ def test_default_runs_started_together_all_finish_with_correct_bags(tmp_path: Pa
         assert all(facts["agents"][str(i)]["cmd_vel"] == ITERATIONS
                    for i in range(DEFAULT.n)), (facts["agents"], facts["faults"][:5],
                                                 _log_ends(folder))
-        assert not facts["faults"], facts["faults"]  # no run heard another's messages
+        # No run heard another's messages, and none acted on a neighbour timeout.
+        assert not facts["faults"], (facts["faults"][:5], _log_ends(folder, 20))
         rec = read_run(bag, DEFAULT.n, DEFAULT.dimension, DEFAULT.dt)
         np.testing.assert_allclose(rec.x, expected, rtol=0, atol=1e-9)
     for folder in folders:
