@@ -110,27 +110,44 @@ def _restartable() -> bool:
 
 #: The variable Fast DDS 2.14 reads its XML profile file from.
 FASTDDS_PROFILES_VAR = "FASTRTPS_DEFAULT_PROFILES_FILE"
-#: The project's profile: each participant's shared-memory port holds 4096 messages, not 512.
+#: The project's profiles, per transport of topic data: ``shm``, each participant's
+#: shared-memory port holds 4096 messages, not 512 (``fastdds_profiles.xml``); ``udp``,
+#: topic data over UDP on 127.0.0.1 with 4 MiB socket buffers, for runs of many processes
+#: (``fastdds_udp.xml``).
 FASTDDS_PROFILES = Path(__file__).with_name("fastdds_profiles.xml")
+FASTDDS_UDP_PROFILES = Path(__file__).with_name("fastdds_udp.xml")
+TRANSPORT_PROFILES = {"shm": FASTDDS_PROFILES, "udp": FASTDDS_UDP_PROFILES}
+#: The discovery server's profile (``fast-discovery-server -x``): 4 MiB socket buffers.
+FASTDDS_SERVER_PROFILES = Path(__file__).with_name("fastdds_discovery_server.xml")
 
 
-def fastdds_profile(env: Mapping[str, str]) -> tuple[dict[str, str], str | None]:
-    """(``env`` for a node process with the project's Fast DDS profile, a note or None).
+def fastdds_profile(env: Mapping[str, str], transport: str = "shm"
+                    ) -> tuple[dict[str, str], str | None]:
+    """(``env`` for a node process with the project's Fast DDS profile for ``transport``
+    (:data:`TRANSPORT_PROFILES`), a note or None).
 
     Only under ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, where rmw_fastrtps adds its own
     shared-memory and UDP transports to the profile's: under any other range the profile's
     transport would be the participant's only one, and it reaches no other host. A profile
-    the caller already names in :data:`FASTDDS_PROFILES_VAR` is kept; the note says so,
-    since without the larger port a run of about 60 processes stands still for seconds at
-    a time (``fastdds_profiles.xml``).
+    the caller already names in :data:`FASTDDS_PROFILES_VAR` (other than the project's) is
+    kept; the note says so, since without the project's profile a run of about 60
+    processes stands still for seconds at a time or does not start.
+
+    Raises:
+        ValueError: If ``transport`` is not one of :data:`TRANSPORT_PROFILES`.
     """
+    if transport not in TRANSPORT_PROFILES:
+        raise ValueError(f"transport must be one of {sorted(TRANSPORT_PROFILES)}, "
+                         f"got {transport!r}")
     out = dict(env)
     if out.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "").upper() != "LOCALHOST":
         return out, None
     own = out.get(FASTDDS_PROFILES_VAR, "")
-    if own and Path(own).resolve() != FASTDDS_PROFILES.resolve():
+    ours = {p.resolve() for p in TRANSPORT_PROFILES.values()}
+    if own and Path(own).resolve() not in ours:
         return out, (f"keeping {FASTDDS_PROFILES_VAR}={own} from this shell instead of "
-                     f"{FASTDDS_PROFILES}; without the project's larger shared-memory port "
-                     "a run of about 60 processes stands still for seconds at a time")
-    out[FASTDDS_PROFILES_VAR] = str(FASTDDS_PROFILES)
+                     f"{TRANSPORT_PROFILES[transport]}; without the project's profile a run "
+                     "of about 60 processes stands still for seconds at a time or does not "
+                     "start")
+    out[FASTDDS_PROFILES_VAR] = str(TRANSPORT_PROFILES[transport])
     return out, None

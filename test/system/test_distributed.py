@@ -33,6 +33,7 @@ from zo_field import sim
 from zo_field.bag import tools as bagtools
 from zo_field.bag.reader import read_run
 from zo_field.bag.recorder import recover
+from zo_field.launch import shm
 from zo_field.world import scenario
 from zo_msgs_py import topics
 
@@ -209,6 +210,25 @@ def test_several_agents_per_process_give_the_same_run(launched) -> None:
     assert sorted(run.pids()) == ["agents_0-3", "agents_4-6", "field", "hub"]
     rec = read_run(run.folder / "bag", DEFAULT.n, DEFAULT.dimension, DEFAULT.dt)
     np.testing.assert_allclose(rec.x, sim.simulate(DEFAULT, iterations=60).x, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("transport", ["shm", "udp"])
+def test_topic_data_over_either_transport_gives_the_same_run(launched, transport: str) -> None:
+    """--transport udp: no node (forked) holds a shared-memory port, and the run is the
+    simulator's, as with shared memory."""
+    k_total = 400
+    run = launched("--iterations", str(k_total), "--transport", transport, "--fork-server",
+                   "--no-report", name=f"over_{transport}")
+    wait_for(lambda: run.iteration() >= 1, 90, "the run to begin")
+    ports = {name: shm.participant_ports(pid) for name, pid in run.pids().items()}
+    assert run.wait(timeout=180) == 0, run.output
+    assert f"topic data over {transport}," in run.output
+    for name, (shm_ports, udp_ports) in ports.items():
+        assert udp_ports, name  # discovery is UDP either way
+        assert bool(shm_ports) == (transport == "shm"), (name, shm_ports)
+    rec = read_run(run.folder / "bag", DEFAULT.n, DEFAULT.dimension, DEFAULT.dt)
+    np.testing.assert_allclose(rec.x, sim.simulate(DEFAULT, iterations=k_total).x,
+                               rtol=0, atol=1e-9)
 
 
 def test_bad_scenario_is_refused_before_any_process_starts(launched, tmp_path: Path) -> None:

@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import yaml
 
 from zo_field.launch import children, discovery, stall
 from zo_field.launch.launcher import (
@@ -20,9 +21,11 @@ from zo_field.launch.launcher import (
     Watch,
     ros_env,
     run_folder,
+    transport_for,
     write_ros_env,
 )
 from zo_field.launch.launcher import main as launch_main
+from zo_field.world import scenario
 from zo_msgs_py import environment
 from zo_msgs_py.status import STATUS_FILE, StatusReader
 
@@ -171,3 +174,18 @@ def test_a_silent_field_is_restarted_at_most_twice_during_the_run_whatever_its_s
     out = capsys.readouterr().out
     assert "restarting it (1/2)" in out and "restarting it (2/2)" in out
     assert "not restarting it: it was restarted 2 times already" in out
+
+
+def test_auto_transport_is_udp_from_sixteen_node_processes() -> None:
+    sc = scenario.load(scenario.builtin("default"))  # 7 agents
+    doc = yaml.safe_load(scenario.builtin("lattice").read_text())
+    doc["formation"]["rings"] = 2
+    big = scenario.parse(doc)  # 19 agents
+    assert transport_for("auto", sc, 1) == "shm"  # 9 processes
+    assert big.n == 19
+    assert transport_for("auto", big, 1) == "udp"  # 21 processes
+    assert transport_for("auto", big, 2) == "shm"  # 12 processes
+    assert transport_for("shm", big, 1) == "shm" and transport_for("udp", sc, 7) == "udp"
+    udp = ros_env(7, "server", None, transport="udp")
+    assert udp[environment.FASTDDS_PROFILES_VAR] == str(environment.FASTDDS_UDP_PROFILES)
+    assert environment.FASTDDS_PROFILES_VAR not in ros_env(7, "subnet", None, transport="udp")

@@ -5,9 +5,14 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import xml.etree.ElementTree as ET
 from pathlib import Path
 
+import pytest
+
 from zo_msgs_py import environment
+
+NS = {"d": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}
 
 
 def _fake_install(root: Path) -> dict[str, str]:
@@ -88,15 +93,53 @@ def test_the_fastdds_profile_is_given_under_localhost_only(tmp_path: Path) -> No
 def test_the_fastdds_profile_enlarges_the_shared_memory_port() -> None:
     """The packaged file is what its docstring says: the default participant profile,
     whose only user transport is shared memory with a 4096-message port."""
-    import xml.etree.ElementTree as ET
+    desc, _ = _transport(environment.FASTDDS_PROFILES)
+    assert desc.findtext("d:type", namespaces=NS) == "SHM"
+    assert int(desc.findtext("d:port_queue_capacity", namespaces=NS) or 0) == 4096
 
-    ns = {"d": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}
-    root = ET.parse(environment.FASTDDS_PROFILES).getroot()
-    (desc,) = root.findall("d:profiles/d:transport_descriptors/d:transport_descriptor", ns)
-    assert desc.findtext("d:type", namespaces=ns) == "SHM"
-    assert int(desc.findtext("d:port_queue_capacity", namespaces=ns) or 0) == 4096
-    (part,) = root.findall("d:profiles/d:participant", ns)
+
+def test_the_udp_profile_is_given_for_the_udp_transport_and_a_bad_one_is_named() -> None:
+    var = environment.FASTDDS_PROFILES_VAR
+    local = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
+    udp, note = environment.fastdds_profile(local, "udp")
+    assert udp[var] == str(environment.FASTDDS_UDP_PROFILES) and note is None
+    # Either of the project's profiles in the environment is replaced, not kept as "own".
+    assert environment.fastdds_profile(udp, "shm") == (
+        {**udp, var: str(environment.FASTDDS_PROFILES)}, None)
+    assert var not in environment.fastdds_profile({"ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET"},
+                                                  "udp")[0]
+    with pytest.raises(ValueError, match="'tcp'"):
+        environment.fastdds_profile(local, "tcp")
+
+
+def _transport(path: Path) -> tuple[ET.Element, ET.Element]:
+    """The packaged file's one transport descriptor and default participant profile."""
+    root = ET.parse(path).getroot()
+    (desc,) = root.findall("d:profiles/d:transport_descriptors/d:transport_descriptor", NS)
+    (part,) = root.findall("d:profiles/d:participant", NS)
     assert part.get("is_default_profile") == "true"
-    assert [t.text for t in part.findall("d:rtps/d:userTransports/d:transport_id", ns)] == [
-        desc.findtext("d:transport_id", namespaces=ns)]
-    assert part.findtext("d:rtps/d:useBuiltinTransports", namespaces=ns) == "false"
+    assert [t.text for t in part.findall("d:rtps/d:userTransports/d:transport_id", NS)] == [
+        desc.findtext("d:transport_id", namespaces=NS)]
+    assert part.findtext("d:rtps/d:useBuiltinTransports", namespaces=NS) == "false"
+    return desc, part
+
+
+def test_the_udp_profile_offers_only_loopback_udp_with_large_buffers() -> None:
+    desc, part = _transport(environment.FASTDDS_UDP_PROFILES)
+    assert desc.findtext("d:type", namespaces=NS) == "UDPv4"
+    for size in ("receiveBufferSize", "sendBufferSize"):
+        assert int(desc.findtext(f"d:{size}", namespaces=NS) or 0) == 4 << 20
+    locators = part.findall("d:rtps/d:defaultUnicastLocatorList/d:locator/*", NS)
+    assert [(loc.tag.split("}")[1], loc.findtext("d:address", namespaces=NS))
+            for loc in locators] == [("udpv4", "127.0.0.1")]
+
+
+def test_the_discovery_server_profile_is_server_0_with_large_buffers() -> None:
+    desc, part = _transport(environment.FASTDDS_SERVER_PROFILES)
+    assert desc.findtext("d:type", namespaces=NS) == "UDPv4"
+    assert int(desc.findtext("d:receiveBufferSize", namespaces=NS) or 0) == 4 << 20
+    assert part.findtext("d:rtps/d:builtin/d:discovery_config/d:discoveryProtocol",
+                         namespaces=NS) == "SERVER"
+    # The GUID prefix Fast DDS gives server id 0 (the first of ROS_DISCOVERY_SERVER).
+    assert part.findtext("d:rtps/d:prefix", namespaces=NS) == (
+        "44.53.00.5f.45.50.52.4f.53.49.4d.41")

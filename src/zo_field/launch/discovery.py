@@ -8,8 +8,10 @@ matches (Fast DDS "discovery server v2", selected by ``ROS_DISCOVERY_SERVER``). 
 flows directly between the nodes; the server carries no topic data.
 
 The server is the ``fast-discovery-server`` tool of the Fast DDS in the ROS wheels, started
-by the launcher on 127.0.0.1 and a free port, stopped after the nodes. Nothing listens
-beyond this machine. A ``ros2`` CLI attaches as a super client (it then sees the whole
+by the launcher on 127.0.0.1 and a free port, stopped after the nodes, with the project's
+profile for it (``zo_msgs_py/fastdds_discovery_server.xml``: 4 MiB socket buffers, since
+every client's discovery traffic comes to its one socket). Nothing listens beyond this
+machine. A ``ros2`` CLI attaches as a super client (it then sees the whole
 graph): ``ros_env.sh`` of the run exports ``ROS_DISCOVERY_SERVER`` and
 ``ROS_SUPER_CLIENT=TRUE``.
 """
@@ -27,6 +29,7 @@ import time
 from pathlib import Path
 
 from zo_field.launch import children
+from zo_msgs_py import environment
 
 #: What the server prints once it listens.
 READY_LINE = "Server is running"
@@ -90,7 +93,8 @@ class DiscoveryServer:
         with log.open("wb") as out:
             self.proc = subprocess.Popen(
                 [str(executable()), "--server-id", "0", "--udp-address", host, "--udp-port",
-                 str(self.port)], stdout=out, stderr=subprocess.STDOUT, env=env,
+                 str(self.port), "--xml-file", str(environment.FASTDDS_SERVER_PROFILES)],
+                stdout=out, stderr=subprocess.STDOUT, env=env,
                 preexec_fn=children.own_process_group)  # the launcher's session: children
         deadline = time.monotonic() + timeout
         while READY_LINE not in self._text():

@@ -23,6 +23,10 @@
 * ``--agents-per-process K`` hosts K agent nodes per process (one executor), same topics.
 * ``--fork-server`` forks every node from one interpreter that has imported the nodes
   (:mod:`zo_field.launch.forkserver`) instead of starting a cold one per node.
+* ``--transport auto|shm|udp``: topic data between the node processes over Fast DDS's
+  shared memory (``zo_msgs_py/fastdds_profiles.xml``) or UDP on 127.0.0.1
+  (``fastdds_udp.xml``); ``auto`` (the default) takes UDP from :data:`UDP_PROCESSES` node
+  processes, where the shared-memory transport breaks under load (:mod:`.stall`).
 * ``--scheduling batch|normal``: every node process runs under Linux ``SCHED_BATCH`` (the
   lockstep's default) or ``SCHED_OTHER`` (real time's) (:mod:`zo_field.launch.children`).
 * ``--mode realtime`` (lockstep is the default): no node waits for another. The hub
@@ -235,11 +239,26 @@ def catch_up_enabled(choice: str, sc: Scenario, agents_per_process: int) -> bool
     return choice == "on" or processes >= stall.CATCH_UP_PROCESSES
 
 
+#: Node processes from which ``--transport auto`` sends topic data over UDP: 63 processes
+#: on 2 cores broke Fast DDS's shared-memory transport in most starts, 9 never did, and UDP
+#: costs the 9-process default run about a tenth more CPU (``zo_msgs_py/fastdds_udp.xml``).
+UDP_PROCESSES = 16
+
+
+def transport_for(choice: str, sc: Scenario, agents_per_process: int) -> str:
+    """The transport of a run's topic data (``--transport``: ``shm``, ``udp``, or ``auto``:
+    ``udp`` from :data:`UDP_PROCESSES` node processes)."""
+    if choice != "auto":
+        return choice
+    processes = 2 + -(-sc.n // agents_per_process)
+    return "udp" if processes >= UDP_PROCESSES else "shm"
+
+
 def ros_env(domain_id: int, discovery: str, peers: str | None,
-            executor: str = "events") -> dict[str, str]:
-    """The environment of every child: isolated DDS with the project's Fast DDS profile,
-    the executor, unbuffered output, and no entry of another ROS install
-    (:mod:`zo_msgs_py.environment`)."""
+            executor: str = "events", transport: str = "shm") -> dict[str, str]:
+    """The environment of every child: isolated DDS with the project's Fast DDS profile
+    for ``transport`` (``shm`` or ``udp``, under localhost discovery only), the executor,
+    unbuffered output, and no entry of another ROS install (:mod:`zo_msgs_py.environment`)."""
     env, _ = environment.clean(os.environ)
     env["ZO_EXECUTOR"] = executor
     env["ROS_DOMAIN_ID"] = str(domain_id)
@@ -255,7 +274,7 @@ def ros_env(domain_id: int, discovery: str, peers: str | None,
         env.pop("ROS_STATIC_PEERS", None)
     env["PYTHONUNBUFFERED"] = "1"
     env["RMW_IMPLEMENTATION"] = RMW_IMPLEMENTATION
-    return environment.fastdds_profile(env)[0]
+    return environment.fastdds_profile(env, transport)[0]
 
 
 #: The middleware of every run (the Fast DDS of the ROS 2 Jazzy wheels).
@@ -458,6 +477,12 @@ def _parser() -> argparse.ArgumentParser:
                    help="replace an agent that hears nothing of iteration 0 by one that "
                         "catches up on its inputs (offered transient local); auto: with "
                         f"{stall.CATCH_UP_PROCESSES} node processes or more (default auto)")
+    p.add_argument("--transport", choices=["auto", *environment.TRANSPORT_PROFILES],
+                   default="auto",
+                   help="how topic data travels between the node processes: shm (Fast DDS "
+                        "shared memory) or udp (UDP on 127.0.0.1); auto: udp from "
+                        f"{UDP_PROCESSES} node processes, where shared memory fails under "
+                        "load (default auto; localhost and server discovery only)")
     p.add_argument("--command-timeout", type=float, default=5.0,
                    help="seconds the hub waits for an agent's command before holding it")
     p.add_argument("--neighbour-timeout", type=float, default=2.0,
@@ -611,12 +636,15 @@ def _announce(args: argparse.Namespace, sc: Scenario, launch: Launch, folder: Pa
         print("zo-launch: another ROS install is sourced in this shell; its entries are left "
               f"out of every node's environment (and of this process's import path): "
               f"{environment.describe(foreign)}", file=sys.stderr, flush=True)
-    note = environment.fastdds_profile(env)[1]
+    transport = transport_for(args.transport, sc, args.agents_per_process)
+    note = environment.fastdds_profile(env, transport)[1]
     if note:
         print(f"zo-launch: {note}", file=sys.stderr, flush=True)
+    local = env.get("ROS_AUTOMATIC_DISCOVERY_RANGE") == "LOCALHOST"
     attach = write_ros_env(folder, env)
     print(f"zo-launch: {sc.name}: {sc.n} agents, {iterations} iterations, "
-          f"{len(launch.children)} processes (scheduling {args.scheduling}), "
+          f"{len(launch.children)} processes (scheduling {args.scheduling}), topic data "
+          f"over {transport if local else 'Fast DDS default transports'}, "
           f"ROS_DOMAIN_ID={domain}, output {folder}",
           flush=True)
     print(f"zo-launch: attach the ros2 CLI with: source {attach}", flush=True)
@@ -632,7 +660,8 @@ def _run(args: argparse.Namespace, sc: Scenario, src: Path | dict[str, Any], ite
     launch = Launch(build_children(sc, folder, params, args.agents_per_process))
     for c in launch.children:
         c.policy = args.scheduling
-    env = ros_env(domain, args.discovery, args.peers, args.executor)
+    env = ros_env(domain, args.discovery, args.peers, args.executor,
+                  transport_for(args.transport, sc, args.agents_per_process))
     env["ROS_LOG_DIR"] = str((folder / "logs" / "ros").resolve())  # rcl's own log files
     ds = None
     if args.discovery == "server":

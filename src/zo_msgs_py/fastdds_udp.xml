@@ -1,0 +1,46 @@
+<?xml version="1.0" encoding="UTF-8" ?>
+<!--
+  Fast DDS profile of the node processes of a large run (zo-launch transport "udp", the
+  default from 16 node processes: zo_msgs_py.environment.fastdds_profile).
+
+  Topic data goes over UDP on 127.0.0.1 instead of shared memory: the participant offers
+  only this unicast locator for user data, so no peer sends it through a shared-memory
+  port. Fast DDS 2.14's shared-memory transport fails under the load of about 60 processes
+  starting on 2 cores (eProsima/Fast-DDS#6485: a participant deadlocked in port recovery; a
+  port re-created under a live listener, which then hears nothing; docs/ros_graph.md). Over
+  UDP none of that exists. Measured (2026-12-21, 61 agents as 63 forked processes with a
+  discovery server, 40 iterations): with shared memory 1 of 3 starts failed and the other two
+  needed 2 and 3 stalled nodes restarted; over UDP 6 of 6 started with none. UDP costs more
+  system time per message: in the 9-process default run about 10% more CPU in all (two
+  alternating runs of 2000 iterations each), which is why small runs keep shared memory.
+
+  The sockets ask for 4 MiB buffers: Linux's default (212992 bytes) held too few of the
+  bursts of 61 agents' messages, and a datagram dropped is repaired only at the writer's
+  next heartbeat. The kernel caps the request at net.core.rmem_max / wmem_max (4 MiB here;
+  Fast DDS then uses what it got). Under ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST rmw_fastrtps
+  adds its own shared-memory and UDP transports after this one; this one, first, opens the
+  participant's ports.
+-->
+<dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <profiles>
+    <transport_descriptors>
+      <transport_descriptor>
+        <transport_id>zo_udp</transport_id>
+        <type>UDPv4</type>
+        <receiveBufferSize>4194304</receiveBufferSize>
+        <sendBufferSize>4194304</sendBufferSize>
+      </transport_descriptor>
+    </transport_descriptors>
+    <participant profile_name="zo_participant_udp" is_default_profile="true">
+      <rtps>
+        <defaultUnicastLocatorList>
+          <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
+        </defaultUnicastLocatorList>
+        <userTransports>
+          <transport_id>zo_udp</transport_id>
+        </userTransports>
+        <useBuiltinTransports>false</useBuiltinTransports>
+      </rtps>
+    </participant>
+  </profiles>
+</dds>
