@@ -213,7 +213,7 @@ def launch(doc: dict[str, Any], iterations: int, *, executor: str = "events",
            per_process: int = 1, profile: Path | None = None,
            sample_rss: bool = False, fork: bool = False, discovery: str = "localhost",
            quality: bool = False, startup_timeout: float = 180.0,
-           scheduling: str = children.DEFAULT_POLICY,
+           scheduling: str = children.DEFAULT_POLICY, transport: str = "auto",
            extra_env: dict[str, str] | None = None,
            start_attempts: int | None = None,
            threads: dict[str, dict[str, float]] | None = None) -> dict[str, Any]:
@@ -242,6 +242,7 @@ def launch(doc: dict[str, Any], iterations: int, *, executor: str = "events",
              "--iterations", str(iterations), "--executor", executor, "--agents-per-process",
              str(per_process), "--no-report", "--domain-id", str(DOMAIN), "--discovery",
              discovery, "--startup-timeout", str(startup_timeout), "--scheduling", scheduling,
+             "--transport", transport,
              *(["--fork-server"] if fork else []),
              *([] if start_attempts is None else ["--start-attempts", str(start_attempts)])],
             env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
@@ -742,40 +743,42 @@ def scale_section(quick: bool) -> list[str]:
     lines += ["### 61 agents as 63 processes, started four ways", "",
               "`zo-launch` of the 61-agent lattice above with `--agents-per-process 1`: each "
               "node a cold interpreter or forked from one that has imported them "
-              "(`--fork-server`), and discovery between every pair of participants (simple "
+              "(`--fork-server`), discovery between every pair of participants (simple "
               "discovery, `--discovery localhost`) or through one Fast DDS discovery server "
-              "(`--discovery server`); the last row with the nodes under `SCHED_OTHER` "
-              "(`--scheduling normal`, section 1–2) instead of the default batch. 40 "
+              "(`--discovery server`), and topic data over UDP on 127.0.0.1 (`--transport "
+              "auto`, the default from 16 node processes) or, in the last row, Fast DDS's "
+              "shared memory (`--transport shm`, the default of smaller runs). 40 "
               "iterations each and one start each (`--start-attempts 1`) with a deadline of "
               f"{STARTUP_TABLE_DEADLINE:.0f} s (cold interpreters with simple discovery took "
               "51-129 s in the benches of 2026-12-15 to 21), but the third row is the scale "
               "table's run above (forked, "
-              f"with a server, batch, {k} iterations, {SCALE_STARTUP:.0f} s per start), "
+              f"with a server, {k} iterations, {SCALE_STARTUP:.0f} s per start), "
               "the same launch, not run twice:", "",
-              "| nodes started as | discovery | scheduling | start-up + discovery s | it/s | "
+              "| nodes started as | discovery | topic data | start-up + discovery s | it/s | "
               "median RSS / process MiB | CPU µs / agent-iteration | stalled nodes restarted "
               "| agent-iterations held |",
               "|---|---|---|---|---|---|---|---|---|"]
     if quick:
         return [*lines, "(not in --quick)", ""]
     doc = scale_doc(4, 40)
-    for fork, how, policy in ((False, "localhost", "batch"), (True, "localhost", "batch"),
-                              (True, "server", "batch"), (True, "server", "normal")):
+    for fork, how, transport in ((False, "localhost", "auto"), (True, "localhost", "auto"),
+                                 (True, "server", "auto"), (True, "server", "shm")):
         started = "forked" if fork else "cold interpreters"
+        over = "UDP" if transport == "auto" else "shared memory"
         deadline = STARTUP_TABLE_DEADLINE
         try:
-            if (fork, how, policy) == (True, "server", "batch") and sixty_one is not None:
+            if (fork, how, transport) == (True, "server", "auto") and sixty_one is not None:
                 r = sixty_one  # the scale table's run: the same launch
             else:
                 r = launch(doc, 40, per_process=1, sample_rss=True, fork=fork, discovery=how,
-                           scheduling=policy, startup_timeout=deadline, start_attempts=1)
+                           transport=transport, startup_timeout=deadline, start_attempts=1)
         except RunFailed as exc:  # said in the table, not hidden
-            lines.append(f"| {started} | {how} | {policy} | did not start: {exc.ready} of 61 "
+            lines.append(f"| {started} | {how} | {over} | did not start: {exc.ready} of 61 "
                          f"agents matched every endpoint within {deadline:.0f} s (one start) "
                          "| | | | | |")
             continue
         mem = statistics.median(r["rss_mib"].values()) if r["rss_mib"] else math.nan
-        lines.append(f"| {started} | {how} | {policy} | "
+        lines.append(f"| {started} | {how} | {over} | "
                      f"{r['startup_s']:.1f} | {r['ips']:.1f} | {mem:.0f} | "
                      f"{r['run_cpu_s'] / (r['n'] * r['iterations']) * 1e6:.0f} | "
                      f"{r['stall_restarts']} | "
@@ -792,7 +795,8 @@ def scale_section(quick: bool) -> list[str]:
               "agent in place for want of its command; an agent ready but deaf from the start "
               "(its shared-memory port re-created under it, another face of the same "
               "transport's fault) is replaced in iteration 0 by one that catches up "
-              "(--catch-up, on from 16 node processes), so none is held.", ""]
+              "(--catch-up, on from 16 node processes), so none is held. Over UDP neither "
+              "fault exists (docs/ros_graph.md, \"Topic data over UDP for large runs\").", ""]
     return lines
 
 
