@@ -57,6 +57,9 @@ MARKERS_TYPE = "visualization_msgs/msg/MarkerArray"
 DIAGNOSTICS_TYPE = "diagnostic_msgs/msg/DiagnosticArray"
 ROSOUT_TYPE = "rcl_interfaces/msg/Log"
 PARAMETER_EVENTS_TYPE = "rcl_interfaces/msg/ParameterEvent"
+#: Every type above.
+TOPIC_TYPES = (POSE_TYPE, MEASUREMENT_TYPE, PROXIMITY_TYPE, COMMAND_TYPE, TELEMETRY_TYPE,
+               CLOCK_TYPE, MARKERS_TYPE, DIAGNOSTICS_TYPE, ROSOUT_TYPE, PARAMETER_EVENTS_TYPE)
 
 #: Node names: agents are ``/agent_i/agent``, the others are at the root.
 AGENT_NODE = "agent"

@@ -38,6 +38,7 @@ from typing import IO, Any
 
 from zo_agent.core import scalar
 from zo_field.launch import children
+from zo_msgs_py import convert, topics
 
 #: What the server imports before any fork: every node's module.
 NODE_MODULES = ("zo_agent.ros.node", "zo_agent.ros.realtime", "zo_field.ros.field_node",
@@ -195,11 +196,37 @@ def _exit_code(status: int) -> int:
     return -os.WTERMSIG(status) if os.WIFSIGNALED(status) else os.WEXITSTATUS(status)
 
 
+def load_message_support() -> int:
+    """Before any fork: load what a node otherwise loads as it creates its endpoints, so
+    that every child inherits it. That is the C type support of every ROS message and
+    service class imported so far (rclpy loads a type's at its first publisher,
+    subscription or service; with rosidl's own imports about 0.1 s of CPU per agent, timed
+    in one agent's node creation, 0.18 s in all) and rosbags' codecs of the topics' types,
+    generated at their first message. Both only load libraries and make Python code,
+    nothing of DDS. Returns how many classes had their type support loaded."""
+    loaded, before = 0, -1
+    while loaded != before:  # a type's support imports its fields' packages, all of them
+        before = loaded
+        for name, module in list(sys.modules.items()):
+            if not (".msg._" in name or ".srv._" in name):
+                continue
+            for obj in list(vars(module).values()):
+                meta = type(obj)
+                if (isinstance(obj, type) and obj.__module__ == name
+                        and getattr(meta, "_TYPE_SUPPORT", False) is None):
+                    meta.__import_type_support__()  # type: ignore[attr-defined]
+                    loaded += meta._TYPE_SUPPORT is not None  # type: ignore[attr-defined]
+    for type_name in topics.TOPIC_TYPES:
+        convert.TYPESTORE.get_msgdef(type_name)
+    return loaded
+
+
 def serve(stdin: IO[str], stdout: IO[str]) -> int:
     """The server's loop (see the module docstring)."""
     for module in NODE_MODULES:
         importlib.import_module(module)
     scalar.warm_up()  # every agent forked from here has the compiled step already
+    load_message_support()
     children: set[int] = set()
     buffer = ""
     open_input = True
