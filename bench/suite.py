@@ -39,6 +39,7 @@ import yaml
 from zo_field import sim
 from zo_field.analysis import paper
 from zo_field.launch import children
+from zo_field.launch.launcher import transport_for
 from zo_field.world import scenario
 from zo_msgs_py import environment
 from zo_msgs_py.status import STATUS_FILE, StatusReader
@@ -745,9 +746,10 @@ def scale_section(quick: bool) -> list[str]:
               "node a cold interpreter or forked from one that has imported them "
               "(`--fork-server`), discovery between every pair of participants (simple "
               "discovery, `--discovery localhost`) or through one Fast DDS discovery server "
-              "(`--discovery server`), and topic data over UDP on 127.0.0.1 (`--transport "
-              "auto`, the default from 16 node processes) or, in the last row, Fast DDS's "
-              "shared memory (`--transport shm`, the default of smaller runs). 40 "
+              "(`--discovery server`), and topic data as `--transport auto` (the default) "
+              "chooses, over UDP on 127.0.0.1 from 16 node processes with a server and over "
+              "Fast DDS's shared memory otherwise, or, in the last row, over shared memory "
+              "with a server (`--transport shm`). 40 "
               "iterations each and one start each (`--start-attempts 1`) with a deadline of "
               f"{STARTUP_TABLE_DEADLINE:.0f} s (cold interpreters with simple discovery took "
               "51-129 s in the benches of 2026-12-15 to 21), but the third row is the scale "
@@ -764,7 +766,8 @@ def scale_section(quick: bool) -> list[str]:
     for fork, how, transport in ((False, "localhost", "auto"), (True, "localhost", "auto"),
                                  (True, "server", "auto"), (True, "server", "shm")):
         started = "forked" if fork else "cold interpreters"
-        over = "UDP" if transport == "auto" else "shared memory"
+        over = {"udp": "UDP", "shm": "shared memory"}[
+            transport_for(transport, scenario.parse(doc), 1, how)]
         deadline = STARTUP_TABLE_DEADLINE
         try:
             if (fork, how, transport) == (True, "server", "auto") and sixty_one is not None:

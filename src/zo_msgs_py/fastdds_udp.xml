@@ -1,7 +1,8 @@
 <?xml version="1.0" encoding="UTF-8" ?>
 <!--
   Fast DDS profile of the node processes of a large run (zo-launch transport "udp", the
-  default from 16 node processes: zo_msgs_py.environment.fastdds_profile).
+  default from 16 node processes with a discovery server:
+  zo_msgs_py.environment.fastdds_profile).
 
   Topic data goes over UDP on 127.0.0.1 instead of shared memory: the participant offers
   only this unicast locator for user data, so no peer sends it through a shared-memory

@@ -176,7 +176,7 @@ def test_a_silent_field_is_restarted_at_most_twice_during_the_run_whatever_its_s
     assert "not restarting it: it was restarted 2 times already" in out
 
 
-def test_auto_transport_is_udp_from_sixteen_node_processes() -> None:
+def test_auto_transport_is_udp_from_sixteen_node_processes_with_a_server() -> None:
     sc = scenario.load(scenario.builtin("default"))  # 7 agents
     doc = yaml.safe_load(scenario.builtin("lattice").read_text())
     doc["formation"]["rings"] = 2
@@ -185,6 +185,7 @@ def test_auto_transport_is_udp_from_sixteen_node_processes() -> None:
     assert big.n == 19
     assert transport_for("auto", big, 1) == "udp"  # 21 processes
     assert transport_for("auto", big, 2) == "shm"  # 12 processes
+    assert transport_for("auto", big, 1, "localhost") == "shm"  # simple discovery
     assert transport_for("shm", big, 1) == "shm" and transport_for("udp", sc, 7) == "udp"
     udp = ros_env(7, "server", None, transport="udp")
     assert udp[environment.FASTDDS_PROFILES_VAR] == str(environment.FASTDDS_UDP_PROFILES)

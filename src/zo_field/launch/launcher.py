@@ -26,7 +26,8 @@
 * ``--transport auto|shm|udp``: topic data between the node processes over Fast DDS's
   shared memory (``zo_msgs_py/fastdds_profiles.xml``) or UDP on 127.0.0.1
   (``fastdds_udp.xml``); ``auto`` (the default) takes UDP from :data:`UDP_PROCESSES` node
-  processes, where the shared-memory transport breaks under load (:mod:`.stall`).
+  processes with ``--discovery server``, where the shared-memory transport breaks under
+  load (:mod:`.stall`).
 * ``--scheduling batch|normal``: every node process runs under Linux ``SCHED_BATCH`` (the
   lockstep's default) or ``SCHED_OTHER`` (real time's) (:mod:`zo_field.launch.children`).
 * ``--mode realtime`` (lockstep is the default): no node waits for another. The hub
@@ -239,19 +240,23 @@ def catch_up_enabled(choice: str, sc: Scenario, agents_per_process: int) -> bool
     return choice == "on" or processes >= stall.CATCH_UP_PROCESSES
 
 
-#: Node processes from which ``--transport auto`` sends topic data over UDP: 63 processes
-#: on 2 cores broke Fast DDS's shared-memory transport in most starts, 9 never did, and UDP
-#: costs the 9-process default run about a tenth more CPU (``zo_msgs_py/fastdds_udp.xml``).
+#: Node processes from which ``--transport auto`` sends topic data over UDP, with a
+#: discovery server: 63 processes on 2 cores broke Fast DDS's shared-memory transport in
+#: most starts, 9 never did, and UDP costs the 9-process default run about a tenth more CPU
+#: (``zo_msgs_py/fastdds_udp.xml``). With simple discovery 63 processes over UDP did not
+#: start in 60 s (twice, 2026-12-21: the hub and the field never finished creating their
+#: endpoints), where over shared memory they started in 47.6 s, so that stays.
 UDP_PROCESSES = 16
 
 
-def transport_for(choice: str, sc: Scenario, agents_per_process: int) -> str:
+def transport_for(choice: str, sc: Scenario, agents_per_process: int,
+                  discovery: str = "server") -> str:
     """The transport of a run's topic data (``--transport``: ``shm``, ``udp``, or ``auto``:
-    ``udp`` from :data:`UDP_PROCESSES` node processes)."""
+    ``udp`` from :data:`UDP_PROCESSES` node processes with ``--discovery server``)."""
     if choice != "auto":
         return choice
     processes = 2 + -(-sc.n // agents_per_process)
-    return "udp" if processes >= UDP_PROCESSES else "shm"
+    return "udp" if processes >= UDP_PROCESSES and discovery == "server" else "shm"
 
 
 def ros_env(domain_id: int, discovery: str, peers: str | None,
@@ -481,8 +486,9 @@ def _parser() -> argparse.ArgumentParser:
                    default="auto",
                    help="how topic data travels between the node processes: shm (Fast DDS "
                         "shared memory) or udp (UDP on 127.0.0.1); auto: udp from "
-                        f"{UDP_PROCESSES} node processes, where shared memory fails under "
-                        "load (default auto; localhost and server discovery only)")
+                        f"{UDP_PROCESSES} node processes with --discovery server, where "
+                        "shared memory fails under load (default auto; localhost and server "
+                        "discovery only)")
     p.add_argument("--command-timeout", type=float, default=5.0,
                    help="seconds the hub waits for an agent's command before holding it")
     p.add_argument("--neighbour-timeout", type=float, default=2.0,
@@ -636,7 +642,7 @@ def _announce(args: argparse.Namespace, sc: Scenario, launch: Launch, folder: Pa
         print("zo-launch: another ROS install is sourced in this shell; its entries are left "
               f"out of every node's environment (and of this process's import path): "
               f"{environment.describe(foreign)}", file=sys.stderr, flush=True)
-    transport = transport_for(args.transport, sc, args.agents_per_process)
+    transport = transport_for(args.transport, sc, args.agents_per_process, args.discovery)
     note = environment.fastdds_profile(env, transport)[1]
     if note:
         print(f"zo-launch: {note}", file=sys.stderr, flush=True)
@@ -661,7 +667,7 @@ def _run(args: argparse.Namespace, sc: Scenario, src: Path | dict[str, Any], ite
     for c in launch.children:
         c.policy = args.scheduling
     env = ros_env(domain, args.discovery, args.peers, args.executor,
-                  transport_for(args.transport, sc, args.agents_per_process))
+                  transport_for(args.transport, sc, args.agents_per_process, args.discovery))
     env["ROS_LOG_DIR"] = str((folder / "logs" / "ros").resolve())  # rcl's own log files
     ds = None
     if args.discovery == "server":
