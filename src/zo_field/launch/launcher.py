@@ -236,8 +236,12 @@ def catch_up_enabled(choice: str, sc: Scenario, agents_per_process: int) -> bool
     deaf, do without."""
     if sc.is_realtime_run or choice == "off":
         return False
-    processes = 2 + -(-sc.n // agents_per_process)
-    return choice == "on" or processes >= stall.CATCH_UP_PROCESSES
+    return choice == "on" or node_processes(sc, agents_per_process) >= stall.CATCH_UP_PROCESSES
+
+
+def node_processes(sc: Scenario, agents_per_process: int) -> int:
+    """The run's node processes: the field, the hub and ⌈n / agents_per_process⌉ agents'."""
+    return 2 + -(-sc.n // agents_per_process)
 
 
 #: Node processes from which ``--transport auto`` sends topic data over UDP, with a
@@ -255,8 +259,8 @@ def transport_for(choice: str, sc: Scenario, agents_per_process: int,
     ``udp`` from :data:`UDP_PROCESSES` node processes with ``--discovery server``)."""
     if choice != "auto":
         return choice
-    processes = 2 + -(-sc.n // agents_per_process)
-    return "udp" if processes >= UDP_PROCESSES and discovery == "server" else "shm"
+    large = node_processes(sc, agents_per_process) >= UDP_PROCESSES
+    return "udp" if large and discovery == "server" else "shm"
 
 
 def ros_env(domain_id: int, discovery: str, peers: str | None,
@@ -636,13 +640,12 @@ def _prepare(args: argparse.Namespace, sc: Scenario, src: Path | dict[str, Any],
 
 
 def _announce(args: argparse.Namespace, sc: Scenario, launch: Launch, folder: Path,
-              env: dict[str, str], iterations: int, domain: int) -> None:
+              env: dict[str, str], iterations: int, domain: int, transport: str) -> None:
     foreign = environment.foreign_entries(os.environ)
     if foreign:
         print("zo-launch: another ROS install is sourced in this shell; its entries are left "
               f"out of every node's environment (and of this process's import path): "
               f"{environment.describe(foreign)}", file=sys.stderr, flush=True)
-    transport = transport_for(args.transport, sc, args.agents_per_process, args.discovery)
     note = environment.fastdds_profile(env, transport)[1]
     if note:
         print(f"zo-launch: {note}", file=sys.stderr, flush=True)
@@ -666,8 +669,8 @@ def _run(args: argparse.Namespace, sc: Scenario, src: Path | dict[str, Any], ite
     launch = Launch(build_children(sc, folder, params, args.agents_per_process))
     for c in launch.children:
         c.policy = args.scheduling
-    env = ros_env(domain, args.discovery, args.peers, args.executor,
-                  transport_for(args.transport, sc, args.agents_per_process, args.discovery))
+    transport = transport_for(args.transport, sc, args.agents_per_process, args.discovery)
+    env = ros_env(domain, args.discovery, args.peers, args.executor, transport)
     env["ROS_LOG_DIR"] = str((folder / "logs" / "ros").resolve())  # rcl's own log files
     ds = None
     if args.discovery == "server":
@@ -683,7 +686,7 @@ def _run(args: argparse.Namespace, sc: Scenario, src: Path | dict[str, Any], ite
         launch.interrupted = True
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    _announce(args, sc, launch, folder, env, iterations, domain)
+    _announce(args, sc, launch, folder, env, iterations, domain, transport)
     t0 = time.monotonic()
     scalar.warm_up()  # on a fresh clone numba compiles the step here, once, not in every agent
     if time.monotonic() - t0 > 2.0:

@@ -45,7 +45,7 @@ the inputs transient local costs the lockstep about a tenth of its rate, so ``zo
 
 Since 2026-12-21 a run of :data:`zo_field.launch.launcher.UDP_PROCESSES` node processes or
 more with a discovery server sends its topic data over UDP (``zo-launch --transport auto``,
-``zo_msgs_py/fastdds_udp.xml``), where neither fault can happen: 11 of 11 starts of 61
+``zo_msgs_py/fastdds_udp.xml``), where neither fault was seen: 21 of 21 starts of 61
 agents as 63 processes needed no restart and no replacement. The restarts and the catch-up
 below stay for runs over shared memory (``--transport shm``, and runs of fewer processes),
 and they cost nothing where nothing stalls.
