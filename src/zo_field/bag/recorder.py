@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import functools
 import io
 import itertools
 import struct
@@ -155,8 +156,10 @@ class _Topic:
     count: int = 0
 
 
+@functools.cache
 def message_definition(msgtype: str) -> tuple[str, str]:
-    """(ros2msg definition text with dependencies, RIHS01 hash) of a Jazzy type.
+    """(ros2msg definition text with dependencies, RIHS01 hash) of a Jazzy type (made once
+    per type: a hub of 61 agents registers 313 topics of 8 types).
 
     Raises:
         RecorderError: If the type is not in the Jazzy typestore.
@@ -166,6 +169,13 @@ def message_definition(msgtype: str) -> tuple[str, str]:
         return text, TYPESTORE.hash_rihs01(msgtype)
     except Exception as exc:  # rosbags raises its own TypesysError subclasses
         raise RecorderError(f"message type {msgtype!r} is not a ROS 2 Jazzy type: {exc}") from exc
+
+
+@functools.cache
+def offered_qos_profiles(qos: Qos) -> str:
+    """A channel's ``offered_qos_profiles`` metadata, as rosbag2 writes it (YAML, made once
+    per QoS)."""
+    return yaml.safe_dump([qos.as_rosbag2()], default_flow_style=False).strip()
 
 
 @dataclass
@@ -224,10 +234,9 @@ class Recorder:
             text, _ = message_definition(msgtype)
             self._schemas[msgtype] = self._writer.register_schema(
                 name=msgtype, encoding="ros2msg", data=text.encode())
-        offered = yaml.safe_dump([qos.as_rosbag2()], default_flow_style=False).strip()
         cid = self._writer.register_channel(
             topic=name, message_encoding="cdr", schema_id=self._schemas[msgtype],
-            metadata={"offered_qos_profiles": offered,
+            metadata={"offered_qos_profiles": offered_qos_profiles(qos),
                       "topic_type_hash": message_definition(msgtype)[1]})
         self._topics[name] = _Topic(name, msgtype, qos, cid)
 
