@@ -4,9 +4,15 @@ test/system: test_distributed.py, test_faults.py)."""
 from __future__ import annotations
 
 import json
+import os
+import signal
 import subprocess
 import sys
+from pathlib import Path
 
+import pytest
+
+from zo_field.launch.forkserver import ForkServer
 from zo_msgs_py import topics
 
 CODE = """
@@ -24,14 +30,44 @@ def state():
 before = state()
 first = forkserver.load_message_support()
 after = state()
-print(json.dumps([before, first, after, forkserver.load_message_support()]))
+import inspect
+from zo_msgs_py import runtime
+mapped = lambda: inspect.getabsfile(runtime) in inspect.modulesbyfile
+files = [mapped(), forkserver.prime_caller_lookup(), mapped()]
+print(json.dumps([before, first, after, forkserver.load_message_support(), files]))
 """
 
 
 def test_the_server_loads_every_type_support_and_codec_before_it_forks() -> None:
     out = subprocess.run([sys.executable, "-c", CODE], capture_output=True, text=True,
                          timeout=120, check=True)
-    before, first, after, again = json.loads(out.stdout.strip().splitlines()[-1])
+    before, first, after, again, files = json.loads(out.stdout.strip().splitlines()[-1])
     assert before[:2] == [True, True]  # imported, not loaded: a node would load them
     assert first > 20 and again == 0  # loaded once, all of them
     assert after == [False, False, sorted(topics.TOPIC_TYPES)]
+    # rclpy's logger looks its callers' files up there: mapped before any child logs.
+    mapped_before, count, mapped_after = files
+    assert not mapped_before and mapped_after and count > 500
+
+
+def test_the_server_says_when_it_is_prepared() -> None:
+    server = ForkServer(dict(os.environ))
+    try:
+        prepared = server.wait_prepared()
+        assert 0.0 <= prepared["step_s"] <= prepared["prepared"]
+        assert server.wait_prepared() is prepared  # said once, kept
+    finally:
+        server.close()
+    assert server.proc.returncode == 0
+
+
+def test_a_server_that_dies_before_it_is_prepared_is_an_error() -> None:
+    server = ForkServer(dict(os.environ))
+    server.proc.send_signal(signal.SIGKILL)  # its imports take a second or more
+    try:
+        with pytest.raises(RuntimeError, match="exited with status -9 before it was ready"):
+            server.wait_prepared()
+        with pytest.raises(RuntimeError, match="before it was ready"):
+            server.spawn("zo_agent.ros.node", [], Path(os.devnull))
+    finally:
+        server.close()

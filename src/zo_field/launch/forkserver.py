@@ -14,7 +14,9 @@ faults, ``ZO_FAULT_*``) has the difference applied to ``os.environ`` before its 
 
 Protocol (JSON lines): the launcher writes ``{"id": N, "module": M, "argv": [...], "log":
 PATH}`` (and ``"env"``: variables to set, ``"unset"``: names to remove) to the server's
-stdin; the server answers ``{"id": N, "pid": P}`` once forked, and
+stdin; the server says ``{"prepared": SECONDS, "step_s": S}`` once it has imported and
+loaded everything (S: of that, the compiled step; numba compiles it there on a fresh clone),
+answers each request with ``{"id": N, "pid": P}`` once forked, and says
 ``{"pid": P, "exit": CODE}`` when a child ends (negative: killed by that signal, as
 :class:`subprocess.Popen` says it). The server ends when its stdin closes, after its
 children. If the launcher dies, the server gets SIGKILL (``PR_SET_PDEATHSIG``), and so do
@@ -25,6 +27,7 @@ from __future__ import annotations
 
 import contextlib
 import importlib
+import inspect
 import json
 import os
 import select
@@ -43,6 +46,10 @@ from zo_msgs_py import convert, topics
 #: What the server imports before any fork: every node's module.
 NODE_MODULES = ("zo_agent.ros.node", "zo_agent.ros.realtime", "zo_field.ros.field_node",
                 "zo_field.ros.hub", "zo_field.ros.realtime_hub")
+#: And what a node imports only as it starts: scipy's assignment, for a scenario whose
+#: start is ``assign: nearest`` (the hub and the field each parse the scenario; the import
+#: took 0.37 s of CPU in each).
+LAZY_MODULES = ("scipy.optimize",)
 
 
 # -- the launcher's side ---------------------------------------------------------------------
@@ -82,19 +89,24 @@ class ForkServer:
     Args:
         env: The run's environment (the server and every node get it).
         timeout: Seconds to wait for the server to fork a child.
+        prepare_timeout: Seconds to wait for its preparation (:meth:`wait_prepared`),
+            numba's compilation of the step on a fresh clone included.
         policy: The scheduling policy of the server, which every node forked from it
             inherits (:mod:`zo_field.launch.children`).
     """
 
     def __init__(self, env: dict[str, str], timeout: float = 30.0,
-                 policy: str = children.DEFAULT_POLICY) -> None:
-        self.timeout = timeout
+                 policy: str = children.DEFAULT_POLICY, prepare_timeout: float = 900.0) -> None:
+        self.timeout, self.prepare_timeout = timeout, prepare_timeout
+        #: The server's ``prepared`` message, once it has said it.
+        self.prepared: dict[str, float] | None = None
         self.env = dict(env)
         self.proc = subprocess.Popen([sys.executable, "-m", "zo_field.launch.forkserver"],
                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                      env=env, text=True, bufsize=1,
                                      preexec_fn=children.setup(policy))
         self.exits: dict[int, int] = {}
+        self._ended = False
         self._pids: dict[int, int] = {}
         self._next = 0
         self._lock = threading.Condition()
@@ -106,11 +118,33 @@ class ForkServer:
         for line in self.proc.stdout:
             msg = json.loads(line)
             with self._lock:
-                if "exit" in msg:
+                if "prepared" in msg:
+                    self.prepared = {k: float(v) for k, v in msg.items()}
+                elif "exit" in msg:
                     self.exits[int(msg["pid"])] = int(msg["exit"])
                 else:
                     self._pids[int(msg["id"])] = int(msg["pid"])
                 self._lock.notify_all()
+        with self._lock:  # the server's output ended: it exited
+            self._ended = True
+            self._lock.notify_all()
+
+    def wait_prepared(self) -> dict[str, float]:
+        """Wait until the server has imported and loaded what it forks with; returns its
+        ``prepared`` message (seconds in all, ``step_s`` of them the compiled step).
+
+        Raises:
+            RuntimeError: If the server ends or is not ready within ``prepare_timeout``.
+        """
+        with self._lock:
+            if not self._lock.wait_for(lambda: self.prepared is not None or self._ended,
+                                       self.prepare_timeout):
+                raise RuntimeError(f"the fork server was not ready within "
+                                   f"{self.prepare_timeout:g} s")
+            if self.prepared is None:
+                raise RuntimeError(f"the fork server exited with status {self.proc.wait()} "
+                                   "before it was ready")
+            return self.prepared
 
     def spawn(self, module: str, argv: list[str], log: Path,
               env: dict[str, str] | None = None) -> ForkedProcess:
@@ -120,8 +154,10 @@ class ForkServer:
         shows the server's).
 
         Raises:
-            RuntimeError: If the server does not answer within ``timeout`` seconds.
+            RuntimeError: If the server is not prepared (:meth:`wait_prepared`) or does not
+                answer within ``timeout`` seconds.
         """
+        self.wait_prepared()
         assert self.proc.stdin is not None
         with self._lock:
             ident = self._next
@@ -221,12 +257,28 @@ def load_message_support() -> int:
     return loaded
 
 
+def prime_caller_lookup() -> int:
+    """Before any fork: fill :mod:`inspect`'s map of source files to modules. rclpy's
+    logger finds the caller of each log call with ``inspect.getframeinfo``, and the first
+    such call in a process builds that map, a realpath of every module's file: 37 ms of CPU
+    in a node with the fork server's 1070 modules, before its first line ("started").
+    Returns how many files the map holds."""
+    inspect.getmodule(inspect.currentframe())
+    return len(inspect.modulesbyfile)  # type: ignore[attr-defined]
+
+
 def serve(stdin: IO[str], stdout: IO[str]) -> int:
     """The server's loop (see the module docstring)."""
-    for module in NODE_MODULES:
+    t0 = time.monotonic()
+    for module in NODE_MODULES + LAZY_MODULES:
         importlib.import_module(module)
+    t1 = time.monotonic()
     scalar.warm_up()  # every agent forked from here has the compiled step already
+    t2 = time.monotonic()
     load_message_support()
+    prime_caller_lookup()
+    stdout.write(json.dumps({"prepared": time.monotonic() - t0, "step_s": t2 - t1}) + "\n")
+    stdout.flush()
     children: set[int] = set()
     buffer = ""
     open_input = True

@@ -673,13 +673,20 @@ def _run(args: argparse.Namespace, sc: Scenario, src: Path | dict[str, Any], ite
     env = ros_env(domain, args.discovery, args.peers, args.executor, transport)
     env["ROS_LOG_DIR"] = str((folder / "logs" / "ros").resolve())  # rcl's own log files
     ds = None
-    if args.discovery == "server":
+    port = discovery_server.free_port() if args.discovery == "server" else 0
+    if port:  # the nodes' address of the server, before either starts
+        env = discovery_server.client_env(env, f"127.0.0.1:{port}")
+    # The fork server imports and loads (about 2 s of CPU) while the discovery server starts.
+    server = ForkServer(env, policy=args.scheduling) if args.fork_server else None
+    if port:
         try:
-            ds = discovery_server.DiscoveryServer(folder / "logs" / "discovery_server.log")
+            ds = discovery_server.DiscoveryServer(folder / "logs" / "discovery_server.log",
+                                                  port=port)
         except discovery_server.DiscoveryServerError as exc:
             print(f"zo-launch: {exc}", file=sys.stderr, flush=True)
+            if server is not None:
+                server.close()
             return 1
-        env = discovery_server.client_env(env, ds.address)
         print(f"zo-launch: discovery server on {ds.address}", flush=True)
 
     def on_signal(signum: int, _frame: object) -> None:
@@ -688,12 +695,22 @@ def _run(args: argparse.Namespace, sc: Scenario, src: Path | dict[str, Any], ite
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     _announce(args, sc, launch, folder, env, iterations, domain, transport)
     t0 = time.monotonic()
-    scalar.warm_up()  # on a fresh clone numba compiles the step here, once, not in every agent
-    if time.monotonic() - t0 > 2.0:
-        print(f"zo-launch: compiled the agents' step in {time.monotonic() - t0:.1f} s "
-              "(numba caches it for later runs)", flush=True)
-    server = ForkServer(env, policy=args.scheduling) if args.fork_server else None
+    status = 1
     try:
+        # On a fresh clone numba compiles the step once, here or in the fork server, not in
+        # every agent.
+        if server is None:
+            scalar.warm_up()
+            step_s = time.monotonic() - t0
+        else:
+            try:
+                step_s = server.wait_prepared()["step_s"]
+            except RuntimeError as exc:
+                print(f"zo-launch: {exc}", file=sys.stderr, flush=True)
+                return 1
+        if step_s > 2.0:
+            print(f"zo-launch: compiled the agents' step in {step_s:.1f} s (numba caches it "
+                  "for later runs)", flush=True)
         for attempt in range(1, args.start_attempts + 1):
             if attempt > 1:  # an injected fault is the first start's only
                 env = {k: v for k, v in env.items() if not k.startswith(FAULT_PREFIX)}
