@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from zo_field import sim
 from zo_field.bag.reader import read_run
@@ -66,13 +67,25 @@ def _server_pids(port: str) -> list[int]:
     return out
 
 
-def test_a_run_through_a_discovery_server_equals_the_simulator(launched) -> None:
+def _environ(pid: int) -> dict[str, str]:
+    raw = Path(f"/proc/{pid}/environ").read_bytes().split(b"\0")
+    return dict(e.decode().split("=", 1) for e in raw if b"=" in e)
+
+
+@pytest.mark.parametrize("fork", [False, True], ids=["cold", "forked"])
+def test_a_run_through_a_discovery_server_equals_the_simulator(launched, fork: bool) -> None:
+    """Forked, the fork server is started before the discovery server, with its address
+    (chosen first): every node is its client all the same."""
     k_total = 150
     run = launched("--discovery", "server", "--iterations", str(k_total), "--no-report",
-                   name="served")
+                   *(["--fork-server"] if fork else []), name="served")
+    wait_for(lambda: run.iteration() >= 1, 90, "the run to begin")
+    environs = {name: _environ(pid) for name, pid in run.pids().items()}
     assert run.wait(timeout=180) == 0, run.output
     m = re.search(r"discovery server on 127\.0\.0\.1:(\d+)", run.output)
     assert m, run.output
+    for name, env in environs.items():
+        assert env.get("ROS_DISCOVERY_SERVER") == f"127.0.0.1:{m.group(1)}", name
     assert not _server_pids(m.group(1)), "the discovery server outlived its run"
     assert not any(alive(p) for p in run.pids().values())
     rec = read_run(run.folder / "bag", DEFAULT.n, DEFAULT.dimension, DEFAULT.dt)
