@@ -216,7 +216,7 @@ def launch(doc: dict[str, Any], iterations: int, *, executor: str = "events",
            quality: bool = False, startup_timeout: float = 180.0,
            scheduling: str = children.DEFAULT_POLICY, transport: str = "auto",
            extra_env: dict[str, str] | None = None,
-           start_attempts: int | None = None,
+           start_attempts: int | None = None, run_timeout: float | None = None,
            threads: dict[str, dict[str, float]] | None = None) -> dict[str, Any]:
     """One distributed run; returns its figures. Everything is measured from outside: the
     status channel (start, iterations, seconds; ``ips`` is iterations over
@@ -225,7 +225,9 @@ def launch(doc: dict[str, Any], iterations: int, *, executor: str = "events",
     :mod:`bench.profiled`'s wrapper from the start of iteration 0 and leaves
     ``<pid>.prof`` there; with ``quality`` the run's tracking figures from its bag
     (``zo_field.sim.metrics``, as summary.json has them); ``start_attempts``: zo-launch's
-    ``--start-attempts`` (None: its default). ``threads``, if given, is filled with each
+    ``--start-attempts`` (None: its default); ``run_timeout``: seconds after which the
+    launcher is interrupted (SIGINT, as Ctrl-C; SIGKILL 60 s later) and the run counts as
+    failed (None: no limit). ``threads``, if given, is filled with each
     process's :func:`_threads` figures per iteration over the middle of the run (sampled
     every 0.5 s, :func:`_sampled_per_iteration`), as :func:`skeleton` takes them for its
     graph."""
@@ -256,8 +258,15 @@ def launch(doc: dict[str, Any], iterations: int, *, executor: str = "events",
         cpu_start: dict[int, float] = {}
         run_cpu = math.nan
         sampled: list[tuple[float, dict[str, tuple[float, float, int, int]]]] = []
+        interrupted: float | None = None
         while proc.poll() is None:
             status.poll()
+            if run_timeout is not None and time.monotonic() - t0 > run_timeout:
+                if interrupted is None:
+                    interrupted = time.monotonic()
+                    proc.send_signal(signal.SIGINT)
+                elif time.monotonic() - interrupted > 60.0:
+                    proc.kill()
             if started is None and status.last("started") is not None:
                 started = time.monotonic() - t0
                 pids = json.loads((folder / "pids.json").read_text())
@@ -280,13 +289,18 @@ def launch(doc: dict[str, Any], iterations: int, *, executor: str = "events",
             time.sleep(0.05)
         wall = time.monotonic() - t0
         out = proc.stdout.read().decode() if proc.stdout else ""
-        if proc.returncode != 0:
+        if proc.returncode != 0 or interrupted is not None:
             ready = sum("ready: every endpoint matched" in f.read_text(errors="replace")
                         for f in (folder / "logs").glob("agent_*.log"))
             kept = _keep_failed(folder)
             print(f"bench: a run failed ({proc.returncode}); its logs and status: {kept}; "
                   f"the launcher's last words: {out[-600:]}", file=sys.stderr, flush=True)
-            raise RunFailed(f"run failed ({proc.returncode}): {out[-2000:]}", ready)
+            progress = status.last("progress")
+            why = (f"stopped after {run_timeout:.0f} s" if interrupted is not None
+                   else f"failed ({proc.returncode})")
+            raise RunFailed(f"run {why}: {out[-2000:]}", ready, started,
+                            None if progress is None else int(progress["k"]),
+                            run_timeout if interrupted is not None else None)
         status.poll()
         pids = pids or json.loads((folder / "pids.json").read_text())  # a run too short to see
         done = status.last("done")
@@ -631,8 +645,8 @@ SCALE_SIZES = ((1, 7), (2, 19), (3, 37), (4, 61), (6, 127))
 #: source (the last third is the steady state the quality columns describe).
 SCALE_ITERATIONS = 200
 #: Start-up deadline of a scale run: the largest that start are ready in 10-30 s (forked,
-#: with a discovery server), and 127 processes never are (Fast DDS's participant limit),
-#: so waiting longer only lengthens the bench.
+#: with a discovery server); 127 agents as 129 processes needed 98-106 s on a slowed
+#: host (probe 0.4 s, 2026-12-21), so the row says whether this host makes it in time.
 SCALE_STARTUP = 60.0
 #: Start-up deadline of each row of the 61-agent start-up table: SCALE_STARTUP, the forked
 #: starts' (13-42 s in the benches of 2026-12-15 to 21, but for starts that needed a second
@@ -641,10 +655,13 @@ SCALE_STARTUP = 60.0
 #: is there to be slow cost the bench 2 minutes. Each start is tried once: a second start
 #: (zo-launch's fault recovery, not its start-up) would only lengthen the bench.
 STARTUP_TABLE_DEADLINE = SCALE_STARTUP
-#: Participants beyond which Fast DDS 2.14 on this machine never matched them all
-#: (eProsima/Fast-DDS#6359): such a start is tried once, since a second start would only
-#: wait out the deadline again (60 s more of the bench).
+#: Processes beyond which a start is tried once and a run has :data:`LARGE_RUN_LIMIT`
+#: seconds in all: 127 agents as 129 processes started, on a slowed host, in 106 s, and
+#: then a node stood still and every iteration waited out the hub's hold (5-10 s each):
+#: 200 of them would take the bench 20 minutes longer.
 PARTICIPANT_LIMIT = 100
+#: Seconds a run of more than PARTICIPANT_LIMIT processes may take, start included.
+LARGE_RUN_LIMIT = 240.0
 
 
 def _keep_failed(folder: Path) -> Path:
@@ -661,11 +678,23 @@ def _keep_failed(folder: Path) -> Path:
 
 class RunFailed(RuntimeError):
     """A benchmark run that did not finish; ``ready``: agent processes whose node had
-    matched every endpoint (from their logs)."""
+    matched every endpoint (from their logs); ``started``: seconds to the hub's "all nodes
+    ready", None if it never came; ``k``: the last iteration the hub reported, if any;
+    ``limit``: the seconds it was given in all, if it was stopped for them."""
 
-    def __init__(self, message: str, ready: int) -> None:
+    def __init__(self, message: str, ready: int, started: float | None = None,
+                 k: int | None = None, limit: float | None = None) -> None:
         super().__init__(message)
-        self.ready = ready
+        self.ready, self.started, self.k, self.limit = ready, started, k, limit
+
+
+def _failed_row(exc: RunFailed, n: int, k: int) -> str:
+    """What a scale row that did not finish says instead of its figures."""
+    if exc.started is None:
+        return (f"did not start: {exc.ready} of {n} agents matched every endpoint within "
+                f"{SCALE_STARTUP:.0f} s")
+    within = "" if exc.limit is None else f" within {exc.limit:.0f} s in all"
+    return f"started in {exc.started:.1f} s, then reached iteration {exc.k or 0} of {k}{within}"
 
 
 def scale_doc(rings: int, iterations: int = SCALE_ITERATIONS) -> dict[str, Any]:
@@ -722,14 +751,15 @@ def scale_section(quick: bool) -> list[str]:
         group = math.ceil(n / 4)
         for per in (1, group):
             processes = math.ceil(n / per) + 2
+            large = processes > PARTICIPANT_LIMIT
             try:
                 r = launch(doc, k, per_process=per, sample_rss=True, fork=True,
                            discovery="server", quality=True, startup_timeout=SCALE_STARTUP,
-                           start_attempts=1 if processes > PARTICIPANT_LIMIT else None)
+                           start_attempts=1 if large else None,
+                           run_timeout=LARGE_RUN_LIMIT if large else None)
             except RunFailed as exc:  # said in the table, not hidden
-                lines.append(f"| {n} | {per} | {processes} | did not start: "
-                             f"{exc.ready} of {n} agents matched every endpoint within "
-                             f"{SCALE_STARTUP:.0f} s | | | | | | | | | |")
+                lines.append(f"| {n} | {per} | {processes} | {_failed_row(exc, n, k)} "
+                             "| | | | | | | | | |")
                 continue
             lines.append(_scale_row("1" if per == 1 else str(per), r, k))
             if n == 61 and per == 1:

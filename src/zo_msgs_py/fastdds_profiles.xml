@@ -2,7 +2,7 @@
 <!--
   Fast DDS profile of every node process (zo_msgs_py.environment.fastdds_profile).
 
-  One change to Fast DDS's defaults: each participant's shared-memory port (the queue its
+  Two changes to Fast DDS's defaults. First, each participant's shared-memory port (the queue its
   listener takes incoming messages from) holds 4096 messages instead of 512. A port that is
   full drops what is pushed into it, silently, and a reliable writer repairs the loss only at
   its next periodic heartbeat, 3 s later. 61 agents as 63 processes overflowed the hub's and
@@ -15,6 +15,15 @@
   Under ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST rmw_fastrtps adds its own shared-memory and
   UDP transports after these; this port is opened first, so it is the one the participant
   listens on.
+
+  Second, mutation_tries: every process's first participant has id 0, so on one host the
+  participants of a domain take the ports of ids 0, 1, 2, ... in the order they start: Fast
+  DDS binds the next id's port while one is taken, up to mutation_tries times (100 by
+  default, RTPSParticipantImpl::createReceiverResources). The 102nd process of a domain got
+  no unicast port and was never discovered: 127 agents as 129 processes matched 99 agents,
+  whatever the deadline. 300 leaves room for 301 processes; the ports of id 300 are
+  7400 + 250 domain + 611 at most, below 65536 for every domain the launcher takes (1-101)
+  and every domain up to 230 (test/system/test_participant_ports.py).
 -->
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <profiles>
@@ -27,6 +36,9 @@
     </transport_descriptors>
     <participant profile_name="zo_participant" is_default_profile="true">
       <rtps>
+        <builtin>
+          <mutation_tries>300</mutation_tries>
+        </builtin>
         <userTransports>
           <transport_id>zo_shm</transport_id>
         </userTransports>

@@ -21,6 +21,15 @@
   Fast DDS then uses what it got). Under ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST rmw_fastrtps
   adds its own shared-memory and UDP transports after this one; this one, first, opens the
   participant's ports.
+
+  mutation_tries: every process's first participant has id 0, so on one host the
+  participants of a domain take the ports of ids 0, 1, 2, ... in the order they start: Fast
+  DDS binds the next id's port while one is taken, up to mutation_tries times (100 by
+  default, RTPSParticipantImpl::createReceiverResources). The 102nd process of a domain got
+  no unicast port and was never discovered: 127 agents as 129 processes matched 99 agents,
+  whatever the deadline. 300 leaves room for 301 processes; the ports of id 300 are
+  7400 + 250 domain + 611 at most, below 65536 for every domain the launcher takes (1-101)
+  and every domain up to 230 (test/system/test_participant_ports.py).
 -->
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <profiles>
@@ -34,6 +43,9 @@
     </transport_descriptors>
     <participant profile_name="zo_participant_udp" is_default_profile="true">
       <rtps>
+        <builtin>
+          <mutation_tries>300</mutation_tries>
+        </builtin>
         <defaultUnicastLocatorList>
           <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
         </defaultUnicastLocatorList>

@@ -228,3 +228,22 @@ def test_a_failed_run_keeps_its_logs_and_status(tmp_path) -> None:
         assert not (kept / "pids.json").exists()  # none written: none copied
     finally:
         shutil.rmtree(kept)
+
+
+def test_a_run_past_its_time_is_stopped_and_says_how_far_it_got(
+        monkeypatch: pytest.MonkeyPatch, domain: int) -> None:
+    """``run_timeout``, which bounds the 127-agent row: the launcher is interrupted, and the
+    failure carries the start-up and the last iteration reported, which the row shows."""
+    monkeypatch.setattr(bench, "DOMAIN", domain)
+    with pytest.raises(bench.RunFailed, match="stopped after 25 s") as failed:
+        bench.launch(bench.DEFAULT_DOC, 10**6, run_timeout=25.0)
+    exc = failed.value
+    assert exc.ready == 7 and exc.started is not None and 0.0 < exc.started < 25.0
+    assert exc.k is not None and exc.k > 0
+    row = bench._failed_row(exc, 7, 10**6)
+    assert exc.limit == 25.0
+    assert row == (f"started in {exc.started:.1f} s, then reached iteration {exc.k} of "
+                   "1000000 within 25 s in all")
+    assert bench._failed_row(bench.RunFailed("no", 5), 7, 200) == (
+        f"did not start: 5 of 7 agents matched every endpoint within "
+        f"{bench.SCALE_STARTUP:.0f} s")
