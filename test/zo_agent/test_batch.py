@@ -10,7 +10,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from zo_agent import AgentParams, agent_step
+from zo_agent.core import batch
 from zo_agent.core.batch import Graph, batch_step
+from zo_agent.core.estimator import sign_patterns
 from zo_agent.core.formation import PotentialParams
 from zo_field.world import shapes
 from zo_field.world.sensing import sensed_relative
@@ -89,3 +91,29 @@ def test_batch_without_certificates_leaves_delta_infinite(kind: str) -> None:
     graph = Graph.of([list(nb) for nb in form.neighbours],
                      [form.displacements(i) for i in range(form.n)], 2)
     assert np.all(np.isinf(batch_step(x, y, graph, params, certify=False).delta))
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_the_compiled_slab_kernel_equals_its_python_bit_for_bit(d: int) -> None:
+    """numba's kernel of the slab certificate against the same code run by Python, on
+    random slabs with an unused slot, near-parallel pairs, inf and NaN among the numbers:
+    the same bits, NaN where NaN (as numpy's max and min propagate it)."""
+    rng = np.random.default_rng(d)
+    width, n = 5, 40
+    v = rng.normal(size=(d, width, n))
+    v /= np.sqrt(np.sum(v * v, axis=0))
+    v[:, 1, :5] = v[:, 0, :5] * (1.0 + 1e-12)  # near-parallel directions
+    q = rng.normal(size=(width, n))
+    a = rng.uniform(0.0, 0.5, size=(width, n))
+    q[2, 7], a[3, 8], v[0, 0, 9] = np.inf, np.nan, np.nan
+    used = rng.uniform(size=(width, n)) > 0.15
+    lam = rng.normal(size=(d, n))
+    sub = batch._subsets(width, d)
+    agent, which = np.nonzero(np.all(used.T[:, sub], axis=2))
+    args = (v, q, a, used, lam, agent.astype(np.intp), sub[which],
+            np.ascontiguousarray(sign_patterns(d)))
+    with np.errstate(all="ignore"):  # Python's float ops on inf and NaN warn; numba's don't
+        want = batch._farthest_vertices(*args)
+    got = batch._compiled_farthest()(*args)
+    assert np.array_equal(want, got, equal_nan=True)
+    assert np.isnan(want).any() and np.isfinite(want).sum() > n // 2  # both kinds present

@@ -12,7 +12,11 @@ Layout: every array has its long axis (agents, sensed pairs, subsets) last and a
 components first, (d, ..., n): numpy's inner loops then run over agents, where the
 (n, M, d) layout spends its time in loops of length 2 or 3 (1.6 times slower at n = 61, 2.2
 at n = 127, with certificates). Λ uses the closed forms of :mod:`.scalar` (eigenvalues and
-the adjugate of the d × d normal matrix) rather than a stacked eigh.
+the adjugate of the d × d normal matrix) rather than a stacked eigh. The slab certificate
+is the exception: its (agent, subset) pairs, 2^d vertices each, each checked against every
+slab, are a loop compiled by numba (:func:`_farthest_vertices`, the same operations in the
+same order as the numpy code it replaced, whose 40-odd array operations on arrays of a few
+thousand numbers took half of an iteration at n = 61).
 
 It equals the per-agent step up to rounding (sums and solves in another order; tested to
 1e-12 on random groups). The nodes, the bit-exact engine of the simulator and ``zo-verify``
@@ -24,7 +28,7 @@ from __future__ import annotations
 import functools
 import itertools
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -374,24 +378,13 @@ def _subsets(width: int, d: int) -> IntArray:
     return out.reshape(-1, d)
 
 
-def _segments(n: int, agent: IntArray, values: FloatArray, ufunc: np.ufunc,
-              empty: float) -> FloatArray:
-    """``ufunc`` reduced over each agent's entries of ``values`` (``agent`` ascending);
-    ``empty`` for an agent without any."""
-    out = np.full(n, empty)
-    if agent.size:
-        starts = np.flatnonzero(np.r_[True, agent[1:] != agent[:-1]])
-        out[agent[starts]] = ufunc.reduceat(values, starts)
-    return out
-
-
 def _slab(v: Components, q: FloatArray, a: FloatArray, used: BoolArray, lam: Components,
           graph: Graph) -> FloatArray:
     """The slab certificate δ of every agent (``estimator.slab_bound``): the farthest vertex
     of the polytope of gradients consistent with every neighbour's slab. Computed over the
-    (agent, d-subset of its used neighbours) pairs only, P of them, with P last in every
-    array (``v``, ``q``, ``a`` and ``used`` are (M, n): slot, agent)."""
-    width, n = used.shape
+    (agent, d-subset of its used neighbours) pairs only, P of them (``v``, ``q``, ``a`` and
+    ``used`` are (M, n): slot, agent), by :func:`_farthest_vertices`, compiled."""
+    width = used.shape[0]
     d = len(v)
     if np.array_equal(used, graph.slots[1]):  # every neighbour usable: the graph's subsets
         agent, slots = graph.subsets
@@ -399,55 +392,120 @@ def _slab(v: Components, q: FloatArray, a: FloatArray, used: BoolArray, lam: Com
         sub = _subsets(width, d)
         agent, which = np.nonzero(np.all(used.T[:, sub], axis=2))
         slots = sub[which]
-    cols = (slots * n + agent[:, None]).T  # (d, P): flat (slot, agent) of each subset row
-    signs = sign_patterns(d)  # (V, d)
-    vf = v.reshape(v.shape[0], -1)
-    qs, as_ = q.reshape(-1)[cols], a.reshape(-1)[cols]  # (d, P)
-    rows = [[vf[j][cols[i]] for j in range(d)] for i in range(d)]  # rows[i][j]: (P,)
-    rhs = [[qs[i] + sign[i] * as_[i] for i in range(d)] for sign in signs]  # [V][d]: (P,)
-    det, x = _vertices(rows, rhs)  # (P,), (d, V, P), as estimator.vertices
-    good = np.abs(det) > 1e-8
-    if not np.all(good):
-        agent, x = agent[good], x[:, :, good]
-    far = np.sqrt(_sum_sq(x - lam[:, None, agent]))  # (V, P)
-    parallelotope = _segments(n, agent, np.max(far, axis=0), np.minimum, math.inf)
-    limit = a + FEASIBILITY_RTOL * (1.0 + np.abs(q) + a)
-    limit = np.where(used, limit, math.inf)  # no constraint from an unused slot
-    v_p = v[:, :, agent]  # (d, M, P): every neighbour direction of each pair
-    q_p, limit_p = q[:, agent], limit[:, agent]  # (M, P)
-    outside = np.zeros(far.shape, dtype=bool)
-    for m in range(width):  # each vertex's projection on every neighbour direction
-        proj = x[0] * v_p[0, m]
-        for j in range(1, d):
-            proj = proj + x[j] * v_p[j, m]
-        outside |= np.abs(proj - q_p[m]) > limit_p[m]
-    farthest = _segments(n, agent, np.max(np.where(outside, -math.inf, far), axis=0),
-                         np.maximum, -math.inf)
-    # No vertex inside (L too small for the data): the parallelotope, as slab_bound does.
-    return np.where(farthest > -math.inf, farthest, parallelotope)
+    out: FloatArray = _compiled_farthest()(
+        np.ascontiguousarray(v), np.ascontiguousarray(q), np.ascontiguousarray(a),
+        np.ascontiguousarray(used), np.ascontiguousarray(lam),
+        np.ascontiguousarray(agent, dtype=np.intp), np.ascontiguousarray(slots, dtype=np.intp),
+        np.ascontiguousarray(sign_patterns(d)))
+    return out
 
 
-def _vertices(rows: list[list[FloatArray]],
-              rhs: list[list[FloatArray]]) -> tuple[FloatArray, FloatArray]:
-    """:func:`~zo_agent.core.estimator.vertices` with the long axis last: rows[i][j] is
-    component j of every system's row i (P,), rhs[s][i] the i-th right-hand side of sign
-    pattern s; returns det (P,) and the solutions (d, V, P), by the same operations on the
-    same numbers."""
-    d = len(rows)
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+@functools.cache
+def _compiled_farthest() -> Callable[..., FloatArray]:
+    """:func:`_farthest_vertices` compiled by numba (once per process, from numba's cache
+    after the first time on a machine), as :mod:`.scalar` compiles the agent's step."""
+    import numba
+
+    njit = numba.njit(cache=True, error_model="numpy")
+    for helper in (_nan_max, _nan_min):  # the kernel calls them: compiled first
+        globals()[helper.__name__] = njit(helper)
+    compiled: Callable[..., FloatArray] = njit(_farthest_vertices)
+    return compiled
+
+
+def _nan_max(a: float, b: float) -> float:
+    """``np.maximum(a, b)``: NaN if either is."""
+    if a != a:
+        return a
+    if b != b:
+        return b
+    return a if a > b else b
+
+
+def _nan_min(a: float, b: float) -> float:
+    """``np.minimum(a, b)``: NaN if either is."""
+    if a != a:
+        return a
+    if b != b:
+        return b
+    return a if a < b else b
+
+
+def _farthest_vertices(v: FloatArray, q: FloatArray, a: FloatArray, used: BoolArray,
+                       lam: FloatArray, agent: IntArray, slots: IntArray,
+                       signs: FloatArray) -> FloatArray:
+    """δ of every agent from its (agent, slots) pairs, by the operations of
+    ``estimator.slab_bound`` in its order: each pair's d slabs meet in 2^d vertices
+    (:func:`zo_agent.core.estimator.vertices`: Cramer's rule for d = 2, the adjugate by
+    cross products for d = 3); a pair of near-parallel directions (|det| ≤ 1e-8) gives
+    none. δ is the farthest distance from Λ (``lam``) of a vertex inside every used slab
+    (within ``FEASIBILITY_RTOL``), or, with no such vertex, the smallest over the pairs of
+    the farthest of their vertices (the parallelotope); inf for an agent without pairs.
+    NaN propagates as through numpy's max and min. Plain Python until numba compiles it
+    (:func:`_compiled_farthest`)."""
+    d, width, n = v.shape
+    patterns = signs.shape[0]
+    parallelotope = np.full(n, np.inf)
+    farthest = np.full(n, -np.inf)
+    x = np.empty((3, patterns))
+    h = np.empty(3)
+    limit = np.empty((width, n))  # each used slab's half-width, with the tolerance
+    for m in range(width):
+        for i in range(n):
+            limit[m, i] = a[m, i] + FEASIBILITY_RTOL * (1.0 + abs(q[m, i]) + a[m, i])
+    for p in range(agent.shape[0]):
+        ag = agent[p]
         if d == 2:
-            (a, b), (c, e) = rows
-            det = a * e - b * c
-            return det, np.stack([np.stack([(e * h[0] - b * h[1]) / det for h in rhs]),
-                                  np.stack([(a * h[1] - c * h[0]) / det for h in rhs])])
-        if d != 3:
-            raise ValueError(f"closed-form vertices for d = 2 or 3, got d = {d}")
-
-        def cross(u: list[FloatArray], w: list[FloatArray]) -> list[FloatArray]:
-            return [u[1] * w[2] - u[2] * w[1], u[2] * w[0] - u[0] * w[2],
-                    u[0] * w[1] - u[1] * w[0]]
-
-        c0, c1, c2 = cross(rows[1], rows[2]), cross(rows[2], rows[0]), cross(rows[0], rows[1])
-        det = rows[0][0] * c0[0] + rows[0][1] * c0[1] + rows[0][2] * c0[2]
-        return det, np.stack([np.stack([(h[0] * c0[j] + h[1] * c1[j] + h[2] * c2[j]) / det
-                                        for h in rhs]) for j in range(3)])
+            s0, s1 = slots[p, 0], slots[p, 1]
+            ra, rb, rc, re = v[0, s0, ag], v[1, s0, ag], v[0, s1, ag], v[1, s1, ag]
+            det = ra * re - rb * rc
+            if not abs(det) > 1e-8:
+                continue
+            for k in range(patterns):
+                h0 = q[s0, ag] + signs[k, 0] * a[s0, ag]
+                h1 = q[s1, ag] + signs[k, 1] * a[s1, ag]
+                x[0, k] = (re * h0 - rb * h1) / det
+                x[1, k] = (ra * h1 - rc * h0) / det
+        else:
+            s0, s1, s2 = slots[p, 0], slots[p, 1], slots[p, 2]
+            r00, r01, r02 = v[0, s0, ag], v[1, s0, ag], v[2, s0, ag]
+            r10, r11, r12 = v[0, s1, ag], v[1, s1, ag], v[2, s1, ag]
+            r20, r21, r22 = v[0, s2, ag], v[1, s2, ag], v[2, s2, ag]
+            # c0 = rows[1] × rows[2], c1 = rows[2] × rows[0], c2 = rows[0] × rows[1]
+            c00, c01, c02 = r11 * r22 - r12 * r21, r12 * r20 - r10 * r22, r10 * r21 - r11 * r20
+            c10, c11, c12 = r21 * r02 - r22 * r01, r22 * r00 - r20 * r02, r20 * r01 - r21 * r00
+            c20, c21, c22 = r01 * r12 - r02 * r11, r02 * r10 - r00 * r12, r00 * r11 - r01 * r10
+            det = r00 * c00 + r01 * c01 + r02 * c02
+            if not abs(det) > 1e-8:
+                continue
+            for k in range(patterns):
+                for i in range(3):
+                    s = slots[p, i]
+                    h[i] = q[s, ag] + signs[k, i] * a[s, ag]
+                x[0, k] = (h[0] * c00 + h[1] * c10 + h[2] * c20) / det
+                x[1, k] = (h[0] * c01 + h[1] * c11 + h[2] * c21) / det
+                x[2, k] = (h[0] * c02 + h[1] * c12 + h[2] * c22) / det
+        widest = -np.inf
+        kept = -np.inf
+        for k in range(patterns):
+            total = 0.0
+            for j in range(d):
+                gap = x[j, k] - lam[j, ag]
+                total = gap * gap if j == 0 else total + gap * gap
+            far = np.sqrt(total)
+            widest = _nan_max(widest, far) if k else far
+            outside = False
+            for m in range(width):
+                if not used[m, ag]:
+                    continue  # no constraint from an unused slot
+                proj = x[0, k] * v[0, m, ag]
+                for j in range(1, d):
+                    proj = proj + x[j, k] * v[j, m, ag]
+                if abs(proj - q[m, ag]) > limit[m, ag]:
+                    outside = True
+                    break
+            kept = _nan_max(kept, -np.inf if outside else far)
+        parallelotope[ag] = _nan_min(parallelotope[ag], widest)
+        farthest[ag] = _nan_max(farthest[ag], kept)
+    # No vertex inside (L too small for the data): the parallelotope, as slab_bound does.
+    return np.where(farthest > -np.inf, farthest, parallelotope)

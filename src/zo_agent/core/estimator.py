@@ -235,8 +235,9 @@ def vertices(mats: FloatArray, rhs: FloatArray) -> tuple[FloatArray, FloatArray]
 
     Cramer's rule (d = 2) and the adjugate by cross products (d = 3), written out element
     by element: the same operations on the same numbers give the same bits whether one
-    agent's subsets or every agent's are solved at once (:mod:`zo_agent.core.batch`), and
-    they cost a few array operations instead of one LAPACK call per matrix.
+    agent's subsets are solved here or every agent's in :mod:`zo_agent.core.batch`'s
+    compiled loop (``_farthest_vertices``, which writes out the same formulas), and they
+    cost a few array operations instead of one LAPACK call per matrix.
 
     Args:
         mats: (..., d, d), rows the unit directions of d neighbours.
