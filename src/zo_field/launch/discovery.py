@@ -64,7 +64,16 @@ def library_path(prefix: str = sys.prefix) -> str:
     return os.pathsep.join(str(d) for d in dirs if d.is_dir())
 
 
-def free_port(host: str = "127.0.0.1") -> int:
+#: Where a run's discovery server listens: this machine only.
+HOST = "127.0.0.1"
+
+
+def address(port: int, host: str = HOST) -> str:
+    """``host:port``, the value of ``ROS_DISCOVERY_SERVER`` for a server there."""
+    return f"{host}:{port}"
+
+
+def free_port(host: str = HOST) -> int:
     """A UDP port nobody uses on ``host`` right now."""
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind((host, 0))
@@ -80,7 +89,7 @@ class DiscoveryServer:
             ``timeout`` seconds (the log's tail is in the message).
     """
 
-    def __init__(self, log: Path, host: str = "127.0.0.1", port: int | None = None,
+    def __init__(self, log: Path, host: str = HOST, port: int | None = None,
                  timeout: float = 10.0) -> None:
         self.host, self.port = host, free_port(host) if port is None else port
         self.log = log
@@ -109,7 +118,7 @@ class DiscoveryServer:
     @property
     def address(self) -> str:
         """``host:port``, the value of ``ROS_DISCOVERY_SERVER``."""
-        return f"{self.host}:{self.port}"
+        return address(self.port, self.host)
 
     def _text(self) -> str:
         try:

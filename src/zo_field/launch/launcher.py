@@ -675,7 +675,7 @@ def _run(args: argparse.Namespace, sc: Scenario, src: Path | dict[str, Any], ite
     ds = None
     port = discovery_server.free_port() if args.discovery == "server" else 0
     if port:  # the nodes' address of the server, before either starts
-        env = discovery_server.client_env(env, f"127.0.0.1:{port}")
+        env = discovery_server.client_env(env, discovery_server.address(port))
     # The fork server imports and loads (about 2 s of CPU) while the discovery server starts.
     server = ForkServer(env, policy=args.scheduling) if args.fork_server else None
     if port:
