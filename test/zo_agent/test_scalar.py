@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from zo_agent import AgentParams, agent_step
 from zo_agent.core import scalar
-from zo_agent.core.estimator import slab_bound
+from zo_agent.core.estimator import EstimateStatus, GradientEstimate, slab_bound
 from zo_agent.core.formation import PotentialParams
 from zo_agent.core.step import StepResult, reference_step
 from zo_field.world import shapes
@@ -63,6 +63,49 @@ def test_float_path_equals_the_reference(shape: str, kind: str, spread: float, s
     for i in range(form.n):
         args = _inputs(form, x, y, i, params.sensing_radius)
         _equal(reference_step(*args, params), agent_step(*args, params))
+
+
+@settings(max_examples=60, deadline=None)
+@given(shape=st.sampled_from(sorted(SHAPES)), seed=st.integers(0, 2**31 - 1),
+       formation=st.booleans(), status=st.sampled_from(list(EstimateStatus)[:2]),
+       bound=st.sampled_from([None, 0.0, 0.7, -1.0]))
+def test_a_comparison_estimate_takes_the_float_path_and_equals_the_reference(
+        shape: str, seed: int, formation: bool, status: EstimateStatus,
+        bound: float | None) -> None:
+    """A comparison method's estimate in place of Λ (the exact gradient, a centralised fit,
+    the two-point estimator): the float path steps with it, equal to the reference, takes
+    its bound as δ (a negative one is none), and asks the estimator once a step."""
+    form = SHAPES[shape]()
+    rng = np.random.default_rng(seed)
+    x = np.asarray(form.positions, dtype=np.float64) + rng.normal(0.0, 0.3, (form.n,
+                                                                          form.dimension))
+    y = np.sum((x - 20.0) ** 2, axis=1)
+    params = AgentParams(lipschitz=4.0, lipschitz_phi=12.0, formation=formation)
+    asked = []
+
+    def estimator(xi: np.ndarray, yi: float, xn: np.ndarray, yn: np.ndarray
+                  ) -> GradientEstimate:
+        asked.append(xi)
+        grad = rng.normal(0.0, 5.0, xi.shape[0]) if status is EstimateStatus.OK else (
+            np.zeros(xi.shape[0]))
+        return GradientEstimate(grad, status, rng.random(xn.shape[0]) < 0.7, xi.shape[0],
+                                bound)
+
+    for i in range(form.n):
+        args = _inputs(form, x, y, i, params.sensing_radius)
+        draws = rng.bit_generator.state
+        want = reference_step(*args, params, estimator=estimator)
+        rng.bit_generator.state = draws  # the same estimate again
+        fast = scalar.step(*args, params, True, estimator(*args[:4]))
+        assert fast is not None, i
+        rng.bit_generator.state = draws
+        got = agent_step(*args, params, estimator=estimator)
+        _equal(want, got)
+        assert got.status is status
+        assert got.delta == (bound if bound is not None and bound >= 0.0 else np.inf)
+        for name in FIELDS:  # agent_step is the float path's result, bit for bit
+            assert np.array_equal(getattr(StepResult(*fast), name), getattr(got, name)), name
+    assert len(asked) == 3 * form.n
 
 
 def test_a_run_takes_the_float_path() -> None:

@@ -36,7 +36,7 @@ import numpy.typing as npt
 
 from zo_agent.core.estimator import FEASIBILITY_RTOL, EstimateStatus, sign_patterns
 from zo_agent.core.formation import COINCIDENT, MAX_LOG, SIGMAS, TINY, PotentialParams
-from zo_agent.core.scalar import solve_symmetric3
+from zo_agent.core.scalar import njit, solve_symmetric3
 from zo_agent.core.step import AgentParams
 
 FloatArray = npt.NDArray[np.float64]
@@ -404,13 +404,10 @@ def _slab(v: Components, q: FloatArray, a: FloatArray, used: BoolArray, lam: Com
 def _compiled_farthest() -> Callable[..., FloatArray]:
     """:func:`_farthest_vertices` compiled by numba (once per process, from numba's cache
     after the first time on a machine), as :mod:`.scalar` compiles the agent's step."""
-    import numba
-
-    njit = numba.njit(cache=True, error_model="numpy")
+    compile_ = njit()
     for helper in (_nan_max, _nan_min):  # the kernel calls them: compiled first
-        globals()[helper.__name__] = njit(helper)
-    compiled: Callable[..., FloatArray] = njit(_farthest_vertices)
-    return compiled
+        globals()[helper.__name__] = compile_(helper)
+    return compile_(_farthest_vertices)
 
 
 def _nan_max(a: float, b: float) -> float:

@@ -14,7 +14,9 @@ third component (adding 0.0 changes no rounding), so one code path serves both d
   closed-form (the quadratic for d = 2, the trigonometric solution for d = 3) and, when
   every eigen-direction is trusted (rank d, the only case the step uses), the eigen-solve
   equals N⁻¹ b, here by the adjugate. The eigen-cut is the numpy path's: the smallest
-  eigenvalue must be at least λ_max / cond_limit.
+  eigenvalue must be at least λ_max / cond_limit. Or a comparison method's estimate in Λ's
+  place (the simulator's exact gradient, centralised fit and two-point estimator), which
+  the caller asks once and passes in, with its own bound as δ.
 * φ, ∇φ, λ, α and the step cap: the formulas of :mod:`.formation` and :mod:`.step`, term
   by term.
 * The slab certificate δ (:func:`.estimator.slab_bound`): instead of solving all
@@ -48,6 +50,7 @@ import numpy.typing as npt
 from zo_agent.core.estimator import FEASIBILITY_RTOL, EstimateStatus
 
 if TYPE_CHECKING:
+    from zo_agent.core.estimator import GradientEstimate
     from zo_agent.core.step import AgentParams
 
 FloatArray = npt.NDArray[np.float64]
@@ -80,12 +83,20 @@ def _compile() -> None:
     Division by zero gives inf or NaN as in numpy instead of raising; every such case is
     tested after it."""
     global _compiled
+    compile_ = njit()
+    for name, func in _JITTED.items():
+        globals()[name] = compile_(func)
+    _compiled = True
+
+
+def njit() -> Callable[[Callable[..., Any]], Any]:
+    """numba's compiler as this package uses it (here and in :mod:`.batch`): cached on disk
+    (once per machine and source), numpy's division semantics (inf or NaN, no exception),
+    no fastmath (no reordered sums or fused multiply-adds, so compiled equals Python's
+    arithmetic)."""
     import numba
 
-    njit = numba.njit(cache=True, error_model="numpy")
-    for name, func in _JITTED.items():
-        globals()[name] = njit(func)
-    _compiled = True
+    return numba.njit(cache=True, error_model="numpy")
 
 
 class Fallback(Exception):
@@ -581,18 +592,33 @@ _LIPSCHITZ, _LIPSCHITZ_PHI, _LAMBDA0, _PHI_BOUND, _SQUARE, _C, _ADDITIVE, _R_SAF
 
 @_jit
 def _kernel(xi: FloatArray, yi: float, xn: FloatArray, yn: FloatArray, cn: FloatArray,
-            rel: FloatArray, k: FloatArray, certify: bool) -> FloatArray:
+            rel: FloatArray, k: FloatArray, certify: bool, given: FloatArray, given_ok: bool,
+            given_used: int, given_delta: float) -> FloatArray:
     """The step for inputs of matching shapes (d = 2 or 3): u, Λ, ∇φ and p padded to 3 each,
-    then λ, α, α_eff, φ, δ, δ̄, Λ defined (1 or 0) and the neighbours used."""
+    then λ, α, α_eff, φ, δ, δ̄, Λ defined (1 or 0) and the neighbours used. An empty
+    ``given`` computes Λ and δ; otherwise ``given`` (d,) is the estimate instead of Λ (a
+    comparison method's), with whether it is defined, its neighbours used and its δ."""
     d = xi.shape[0]
     total = abs(yi) + np.sum(np.abs(xi)) + np.sum(np.abs(yn)) + np.sum(np.abs(xn)) + np.sum(
-        np.abs(cn)) + np.sum(np.abs(rel))
+        np.abs(cn)) + np.sum(np.abs(rel)) + np.sum(np.abs(given))
     if not total <= SANE:  # NaN is not; dropped readings, lost poses and absurd values
         raise Fallback
     x3 = np.zeros(3)
     x3[:d] = xi
     xn3 = _padded(xn)
-    ok, lam_vec, n_used, vs, qs, ds = gradient(d, x3, yi, xn3, yn, k[_MIN_DISTANCE], k[_COND])
+    if given.shape[0] == 0:
+        ok, lam_vec, n_used, vs, qs, ds = gradient(d, x3, yi, xn3, yn, k[_MIN_DISTANCE],
+                                                   k[_COND])
+        delta = math.inf
+        if certify and ok:
+            delta = (certificate_2d(vs, qs, ds, k[_LIPSCHITZ], lam_vec) if d == 2
+                     else certificate(d, vs, qs, ds, k[_LIPSCHITZ], lam_vec))
+    else:
+        ok, n_used, delta = given_ok, given_used, given_delta
+        lam_vec = np.zeros(3)
+        lam_vec[:d] = given
+    if not delta >= 0.0:
+        delta = math.inf
     phi, grad_phi, nearest = potential(x3, xn3, _padded(cn), _padded(rel), k[_ADDITIVE] > 0.0,
                                        k[_R_SAFE], k[_MARGIN], k[_RHO])
     l0, l1, l2 = lam_vec[0], lam_vec[1], lam_vec[2]
@@ -631,12 +657,6 @@ def _kernel(xi: FloatArray, yi: float, xn: FloatArray, yn: FloatArray, cn: Float
         cap = k[_FRACTION] * (min(nearest, k[_SENSING]) - k[_R_SAFE])
         if norm_p > 0.0 and alpha * norm_p > cap:
             alpha_eff = cap / norm_p
-    delta = math.inf
-    if certify and ok:
-        delta = (certificate_2d(vs, qs, ds, k[_LIPSCHITZ], lam_vec) if d == 2
-                 else certificate(d, vs, qs, ds, k[_LIPSCHITZ], lam_vec))
-        if not delta >= 0.0:
-            delta = math.inf
     dbar = delta + mu * gap
     if not dbar >= 0.0:
         dbar = math.inf
@@ -651,6 +671,8 @@ def _kernel(xi: FloatArray, yi: float, xn: FloatArray, yn: FloatArray, cn: Float
 
 
 _SIGMA_SQUARE = {"square": 1.0, "identity": 0.0}
+#: :func:`_kernel`'s ``given`` when it computes Λ itself.
+_NO_ESTIMATE = np.empty(0)
 _last: tuple[object, FloatArray | None] = (None, None)
 
 
@@ -676,9 +698,11 @@ def _constants(params: AgentParams) -> FloatArray | None:
 
 def step(x_i: npt.ArrayLike, y_i: float, x_nb: npt.ArrayLike, y_nb: npt.ArrayLike,
          c_nb: npt.ArrayLike, sensed_rel: npt.ArrayLike, params: AgentParams,
-         certify: bool) -> tuple[Any, ...] | None:
-    """:func:`zo_agent.core.step.agent_step` with its default estimator Λ, as the fields of a
-    :class:`~zo_agent.core.step.StepResult` in order; None for the numpy path."""
+         certify: bool, estimate: GradientEstimate | None = None) -> tuple[Any, ...] | None:
+    """:func:`zo_agent.core.step.agent_step`, as the fields of a
+    :class:`~zo_agent.core.step.StepResult` in order; None for the numpy path. With its
+    default estimator Λ, or with a comparison method's ``estimate`` in its place (its own
+    bound as δ, as the numpy path takes it: no slab certificate)."""
     if not _compiled:
         _compile()
     constants = _constants(params)
@@ -697,14 +721,26 @@ def step(x_i: npt.ArrayLike, y_i: float, x_nb: npt.ArrayLike, y_nb: npt.ArrayLik
         if xn.size != m * d or cn.size != m * d or rel.size % d:
             return None  # let the numpy path name the mismatch
         xn, cn, rel = xn.reshape(m, d), cn.reshape(m, d), rel.reshape(-1, d)
+    if estimate is None:
+        given, given_ok, given_used, given_delta = _NO_ESTIMATE, False, 0, math.inf
+    else:
+        given = np.array(estimate.gradient, dtype=np.float64, order="C")
+        if given.shape != (d,) or estimate.used.shape != (m,):
+            return None
+        given_ok, given_used = estimate.ok, int(np.count_nonzero(estimate.used))
+        given_delta = math.inf if estimate.bound is None else float(estimate.bound)
     try:
-        out = _kernel(xi, float(y_i), xn, yn, cn, rel, constants, certify)
+        out = _kernel(xi, float(y_i), xn, yn, cn, rel, constants, certify, given, given_ok,
+                      given_used, given_delta)
     except Fallback:
         return None
-    ok = out[18] > 0.0
+    if estimate is not None:
+        status = estimate.status
+    else:
+        status = EstimateStatus.OK if out[18] > 0.0 else EstimateStatus.DEGENERATE
     return (out[0:d], out[3:3 + d], out[6:6 + d], out[9:9 + d], float(out[12]),
             float(out[13]), float(out[14]), float(out[15]), float(out[16]), float(out[17]),
-            EstimateStatus.OK if ok else EstimateStatus.DEGENERATE, int(out[19]))
+            status, int(out[19]))
 
 
 def warm_up() -> None:

@@ -244,15 +244,8 @@ def agent_step(
     Returns:
         A :class:`StepResult` whose arrays are all finite.
     """
-    # Absurd but finite inputs (readings of 1e200, coordinates of 1e150) overflow on the
-    # way to a certificate; those paths end in inf (not certified), checked below, so the
-    # floating-point warnings say nothing the result does not.
-    if estimator is None:  # d = 2, 3 and ordinary inputs: the same equations in floats
-        fast = scalar.step(x_i, y_i, x_nb, y_nb, c_nb, sensed_rel, params, certify)
-        if fast is not None:
-            return StepResult(*fast)  # type: ignore[arg-type]
-    return reference_step(x_i, y_i, x_nb, y_nb, c_nb, sensed_rel, params,
-                          estimator=estimator, certify=certify)
+    return _step(x_i, y_i, x_nb, y_nb, c_nb, sensed_rel, params, estimator, certify,
+                 compiled=True)
 
 
 def reference_step(x_i: npt.ArrayLike, y_i: float, x_nb: npt.ArrayLike, y_nb: npt.ArrayLike,
@@ -261,27 +254,56 @@ def reference_step(x_i: npt.ArrayLike, y_i: float, x_nb: npt.ArrayLike, y_nb: np
     """:func:`agent_step` in numpy for every input and dimension: the reference the
     float path (:mod:`zo_agent.core.scalar`) is tested against, and the path it hands
     anything out of the ordinary to."""
+    return _step(x_i, y_i, x_nb, y_nb, c_nb, sensed_rel, params, estimator, certify,
+                 compiled=False)
+
+
+def _step(x_i: npt.ArrayLike, y_i: float, x_nb: npt.ArrayLike, y_nb: npt.ArrayLike,
+          c_nb: npt.ArrayLike, sensed_rel: npt.ArrayLike, params: AgentParams,
+          estimator: Estimator | None, certify: bool, *, compiled: bool) -> StepResult:
+    """:func:`agent_step` (``compiled``: the float path first) or :func:`reference_step`."""
+    estimate = None
+    if estimator is not None:
+        # Asked once, before either path: a comparison method's estimator may draw from a
+        # generator (two-point), and the numpy path must not ask it a second time.
+        xi = np.asarray(x_i, dtype=np.float64).reshape(-1)
+        if not np.all(np.isfinite(xi)):
+            return _hold(xi.shape[0])
+        with np.errstate(over="ignore", invalid="ignore", under="ignore", divide="ignore"):
+            estimate = estimator(xi, y_i, np.asarray(x_nb, dtype=np.float64).reshape(
+                -1, xi.shape[0]), np.asarray(y_nb, dtype=np.float64).reshape(-1))
+    if compiled:  # d = 2, 3 and ordinary inputs: the same equations in floats
+        fast = scalar.step(x_i, y_i, x_nb, y_nb, c_nb, sensed_rel, params, certify, estimate)
+        if fast is not None:
+            return StepResult(*fast)  # type: ignore[arg-type]
+    # Absurd but finite inputs (readings of 1e200, coordinates of 1e150) overflow on the
+    # way to a certificate; those paths end in inf (not certified), checked below, so the
+    # floating-point warnings say nothing the result does not.
     with np.errstate(over="ignore", invalid="ignore", under="ignore", divide="ignore"):
-        return _agent_step(x_i, y_i, x_nb, y_nb, c_nb, sensed_rel, params, estimator, certify)
+        return _agent_step(x_i, y_i, x_nb, y_nb, c_nb, sensed_rel, params, estimate, certify)
+
+
+def _hold(d: int) -> StepResult:
+    """The step without a position: nothing is defined, so hold still."""
+    zero = np.zeros(d)
+    return StepResult(zero, zero, zero, zero, 0.0, 0.0, 0.0, math.inf, math.inf, math.inf,
+                      EstimateStatus.INVALID_SELF, 0)
 
 
 def _agent_step(x_i: npt.ArrayLike, y_i: float, x_nb: npt.ArrayLike, y_nb: npt.ArrayLike,
                 c_nb: npt.ArrayLike, sensed_rel: npt.ArrayLike, params: AgentParams,
-                estimator: Estimator | None, certify: bool) -> StepResult:
+                estimate: GradientEstimate | None, certify: bool) -> StepResult:
+    """The numpy step with Λ (``estimate`` None) or a comparison method's ``estimate``."""
     xi = np.asarray(x_i, dtype=np.float64).reshape(-1)
     d = xi.shape[0]
     xn = np.asarray(x_nb, dtype=np.float64).reshape(-1, d)
     yn = np.asarray(y_nb, dtype=np.float64).reshape(-1)
-    zero = np.zeros(d)
     if not np.all(np.isfinite(xi)):
-        # Without a position nothing is defined: hold still.
-        return StepResult(zero, zero, zero, zero, 0.0, 0.0, 0.0, math.inf, math.inf, math.inf,
-                          EstimateStatus.INVALID_SELF, 0)
-    if estimator is None:
+        return _hold(d)
+    est = estimate
+    if est is None:
         est = estimate_gradient(xi, y_i, xn, yn, min_distance=params.min_distance,
                                 cond_limit=params.cond_limit)
-    else:
-        est = estimator(xi, y_i, xn, yn)
     pot = formation_potential(xi, xn, c_nb, sensed_rel, params.potential)
     ok = est.ok
     grad_est = est.gradient
@@ -309,7 +331,7 @@ def _agent_step(x_i: npt.ArrayLike, y_i: float, x_nb: npt.ArrayLike, y_nb: npt.A
     delta = math.inf
     if est.bound is not None:
         delta = est.bound
-    elif certify and ok and estimator is None:
+    elif certify and ok and estimate is None:
         delta = slab_bound(xi, y_i, xn, yn, params.lipschitz, grad_est,
                            min_distance=params.min_distance).bound
     if not delta >= 0.0:  # NaN from absurd readings: not certified
