@@ -648,13 +648,17 @@ SCALE_ITERATIONS = 200
 #: with a discovery server); 127 agents as 129 processes needed 98-106 s on a slowed
 #: host (probe 0.4 s, 2026-12-21), so the row says whether this host makes it in time.
 SCALE_STARTUP = 60.0
-#: Start-up deadline of each row of the 61-agent start-up table: SCALE_STARTUP, the forked
-#: starts' (13-42 s in the benches of 2026-12-15 to 21, but for starts that needed a second
-#: start), for the cold interpreters with simple discovery too (51-129 s in those benches):
-#: a start that misses it is reported as such, and waiting twice as long for the row that
-#: is there to be slow cost the bench 2 minutes. Each start is tried once: a second start
-#: (zo-launch's fault recovery, not its start-up) would only lengthen the bench.
+#: Start-up deadline of the 61-agent start-up table's rows through a discovery server:
+#: SCALE_STARTUP, the forked starts' (9-62 s in the benches of 2026-12-15 to 22, the
+#: longest those that needed a stalled node restarted). Each start is tried once: a second
+#: start (zo-launch's fault recovery, not its start-up) would only lengthen the bench.
 STARTUP_TABLE_DEADLINE = SCALE_STARTUP
+#: Start-up deadline of the table's rows with simple discovery: cold interpreters took
+#: 51-129 s or did not start in 60 s, forked ones 62-63 s or did not start in 60 s, in
+#: the benches of 2026-12-15 to 22. The row is there to say whether such a start meets
+#: the goal (20 s); 1.5 times the goal says that, and waiting 60 s twice for starts known
+#: to be slow cost the bench a minute.
+SIMPLE_DISCOVERY_DEADLINE = 30.0
 #: Processes beyond which a start is tried once and a run has :data:`LARGE_RUN_LIMIT`
 #: seconds in all: 127 agents as 129 processes started, on a slowed host, in 106 s, and
 #: then a node stood still and every iteration waited out the hub's hold (5-10 s each):
@@ -781,8 +785,9 @@ def scale_section(quick: bool) -> list[str]:
               "Fast DDS's shared memory otherwise, or, in the last row, over shared memory "
               "with a server (`--transport shm`). 40 "
               "iterations each and one start each (`--start-attempts 1`) with a deadline of "
-              f"{STARTUP_TABLE_DEADLINE:.0f} s (cold interpreters with simple discovery took "
-              "51-129 s in the benches of 2026-12-15 to 21), but the third row is the scale "
+              f"{SIMPLE_DISCOVERY_DEADLINE:.0f} s with simple discovery (its starts took "
+              "51-129 s or more in the benches of 2026-12-15 to 22) and "
+              f"{STARTUP_TABLE_DEADLINE:.0f} s with a server, but the third row is the scale "
               "table's run above (forked, "
               f"with a server, {k} iterations, {SCALE_STARTUP:.0f} s per start), "
               "the same launch, not run twice:", "",
@@ -798,7 +803,7 @@ def scale_section(quick: bool) -> list[str]:
         started = "forked" if fork else "cold interpreters"
         over = {"udp": "UDP", "shm": "shared memory"}[
             transport_for(transport, scenario.parse(doc), 1, how)]
-        deadline = STARTUP_TABLE_DEADLINE
+        deadline = SIMPLE_DISCOVERY_DEADLINE if how == "localhost" else STARTUP_TABLE_DEADLINE
         try:
             if (fork, how, transport) == (True, "server", "auto") and sixty_one is not None:
                 r = sixty_one  # the scale table's run: the same launch
