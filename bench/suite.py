@@ -296,11 +296,13 @@ def launch(doc: dict[str, Any], iterations: int, *, executor: str = "events",
             print(f"bench: a run failed ({proc.returncode}); its logs and status: {kept}; "
                   f"the launcher's last words: {out[-600:]}", file=sys.stderr, flush=True)
             progress = status.last("progress")
+            waiting = status.last("waiting")
             why = (f"stopped after {run_timeout:.0f} s" if interrupted is not None
                    else f"failed ({proc.returncode})")
             raise RunFailed(f"run {why}: {out[-2000:]}", ready, started,
                             None if progress is None else int(progress["k"]),
-                            run_timeout if interrupted is not None else None)
+                            run_timeout if interrupted is not None else None,
+                            len(waiting.get("silent", [])) if waiting else 0)
         status.poll()
         pids = pids or json.loads((folder / "pids.json").read_text())  # a run too short to see
         done = status.last("done")
@@ -684,19 +686,30 @@ class RunFailed(RuntimeError):
     """A benchmark run that did not finish; ``ready``: agent processes whose node had
     matched every endpoint (from their logs); ``started``: seconds to the hub's "all nodes
     ready", None if it never came; ``k``: the last iteration the hub reported, if any;
-    ``limit``: the seconds it was given in all, if it was stopped for them."""
+    ``limit``: the seconds it was given in all, if it was stopped for them; ``unheard``:
+    nodes the hub had not heard lately when it last said whom it waited for (a node can
+    match every endpoint and still not be heard: a deaf or stuck participant)."""
 
     def __init__(self, message: str, ready: int, started: float | None = None,
-                 k: int | None = None, limit: float | None = None) -> None:
+                 k: int | None = None, limit: float | None = None, unheard: int = 0) -> None:
         super().__init__(message)
         self.ready, self.started, self.k, self.limit = ready, started, k, limit
+        self.unheard = unheard
+
+
+def _not_started(exc: RunFailed, n: int, deadline: float) -> str:
+    """What a row whose start missed its ``deadline`` says."""
+    text = (f"did not start: {exc.ready} of {n} agents matched every endpoint within "
+            f"{deadline:.0f} s")
+    if exc.unheard:
+        text += f", and the hub had not heard {exc.unheard} of its nodes"
+    return text
 
 
 def _failed_row(exc: RunFailed, n: int, k: int) -> str:
     """What a scale row that did not finish says instead of its figures."""
     if exc.started is None:
-        return (f"did not start: {exc.ready} of {n} agents matched every endpoint within "
-                f"{SCALE_STARTUP:.0f} s")
+        return _not_started(exc, n, SCALE_STARTUP)
     within = "" if exc.limit is None else f" within {exc.limit:.0f} s in all"
     return f"started in {exc.started:.1f} s, then reached iteration {exc.k or 0} of {k}{within}"
 
@@ -811,9 +824,8 @@ def scale_section(quick: bool) -> list[str]:
                 r = launch(doc, 40, per_process=1, sample_rss=True, fork=fork, discovery=how,
                            transport=transport, startup_timeout=deadline, start_attempts=1)
         except RunFailed as exc:  # said in the table, not hidden
-            lines.append(f"| {started} | {how} | {over} | did not start: {exc.ready} of 61 "
-                         f"agents matched every endpoint within {deadline:.0f} s (one start) "
-                         "| | | | | |")
+            lines.append(f"| {started} | {how} | {over} | {_not_started(exc, 61, deadline)} "
+                         "(one start) | | | | | |")
             continue
         mem = statistics.median(r["rss_mib"].values()) if r["rss_mib"] else math.nan
         lines.append(f"| {started} | {how} | {over} | "

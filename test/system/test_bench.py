@@ -247,3 +247,6 @@ def test_a_run_past_its_time_is_stopped_and_says_how_far_it_got(
     assert bench._failed_row(bench.RunFailed("no", 5), 7, 200) == (
         f"did not start: 5 of 7 agents matched every endpoint within "
         f"{bench.SCALE_STARTUP:.0f} s")
+    assert bench._failed_row(bench.RunFailed("no", 7, unheard=2), 7, 200) == (
+        f"did not start: 7 of 7 agents matched every endpoint within "
+        f"{bench.SCALE_STARTUP:.0f} s, and the hub had not heard 2 of its nodes")
