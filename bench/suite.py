@@ -302,7 +302,7 @@ def launch(doc: dict[str, Any], iterations: int, *, executor: str = "events",
             raise RunFailed(f"run {why}: {out[-2000:]}", ready, started,
                             None if progress is None else int(progress["k"]),
                             run_timeout if interrupted is not None else None,
-                            len(waiting.get("silent", [])) if waiting else 0)
+                            _waited_for(waiting))
         status.poll()
         pids = pids or json.loads((folder / "pids.json").read_text())  # a run too short to see
         done = status.last("done")
@@ -668,6 +668,15 @@ SIMPLE_DISCOVERY_DEADLINE = 30.0
 PARTICIPANT_LIMIT = 100
 #: Seconds a run of more than PARTICIPANT_LIMIT processes may take, start included.
 LARGE_RUN_LIMIT = 240.0
+#: Start-up deadline of a scale run of more than PARTICIPANT_LIMIT processes. 127 agents as
+#: 129 processes, on this host at its good speed (probe 0.18 s, 2026-12-22): all nodes ready
+#: after about 80 s in 2 of 3 starts, then 40 iterations at 5.3 it/s; the third did not
+#: start in 240 s. Until discovery settles, DDS alone keeps both cores busy: 100 forked
+#: participants with one idle node each used 1-2.5 cores for 45 s (the agents' UDP receive
+#: and event threads, not the discovery server), most likely since each matches every
+#: other on ros_discovery_info, the one topic they all share. SCALE_STARTUP would only ever
+#: say "did not start".
+LARGE_STARTUP = 150.0
 
 
 def _keep_failed(folder: Path) -> Path:
@@ -686,30 +695,39 @@ class RunFailed(RuntimeError):
     """A benchmark run that did not finish; ``ready``: agent processes whose node had
     matched every endpoint (from their logs); ``started``: seconds to the hub's "all nodes
     ready", None if it never came; ``k``: the last iteration the hub reported, if any;
-    ``limit``: the seconds it was given in all, if it was stopped for them; ``unheard``:
-    nodes the hub had not heard lately when it last said whom it waited for (a node can
-    match every endpoint and still not be heard: a deaf or stuck participant)."""
+    ``limit``: the seconds it was given in all, if it was stopped for them; ``waited``:
+    nodes the hub still waited for when it last said whom (not ready yet, or not heard
+    lately): an agent can match every endpoint of its own while the field has not matched
+    its subscriptions, or while the hub does not hear it."""
 
     def __init__(self, message: str, ready: int, started: float | None = None,
-                 k: int | None = None, limit: float | None = None, unheard: int = 0) -> None:
+                 k: int | None = None, limit: float | None = None, waited: int = 0) -> None:
         super().__init__(message)
         self.ready, self.started, self.k, self.limit = ready, started, k, limit
-        self.unheard = unheard
+        self.waited = waited
+
+
+def _waited_for(waiting: dict[str, Any] | None) -> int:
+    """Nodes the hub's "waiting" status ``waiting`` still waits for: not ready or silent."""
+    if waiting is None:
+        return 0
+    return len(set(waiting.get("unready", [])) | set(waiting.get("silent", [])))
 
 
 def _not_started(exc: RunFailed, n: int, deadline: float) -> str:
     """What a row whose start missed its ``deadline`` says."""
     text = (f"did not start: {exc.ready} of {n} agents matched every endpoint within "
             f"{deadline:.0f} s")
-    if exc.unheard:
-        text += f", and the hub had not heard {exc.unheard} of its nodes"
+    if exc.waited:
+        text += f"; the hub still waited for {exc.waited} nodes (not ready or not heard)"
     return text
 
 
-def _failed_row(exc: RunFailed, n: int, k: int) -> str:
-    """What a scale row that did not finish says instead of its figures."""
+def _failed_row(exc: RunFailed, n: int, k: int, deadline: float = SCALE_STARTUP) -> str:
+    """What a scale row that did not finish says instead of its figures (``deadline``: the
+    start-up deadline it had)."""
     if exc.started is None:
-        return _not_started(exc, n, SCALE_STARTUP)
+        return _not_started(exc, n, deadline)
     within = "" if exc.limit is None else f" within {exc.limit:.0f} s in all"
     return f"started in {exc.started:.1f} s, then reached iteration {exc.k or 0} of {k}{within}"
 
@@ -749,7 +767,9 @@ def scale_section(quick: bool) -> list[str]:
              "per agent, and the agents grouped four processes' worth (`--agents-per-process "
              "⌈n/4⌉`), both with `--fork-server --discovery server`. CPU = every node "
              "process's CPU from iteration 0 to the end, per agent-iteration; start-up = the "
-             "launcher's start to the hub's \"all nodes ready\"; RSS = median over the "
+             "launcher's start to the hub's \"all nodes ready\", within "
+             f"{SCALE_STARTUP:.0f} s ({LARGE_STARTUP:.0f} s beyond {PARTICIPANT_LIMIT} "
+             "processes, one start); RSS = median over the "
              "processes during the run. Tracking quality of the same runs, from their bags: "
              "the iteration from which the group holds its shape (up to position and scale), "
              "the steady mean f − f* over the shape's own (the desired shape centred on the "
@@ -769,13 +789,14 @@ def scale_section(quick: bool) -> list[str]:
         for per in (1, group):
             processes = math.ceil(n / per) + 2
             large = processes > PARTICIPANT_LIMIT
+            deadline = LARGE_STARTUP if large else SCALE_STARTUP
             try:
                 r = launch(doc, k, per_process=per, sample_rss=True, fork=True,
-                           discovery="server", quality=True, startup_timeout=SCALE_STARTUP,
+                           discovery="server", quality=True, startup_timeout=deadline,
                            start_attempts=1 if large else None,
                            run_timeout=LARGE_RUN_LIMIT if large else None)
             except RunFailed as exc:  # said in the table, not hidden
-                lines.append(f"| {n} | {per} | {processes} | {_failed_row(exc, n, k)} "
+                lines.append(f"| {n} | {per} | {processes} | {_failed_row(exc, n, k, deadline)} "
                              "| | | | | | | | | |")
                 continue
             lines.append(_scale_row("1" if per == 1 else str(per), r, k))

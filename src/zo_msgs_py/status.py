@@ -5,7 +5,8 @@ The hub appends one JSON object per line, each with ``event`` and ``time`` (Unix
 * ``waiting``: before iteration 0, every 2 s; ``waiting_for`` names the nodes (and their
   last status) and the hub endpoints not ready yet; ``silent`` lists the nodes the hub has
   not heard within :data:`SILENT_AFTER` seconds (never, or not lately), whom the launcher
-  restarts if they stay so (:mod:`zo_field.launch.stall`);
+  restarts if they stay so (:mod:`zo_field.launch.stall`); ``unready`` lists the nodes
+  that have not yet said they are ready;
 * ``started``: iteration 0 was published; ``nodes``;
 * ``unfed``: in iteration 0, when the set changes; ``nodes`` lists the agents that have sent
   no command of it for :data:`UNFED_AFTER` seconds yet are alive and have not started (they

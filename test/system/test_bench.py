@@ -247,6 +247,11 @@ def test_a_run_past_its_time_is_stopped_and_says_how_far_it_got(
     assert bench._failed_row(bench.RunFailed("no", 5), 7, 200) == (
         f"did not start: 5 of 7 agents matched every endpoint within "
         f"{bench.SCALE_STARTUP:.0f} s")
-    assert bench._failed_row(bench.RunFailed("no", 7, unheard=2), 7, 200) == (
+    assert bench._failed_row(bench.RunFailed("no", 7, waited=2), 7, 200) == (
         f"did not start: 7 of 7 agents matched every endpoint within "
-        f"{bench.SCALE_STARTUP:.0f} s, and the hub had not heard 2 of its nodes")
+        f"{bench.SCALE_STARTUP:.0f} s; the hub still waited for 2 nodes (not ready or not "
+        "heard)")
+    # The field not ready, one agent silent and one neither: three nodes waited for.
+    assert bench._waited_for({"unready": ["/field", "/agent_1/agent"],
+                              "silent": ["/agent_1/agent", "/agent_2/agent"]}) == 3
+    assert bench._waited_for(None) == 0

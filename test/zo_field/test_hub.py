@@ -241,6 +241,7 @@ def test_the_hub_names_silent_nodes_and_starts_only_on_fresh_readiness(
     assert hub.lockstep.k < 0  # every node said ready, but one has gone silent
     waiting = read_status(tmp_path / "status.jsonl")[-1]
     assert waiting["event"] == "waiting" and waiting["silent"] == [names[1]]
+    assert waiting["unready"] == []  # each has said ready once
     assert f"{names[1]} (silent for " in waiting["waiting_for"]
     assert "s; last: ready)" in waiting["waiting_for"]
     _statuses(hub, names[1:2])  # heard again

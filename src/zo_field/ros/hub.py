@@ -518,7 +518,8 @@ class HubNode(Node):
             waiting = self.waiting_for(now, silent)
             if waiting:
                 self.get_logger().info(f"waiting for: {waiting}")
-                self.status.write("waiting", waiting_for=waiting, silent=silent)
+                self.status.write("waiting", waiting_for=waiting, silent=silent,
+                                  unready=sorted(self.expected - self.ready_nodes))
         if self.ready_nodes >= self.expected and not silent and not self.ready.missing():
             self.t_start = now
             self.get_logger().info(f"all {len(self.expected)} nodes ready; iteration 0")
