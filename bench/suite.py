@@ -30,6 +30,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -661,6 +662,10 @@ STARTUP_TABLE_DEADLINE = SCALE_STARTUP
 #: the goal (20 s); 1.5 times the goal says that, and waiting 60 s twice for starts known
 #: to be slow cost the bench a minute.
 SIMPLE_DISCOVERY_DEADLINE = 30.0
+#: Iterations of each start of the start-up table: enough for its rate. It was 40; over
+#: shared memory with a server (the table's last row) the run went at 0.6 it/s in the
+#: bench of 2026-12-22, as stalls held agents, and its 40 iterations took a minute.
+STARTUP_TABLE_ITERATIONS = 20
 #: Processes beyond which a start is tried once and a run has :data:`LARGE_RUN_LIMIT`
 #: seconds in all: 127 agents as 129 processes started, on a slowed host, in 106 s, and
 #: then a node stood still and every iteration waited out the hub's hold (5-10 s each):
@@ -671,11 +676,13 @@ LARGE_RUN_LIMIT = 240.0
 #: Start-up deadline of a scale run of more than PARTICIPANT_LIMIT processes. 127 agents as
 #: 129 processes, on this host at its good speed (probe 0.18 s, 2026-12-22): all nodes ready
 #: after about 80 s in 2 of 3 starts, then 40 iterations at 5.3 it/s; the third did not
-#: start in 240 s. Until discovery settles, DDS alone keeps both cores busy: 100 forked
-#: participants with one idle node each used 1-2.5 cores for 45 s (the agents' UDP receive
-#: and event threads, not the discovery server), most likely since each matches every
-#: other on ros_discovery_info, the one topic they all share. SCALE_STARTUP would only ever
-#: say "did not start".
+#: start in 240 s. Until discovery settles, DDS alone keeps both cores busy: forked
+#: participants with one idle node each (`python -m bench.participants 30 60 100`, through
+#: a discovery server, over UDP) spent 5.6, 20.2 and 71.1 s of CPU in all until they were
+#: idle, 5, 12 and 46 s after the first fork, nearly all in Fast DDS's threads: growing
+#: with the square of the participants, most likely as each matches every other on
+#: ros_discovery_info, the one topic they all share. SCALE_STARTUP would only ever say
+#: "did not start".
 LARGE_STARTUP = 150.0
 
 
@@ -753,10 +760,18 @@ def _scale_row(label: str, r: dict[str, Any], k: int) -> str:
             f"{r['startup_s']:.1f} | {mem:.0f} | {r['bag_bytes_per_iteration']:.0f} | "
             f"{q['in_shape_at']} | {q['error_to_shape']:.2f} | "
             f"{q['mean_centroid_distance']:.2f} | {q['min_pairwise_distance']:.2f} | "
-            f"{'yes' if q['equals_simulator'] else '**no**'} |")
+            f"{_equality(q['equals_simulator'], r['held'])} |")
 
 
-def scale_section(quick: bool) -> list[str]:
+def _equality(equal: bool, held: int) -> str:
+    """The "= simulator" cell: a run in which the hub held agents for want of their
+    commands (``command_timeout``) differs from the simulator, and says why."""
+    if equal:
+        return "yes"
+    return f"**no**: {held} agent-iterations held" if held else "**no**"
+
+
+def scale_section(quick: bool, log: Callable[[str], None] = print) -> list[str]:
     """Section 3: the scale table (one process per agent and grouped) and 61 agents as 63
     processes started four ways."""
     k = 120 if quick else SCALE_ITERATIONS
@@ -790,6 +805,7 @@ def scale_section(quick: bool) -> list[str]:
             processes = math.ceil(n / per) + 2
             large = processes > PARTICIPANT_LIMIT
             deadline = LARGE_STARTUP if large else SCALE_STARTUP
+            log(f"scale: {n} agents, {per} per process")
             try:
                 r = launch(doc, k, per_process=per, sample_rss=True, fork=True,
                            discovery="server", quality=True, startup_timeout=deadline,
@@ -817,7 +833,7 @@ def scale_section(quick: bool) -> list[str]:
               "(`--discovery server`), and topic data as `--transport auto` (the default) "
               "chooses, over UDP on 127.0.0.1 from 16 node processes with a server and over "
               "Fast DDS's shared memory otherwise, or, in the last row, over shared memory "
-              "with a server (`--transport shm`). 40 "
+              f"with a server (`--transport shm`). {STARTUP_TABLE_ITERATIONS} "
               "iterations each and one start each (`--start-attempts 1`) with a deadline of "
               f"{SIMPLE_DISCOVERY_DEADLINE:.0f} s with simple discovery (its starts took "
               "51-129 s or more in the benches of 2026-12-15 to 22) and "
@@ -831,19 +847,21 @@ def scale_section(quick: bool) -> list[str]:
               "|---|---|---|---|---|---|---|---|---|"]
     if quick:
         return [*lines, "(not in --quick)", ""]
-    doc = scale_doc(4, 40)
+    doc = scale_doc(4, STARTUP_TABLE_ITERATIONS)
     for fork, how, transport in ((False, "localhost", "auto"), (True, "localhost", "auto"),
                                  (True, "server", "auto"), (True, "server", "shm")):
         started = "forked" if fork else "cold interpreters"
         over = {"udp": "UDP", "shm": "shared memory"}[
             transport_for(transport, scenario.parse(doc), 1, how)]
         deadline = SIMPLE_DISCOVERY_DEADLINE if how == "localhost" else STARTUP_TABLE_DEADLINE
+        log(f"start-up: {started}, {how}, {over}")
         try:
             if (fork, how, transport) == (True, "server", "auto") and sixty_one is not None:
                 r = sixty_one  # the scale table's run: the same launch
             else:
-                r = launch(doc, 40, per_process=1, sample_rss=True, fork=fork, discovery=how,
-                           transport=transport, startup_timeout=deadline, start_attempts=1)
+                r = launch(doc, STARTUP_TABLE_ITERATIONS, per_process=1, sample_rss=True,
+                           fork=fork, discovery=how, transport=transport,
+                           startup_timeout=deadline, start_attempts=1)
         except RunFailed as exc:  # said in the table, not hidden
             lines.append(f"| {started} | {how} | {over} | {_not_started(exc, 61, deadline)} "
                          "(one start) | | | | | |")
@@ -1258,7 +1276,7 @@ def run(quick: bool) -> str:
 
     # 3: scale
     section("3. scale")
-    lines += scale_section(quick)
+    lines += scale_section(quick, log)
 
     # 4: recording
     r = lock["events"][0]

@@ -7,6 +7,7 @@ graph completes its iterations in every node, and that bad arguments are refused
 
 from __future__ import annotations
 
+import itertools
 import os
 import shutil
 import subprocess
@@ -255,3 +256,46 @@ def test_a_run_past_its_time_is_stopped_and_says_how_far_it_got(
     assert bench._waited_for({"unready": ["/field", "/agent_1/agent"],
                               "silent": ["/agent_1/agent", "/agent_2/agent"]}) == 3
     assert bench._waited_for(None) == 0
+
+
+@pytest.mark.parametrize("how", ["server", "localhost"])
+def test_the_participants_benchmark_samples_forked_idle_participants(domain: int,
+                                                                    how: str) -> None:
+    res = subprocess.run([sys.executable, "-m", "bench.participants", "3", "--seconds", "10",
+                          "--endpoints", "2", "--discovery", how, "--domain", str(domain)],
+                         capture_output=True, text=True, timeout=120,
+                         env=dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST"))
+    assert res.returncode == 0, res.stderr
+    rows = [dict(kv.split("=") for kv in line.split()[1:]) for line in res.stdout.splitlines()
+            if line.startswith("PARTICIPANTS ") and " t=" in line]
+    spans = [tuple(float(t) for t in r["t"].split("-")) for r in rows]
+    assert spans and all(a < b for a, b in spans) and spans[-1][1] >= 5.0
+    assert all(prev[1] == nxt[0] for prev, nxt in itertools.pairwise(spans))
+    assert rows[-1]["ready"] == "3"  # every forked participant created its node
+    assert float(rows[0]["cores"]) > 0.0  # three participants starting cost some CPU
+    summary = [line for line in res.stdout.splitlines() if "busy_until=" in line]
+    assert len(summary) == 1 and float(summary[0].split("cpu_s=")[1].split()[0]) >= 0.0
+
+
+def test_settling_sums_the_busy_windows() -> None:
+    from bench.participants import settling
+
+    rows = [{"t0": 0.0, "t": 5.0, "cores": 1.0}, {"t0": 5.0, "t": 15.0, "cores": 0.5},
+            {"t0": 15.0, "t": 20.0, "cores": 0.01}, {"t0": 20.0, "t": 25.0, "cores": 0.2},
+            {"t0": 25.0, "t": 30.0, "cores": 0.0}]
+    assert settling(rows) == (25.0, pytest.approx(5.0 + 5.0 + 0.05 + 1.0))
+    assert settling(rows[2:3]) == (0.0, 0.0)
+
+
+def test_the_participants_benchmark_refuses_bad_arguments() -> None:
+    res = subprocess.run([sys.executable, "-m", "bench.participants", "0"],
+                         capture_output=True, text=True, timeout=60,
+                         env=dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST"))
+    assert res.returncode == 2
+    assert "N must be at least 1, got 0" in res.stderr
+
+
+def test_a_scale_run_that_differs_from_the_simulator_says_whether_agents_were_held() -> None:
+    assert bench._equality(True, 0) == "yes"
+    assert bench._equality(False, 3) == "**no**: 3 agent-iterations held"
+    assert bench._equality(False, 0) == "**no**"  # differs with every command on time: a bug
