@@ -185,6 +185,39 @@ def test_the_field_killed_ends_the_run_naming_it_with_a_valid_bag(launched) -> N
 
 
 
+def test_a_silent_field_over_udp_is_waited_for_not_restarted(launched) -> None:
+    """Over UDP (``--transport udp``) a field silent for 10 s is late, not stuck: the
+    launcher says so and keeps it (a new one would have to discover every node anew);
+    when it answers again the agents step again, and the run ends whole."""
+    k_total = 1500
+    run = launched("--iterations", str(k_total), "--no-report", "--transport", "udp",
+                   name="late_field")
+    wait_for(lambda: run.iteration() >= 20, 60, "iteration 20")
+    before = run.pids()
+    os.kill(before["field"], signal.SIGSTOP)
+
+    def said_silent() -> bool:
+        run.status.poll()
+        return run.status.last("field_silent") is not None
+
+    wait_for(said_silent, 60, "the hub's field_silent")
+    os.kill(before["field"], signal.SIGCONT)
+    assert run.wait(timeout=240) == 0, run.output
+    pid = before["field"]
+    assert re.search(rf"the field \(pid {pid}\) has answered no pose for [\d.]+ s in "
+                     r"iteration \d+, though its process lives; not restarting it: its topic "
+                     r"data go over UDP", run.output), run.output
+    assert "restarting it (" not in run.output
+    assert run.pids() == before  # nobody restarted, the field least of all
+    run.status.poll()
+    done = run.status.last("done")
+    assert done is not None and done["k"] == k_total, done
+    facts = info(run.folder / "bag")
+    events = [f for f in facts["faults"] if "the field" in f]
+    assert len(events) == 2 and "has not answered its poses" in events[0], facts["faults"]
+    assert "the field answers again" in events[1], facts["faults"]
+
+
 def test_a_field_stuck_during_the_run_is_restarted_and_the_agents_step_again(
         launched) -> None:
     """A field whose participant gets stuck in the middle of the run (zo_field.launch.stall),

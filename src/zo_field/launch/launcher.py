@@ -721,7 +721,7 @@ def _run(args: argparse.Namespace, sc: Scenario, src: Path | dict[str, Any], ite
             if attempt > 1:
                 reader.skip()  # the failed start's events
             status = Watch(args, launch, folder, env, reader, server=server,
-                           attempt=attempt).run()
+                           attempt=attempt, transport=transport).run()
             if status != START_FAILED or attempt == args.start_attempts:
                 break
             try:
@@ -827,6 +827,9 @@ class Watch:
     hub_cpu: list[tuple[float, float]] = field(default_factory=list)
     #: Whether every node process's ports have been noted (once the run has begun).
     ports_noted: bool = False
+    #: The run's topic-data transport (:func:`transport_for`): a silent field is replaced
+    #: only over shared memory (:meth:`restart_silent_field`).
+    transport: str = "shm"
 
     def __post_init__(self) -> None:
         self.stalls = stall.StallWatch(frozenset(n for c in self.launch.children
@@ -984,10 +987,25 @@ class Watch:
         every agent being held), and so the agents step again; the held iterations stay
         held. The stuck process is killed as in start-up (:meth:`replace`); at most
         :data:`stall.MAX_STALL_RESTARTS` times during the run (its restarts in start-up
-        are counted apart)."""
+        are counted apart). Only over shared memory, where that fault lives: over UDP the
+        launcher says the field is silent and waits for it."""
         c = next(c for c in self.launch.children if c.name == "field")
         if not c.alive():
             return  # a dead field ends the run (fatal)
+        if self.transport != "shm":
+            # The fault a restart mends is the shared-memory transport's. Over UDP a field
+            # that falls silent is late (its datagrams lost on 2 busy cores, repaired at
+            # its writers' next heartbeats), and a new one would have to discover every
+            # process anew: in a start of 127 agents as 129 processes (2026-12-22) the field
+            # was replaced in iteration 7 and its replacement never heard in the 3 minutes
+            # left. The hub goes on sending the poses; the field answers when it can.
+            print(f"\nzo-launch: the field (pid {c.proc.pid if c.proc else '?'}) has "
+                  f"answered no pose for {event['seconds']:g} s in iteration {event['k']}, "
+                  f"though its process lives; not restarting it: its topic data go over "
+                  f"{self.transport.upper()}, where the stuck participant a restart mends "
+                  "(eProsima/Fast-DDS#6485, shared memory) does not occur, and a new field "
+                  "would have to discover every node anew; waiting for it", flush=True)
+            return
         if c.silent_restarts >= stall.MAX_STALL_RESTARTS:
             print(f"\nzo-launch: the field (pid {c.proc.pid if c.proc else '?'}) has answered "
                   f"nothing for {event['seconds']:g} s again; not restarting it: it was "
