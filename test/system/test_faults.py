@@ -185,6 +185,20 @@ def test_the_field_killed_ends_the_run_naming_it_with_a_valid_bag(launched) -> N
 
 
 
+def _ended_whole_after_the_fields_silence(run: LaunchedRun, k_total: int
+                                          ) -> tuple[dict, dict]:
+    """(the hub's "done", the bag's facts) of a run that did all its iterations and whose
+    bag records the field's silence and its return, once each."""
+    run.status.poll()
+    done = run.status.last("done")
+    assert done is not None and done["k"] == k_total, done
+    facts = info(run.folder / "bag")
+    events = [f for f in facts["faults"] if "the field" in f]
+    assert len(events) == 2 and "has not answered its poses" in events[0], facts["faults"]
+    assert "the field answers again" in events[1], facts["faults"]
+    return done, facts
+
+
 def test_a_silent_field_over_udp_is_waited_for_not_restarted(launched) -> None:
     """Over UDP (``--transport udp``) a field silent for 10 s is late, not stuck: the
     launcher says so and keeps it (a new one would have to discover every node anew);
@@ -209,13 +223,7 @@ def test_a_silent_field_over_udp_is_waited_for_not_restarted(launched) -> None:
                      r"data go over UDP", run.output), run.output
     assert "restarting it (" not in run.output
     assert run.pids() == before  # nobody restarted, the field least of all
-    run.status.poll()
-    done = run.status.last("done")
-    assert done is not None and done["k"] == k_total, done
-    facts = info(run.folder / "bag")
-    events = [f for f in facts["faults"] if "the field" in f]
-    assert len(events) == 2 and "has not answered its poses" in events[0], facts["faults"]
-    assert "the field answers again" in events[1], facts["faults"]
+    _ended_whole_after_the_fields_silence(run, k_total)
 
 
 def test_a_field_stuck_during_the_run_is_restarted_and_the_agents_step_again(
@@ -241,13 +249,7 @@ def test_a_field_stuck_during_the_run_is_restarted_and_the_agents_step_again(
     assert after["field"] != before["field"] and not alive(before["field"])
     assert {k: v for k, v in after.items() if k != "field"} == {
         k: v for k, v in before.items() if k != "field"}  # nobody else restarted
-    run.status.poll()
-    done = run.status.last("done")
-    assert done is not None and done["k"] == k_total, done
-    facts = info(run.folder / "bag")
-    events = [f for f in facts["faults"] if "the field" in f]
-    assert len(events) == 2 and "has not answered its poses" in events[0], facts["faults"]
-    assert "the field answers again" in events[1], facts["faults"]
+    done, facts = _ended_whole_after_the_fields_silence(run, k_total)
     # An agent-iteration is either commanded or held (and a command may come late for
     # an iteration it was held in: at most one such iteration, at the field's return).
     commands = sum(facts["agents"][str(i)]["cmd_vel"] for i in range(DEFAULT.n))
