@@ -25,6 +25,10 @@ SEARCH_VARS = ("PYTHONPATH", "LD_LIBRARY_PATH")
 #: What a sourced ROS install also sets; harmless alone, dropped with the rest.
 MARKER_VARS = ("ROS_DISTRO", "ROS_VERSION", "ROS_PYTHON_VERSION")
 
+#: ``ZO_EVENT_THREADS=keep`` in a node's environment leaves Fast DDS's event threads under
+#: the process's policy (:func:`zo_msgs_py.runtime.demote_event_threads`).
+EVENT_THREADS_VAR = "ZO_EVENT_THREADS"
+
 #: sys.path entries dropped by :func:`scrub_sys_path` in this process.
 SCRUBBED: list[str] = []
 

@@ -37,6 +37,8 @@ from rclpy.subscription import Subscription
 from rclpy.task import Future
 from rclpy.timer import Timer
 
+from zo_msgs_py import environment
+
 #: Raised by rcl calls made on an invalidated context (publishing after SIGTERM).
 RCLError: type[Exception] = _rclpy_impl.RCLError
 READY = "ready"
@@ -292,8 +294,9 @@ def run(prog: str, args: list[str] | None, make_nodes: Callable[[], Iterator[Nod
 
 #: Fast DDS names its timed-events thread ``dds.ev.<participant>`` (Fast DDS 2.14).
 EVENT_THREAD_PREFIX = "dds.ev."
-#: ``ZO_EVENT_THREADS=keep`` leaves the event threads as they are (the benchmark compares).
-EVENT_THREADS_VAR = "ZO_EVENT_THREADS"
+#: ``ZO_EVENT_THREADS=keep`` leaves the event threads as they are (the benchmark compares;
+#: the launcher sets it for runs of many processes, :mod:`zo_field.launch.children`).
+EVENT_THREADS_VAR = environment.EVENT_THREADS_VAR
 
 
 def demote_event_threads() -> list[int]:

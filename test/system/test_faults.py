@@ -446,12 +446,18 @@ rclpy.try_shutdown()
 """
 
 
-@pytest.mark.parametrize("policy", ["batch", "normal"])
+@pytest.mark.parametrize(("policy", "kept"), [("batch", False), ("normal", False),
+                                             ("batch", True)])
 def test_only_a_batch_process_puts_its_dds_event_thread_under_sched_idle(
-        domain: int, policy: str) -> None:
+        domain: int, policy: str, kept: bool) -> None:
     """A node process under batch (the lockstep's) demotes Fast DDS's event thread and no
-    other; under normal (real time's) every thread keeps its policy."""
+    other; under normal (real time's) every thread keeps its policy, and so under batch
+    with ZO_EVENT_THREADS=keep (``kept``: what the launcher sets for a run of many
+    processes per core, zo_field.launch.children.event_threads_env)."""
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    env.pop(runtime.EVENT_THREADS_VAR, None)
+    if kept:
+        env.update(children.event_threads_env(children.DEMOTE_PER_CORE + 1, cores=1))
     out = subprocess.run([sys.executable, "-c", _PROBE], env=env, capture_output=True,
                          text=True, timeout=60, check=True,
                          preexec_fn=children.setup(policy)).stdout
@@ -460,11 +466,12 @@ def test_only_a_batch_process_puts_its_dds_event_thread_under_sched_idle(
     events = [t for t in threads if t[0].startswith(runtime.EVENT_THREAD_PREFIX)]
     others = [t for t in threads if t not in events]
     assert events and others, threads  # a participant's threads, and the process's own
-    if policy == "batch":
+    if policy == "batch" and not kept:
         assert all(p == os.SCHED_IDLE and d for _, p, d in events), events
         assert all(p == os.SCHED_BATCH and not d for _, p, d in others), others
     else:
-        assert all(p == os.SCHED_OTHER and not d for _, p, d in threads), threads
+        own = children.POLICIES[policy]
+        assert all(p == own and not d for _, p, d in threads), threads
 
 
 def assert_in_launchers_session(pid: int, launcher: int, name: str) -> None:

@@ -143,6 +143,20 @@ def test_a_node_process_leads_its_own_group_in_the_launchers_session() -> None:
     assert sid == os.getsid(0)
 
 
+def test_dds_event_threads_are_kept_under_batch_only_beyond_the_processes_per_core() -> None:
+    """127 agents as 129 processes on 2 cores keep them (a thread under SCHED_IDLE starved
+    there holding its participant's lock); 61 as 63, and the 9 of the default run, do not."""
+    keep = {environment.EVENT_THREADS_VAR: "keep"}
+    limit = children.DEMOTE_PER_CORE
+    assert children.event_threads_env(129, cores=2) == keep
+    assert children.event_threads_env(63, cores=2) == children.event_threads_env(9, cores=2) == {}
+    assert children.event_threads_env(2 * limit, cores=2) == {}
+    assert children.event_threads_env(2 * limit + 1, cores=2) == keep
+    assert children.event_threads_env(129, cores=4) == {}  # more cores, more room
+    with pytest.raises(ValueError, match="got 0 and 2"):
+        children.event_threads_env(0, cores=2)
+
+
 def test_an_unknown_scheduling_policy_is_refused_naming_it(tmp_path: Path, capsys) -> None:
     with pytest.raises(ValueError, match="'fifo'"):
         children.setup("fifo")

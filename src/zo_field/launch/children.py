@@ -19,7 +19,22 @@ processes wake about half as often, and the default run goes about a third faste
 it asks for no privilege. A node under batch also puts Fast DDS's timer thread under
 ``SCHED_IDLE`` once the run has begun (:func:`zo_msgs_py.runtime.demote_event_threads`):
 woken for every reader of every sample written, it had been the publishers' most
-frequent preemptor.
+frequent preemptor. Not in a run of more than :data:`DEMOTE_PER_CORE` node processes per
+core (:func:`event_threads_env`): there the participants' own traffic keeps every core
+busy before iteration 0 and after it, so a thread under ``SCHED_IDLE`` hardly runs at all,
+and while it waits it may hold a lock of its participant that the participant's receive
+thread needs. 127 agents as 129 processes (64 per core), 200 iterations, 2026-12-22: an
+agent's receive thread was found waiting on a futex with 4.5 MB of datagrams queued on its
+socket while the event thread, runnable, did not run (``/proc/PID/task/*/wchan``, ``ss
+-uam``); the agents stopped answering, then the field did, and two such runs started 100 s
+apart both stood still for good (at iterations 6 and 186, every agent held in every
+iteration). With the threads kept under batch the same two runs ended whole (one held 298
+agent-iterations while the other started); with them at nice 19 instead of ``SCHED_IDLE``
+the first stood still again. Alone, a run goes at 4.0-4.7 it/s demoted (4 runs) and at 3.9
+with the threads kept (one started after 107 s; one started after 40 s, while discovery
+still ran, went at 1.0). At 63 processes (32 per core) demoting them still pays: 61 agents
+ran 300 iterations at 12.4 and 12.2 it/s against 10.0 and 11.0 with them kept
+(alternating, 2026-12-22).
 
 Process group, not session: a node is the leader of its own process group, so a Ctrl-C in
 the launcher's terminal reaches the launcher alone, which stops the nodes in order; but it
@@ -33,7 +48,7 @@ other groups (the field's main thread 0.96 times per iteration against 0.1 in on
 fast (four rounds of 1500 iterations, alternating: 1.17, 1.13, 1.17, 1.09). The run as a
 whole now shares one group's CPU with whatever else runs in the launcher's session.
 
-Pure standard library.
+Pure standard library (and :mod:`zo_msgs_py.environment`, which is too).
 """
 
 from __future__ import annotations
@@ -44,6 +59,8 @@ import os
 import signal
 from collections.abc import Callable
 
+from zo_msgs_py.environment import EVENT_THREADS_VAR
+
 #: The policies ``zo-launch --scheduling`` offers, and their Linux constants.
 POLICIES = {"batch": getattr(os, "SCHED_BATCH", 3), "normal": getattr(os, "SCHED_OTHER", 0)}
 #: The default policy per mode: throughput for the lockstep, whose iterations are bursts of
@@ -52,6 +69,9 @@ POLICIES = {"batch": getattr(os, "SCHED_BATCH", 3), "normal": getattr(os, "SCHED
 DEFAULT_POLICY = "batch"
 DEFAULT_POLICIES = {"lockstep": DEFAULT_POLICY, "realtime": "normal"}
 _PR_SET_PDEATHSIG = 1
+#: Node processes per core above which Fast DDS's event threads stay under the process's
+#: policy instead of ``SCHED_IDLE`` (see the module docstring).
+DEMOTE_PER_CORE = 40
 
 
 def _check(policy: str) -> None:
@@ -102,3 +122,19 @@ def setup(policy: str) -> Callable[[], None]:
         set_policy(policy)
 
     return preexec
+
+
+def event_threads_env(processes: int, cores: int | None = None) -> dict[str, str]:
+    """What a run of ``processes`` node processes on ``cores`` cores (default: this
+    machine's) adds to its nodes' environment: ``ZO_EVENT_THREADS=keep`` beyond
+    :data:`DEMOTE_PER_CORE` processes per core (see the module docstring), else nothing.
+
+    Raises:
+        ValueError: If ``processes`` or ``cores`` is not a positive count.
+    """
+    if cores is None:
+        cores = (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
+                 else os.cpu_count() or 1)
+    if processes < 1 or cores < 1:
+        raise ValueError(f"processes and cores must be ≥ 1, got {processes} and {cores}")
+    return {EVENT_THREADS_VAR: "keep"} if processes > DEMOTE_PER_CORE * cores else {}

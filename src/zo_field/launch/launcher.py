@@ -29,7 +29,10 @@
   processes with ``--discovery server``, where the shared-memory transport breaks under
   load (:mod:`.stall`).
 * ``--scheduling batch|normal``: every node process runs under Linux ``SCHED_BATCH`` (the
-  lockstep's default) or ``SCHED_OTHER`` (real time's) (:mod:`zo_field.launch.children`).
+  lockstep's default) or ``SCHED_OTHER`` (real time's) (:mod:`zo_field.launch.children`);
+  under batch each node's Fast DDS event thread goes under ``SCHED_IDLE`` once the run has
+  begun, except in runs of more than :data:`children.DEMOTE_PER_CORE` node processes per
+  core (``ZO_EVENT_THREADS=keep`` in their environment, unless the caller's shell sets it).
 * ``--mode realtime`` (lockstep is the default): no node waits for another. The hub
   integrates ẋ = v on the wall clock, each agent steps on its own timer (``--rate HZ``,
   per-agent rates and jitter in the scenario's ``realtime:`` section,
@@ -652,13 +655,22 @@ def _announce(args: argparse.Namespace, sc: Scenario, launch: Launch, folder: Pa
     local = env.get("ROS_AUTOMATIC_DISCOVERY_RANGE") == "LOCALHOST"
     attach = write_ros_env(folder, env)
     print(f"zo-launch: {sc.name}: {sc.n} agents, {iterations} iterations, "
-          f"{len(launch.children)} processes (scheduling {args.scheduling}), topic data "
+          f"{len(launch.children)} processes (scheduling {args.scheduling}"
+          f"{_event_threads(args.scheduling, env)}), topic data "
           f"over {transport if local else 'Fast DDS default transports'}, "
           f"ROS_DOMAIN_ID={domain}, output {folder}",
           flush=True)
     print(f"zo-launch: attach the ros2 CLI with: source {attach}", flush=True)
     if args.foxglove:
         print(f"zo-launch: live view for Foxglove on ws://127.0.0.1:{args.foxglove}", flush=True)
+
+
+def _event_threads(policy: str, env: dict[str, str]) -> str:
+    """What the announcement says of Fast DDS's event threads (:mod:`.children`)."""
+    if policy != "batch":
+        return ""
+    kept = env.get(environment.EVENT_THREADS_VAR) == "keep"
+    return ", DDS event threads " + ("kept under batch" if kept else "idle once started")
 
 
 def _run(args: argparse.Namespace, sc: Scenario, src: Path | dict[str, Any], iterations: int,
@@ -671,6 +683,8 @@ def _run(args: argparse.Namespace, sc: Scenario, src: Path | dict[str, Any], ite
         c.policy = args.scheduling
     transport = transport_for(args.transport, sc, args.agents_per_process, args.discovery)
     env = ros_env(domain, args.discovery, args.peers, args.executor, transport)
+    for var, value in children.event_threads_env(len(launch.children)).items():
+        env.setdefault(var, value)  # a value of the caller's shell stands
     env["ROS_LOG_DIR"] = str((folder / "logs" / "ros").resolve())  # rcl's own log files
     ds = None
     port = discovery_server.free_port() if args.discovery == "server" else 0
