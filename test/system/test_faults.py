@@ -585,7 +585,9 @@ def test_a_fork_server_run_keeps_each_node_its_own_isolated_process(launched) ->
     of its own with the run's environment and its own log; the run equals a cold one."""
     run = launched("--fork-server", "--iterations", "60", "--no-report", name="fork")
     assert run.wait(timeout=120) == 0, run.output
-    assert f"{DEFAULT.n + 2} processes (scheduling batch)" in run.output
+    # 9 processes on any host: their event threads go idle once the run has begun.
+    assert (f"{DEFAULT.n + 2} processes (scheduling batch, DDS event threads idle once "
+            "started)") in run.output
     pids = run.pids()
     assert len(set(pids.values())) == len(pids) == DEFAULT.n + 2
     assert not any(alive(p) for p in pids.values())
