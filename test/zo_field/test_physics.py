@@ -32,11 +32,30 @@ def test_a_silent_agent_is_zeroed_after_the_timeout_and_rejoins() -> None:
     p = _physics(timeout=0.1)
     p.command(0, 0, np.array([1.0, 0.0]))
     gone, _ = p.advance(0.5)
-    assert gone == [0, 1]  # both silent for longer than 0.1 s
+    assert gone == [(2, 0), (2, 1)]  # both silent for longer than 0.1 s, found at t = 0.11
     np.testing.assert_allclose(p.x[0], [0.11, 0.0], atol=1e-9)  # moved only until the timeout
     assert p.command(0, 3, np.array([0.0, 1.0])).rejoined
     assert not p.command(0, 4, np.array([0.0, 1.0])).rejoined
     assert p.held_seconds > 0
+
+
+def test_a_late_advance_names_the_tick_each_timeout_fell_in_and_holds_from_the_next() -> None:
+    """One advance over many ticks (the hub's timer late on a loaded host): an agent moves
+    on its velocity until its own timeout, so it is found absent at the tick reached then,
+    not at the tick the advance began from, and stands from the next tick on."""
+    p = Physics(np.zeros((2, 2)), physics_rate=100.0, steps_per_tick=5, command_timeout=0.1,
+                max_step=10.0, step_time=0.1)
+    p.advance(0.05)  # tick 1
+    p.command(1, 1, np.array([0.0, 1.0]))
+    p.advance(0.1)  # tick 2
+    p.command(0, 2, np.array([1.0, 0.0]))
+    gone, ticks = p.advance(1.0)
+    assert gone == [(3, 1), (4, 0)]  # heard at 0.05 and 0.1: silent from 0.16 and 0.21
+    x = dict(ticks)
+    for i, k_gone in ((1, 3), (0, 4)):
+        assert not np.array_equal(x[k_gone + 1][i], x[k_gone][i])  # it moved until then
+        for k in range(k_gone + 2, 21):
+            np.testing.assert_array_equal(x[k][i], x[k_gone + 1][i])
 
 
 def test_an_older_command_is_ignored_and_a_long_one_refused() -> None:

@@ -104,17 +104,23 @@ class Physics:
         """The last sensor tick reached (tick 0 is the start)."""
         return self.steps // self.steps_per_tick
 
-    def advance(self, until: float) -> tuple[list[int], list[tuple[int, FloatArray]]]:
-        """Integrate up to physics time ``until`` (whole steps); returns the agents that
-        became absent on the way, and each tick crossed with its positions."""
-        gone: list[int] = []
+    def advance(self, until: float) -> tuple[list[tuple[int, int]], list[tuple[int, FloatArray]]]:
+        """Integrate up to physics time ``until`` (whole steps).
+
+        Returns:
+            The agents that became absent on the way, each as (tick, agent): the last tick
+            reached when its timeout fell, so its positions from the next tick on are held
+            (a late timer crosses several ticks, and the agent moves until its own timeout
+            within them); and each tick crossed with its positions.
+        """
+        gone: list[tuple[int, int]] = []
         ticks: list[tuple[int, FloatArray]] = []
         while self.t + self.h <= until + 1e-12:
             silent = self.t - self.heard_at > self.command_timeout
             for i in np.flatnonzero(silent):
                 if int(i) not in self.absent:
                     self.absent.add(int(i))
-                    gone.append(int(i))
+                    gone.append((self.tick, int(i)))
             self.v[silent | (self.t - self.heard_at >= self.hold - 1e-12)] = 0.0
             self.held_seconds += self.h * int(np.count_nonzero(silent))
             self.x = self.x + self.v * self.h

@@ -82,15 +82,9 @@ class RealtimeHub(HubNode):
         if self.lockstep.k < 0 or self.finished or self.draining_since is not None:
             return
         gone, ticks = self.physics.advance(time.monotonic() - self.t_start)
-        if gone:
-            k = self.lockstep.k
-            timeout = self.physics.command_timeout
-            self.report(DiagnosticStatus.WARN,
-                        f"tick {k}: no command from agents {gone} within {timeout:g} s; "
-                        f"held in place until they are heard again",
-                        {"iteration": str(k), "agents": ",".join(map(str, gone)),
-                         "event": "absent"})
         for k, x in ticks:
+            self.report_absent([g for g in gone if g[0] < k])
+            gone = [g for g in gone if g[0] >= k]
             final = k >= self.iterations
             self.publish_state(k, x, final)
             self.lockstep.begin(k)
@@ -98,6 +92,20 @@ class RealtimeHub(HubNode):
                 self.report_refusals()
                 self.draining_since = time.monotonic()
                 return
+        self.report_absent(gone)
+
+    def report_absent(self, gone: list[tuple[int, int]]) -> None:
+        """Say on /diagnostics which agents timed out, each group with the last tick reached
+        when its timeout fell (held in place from the next tick on), before that next tick
+        is published."""
+        timeout = self.physics.command_timeout
+        for k in sorted({k for k, _ in gone}):
+            agents = [i for t, i in gone if t == k]
+            self.report(DiagnosticStatus.WARN,
+                        f"tick {k}: no command from agents {agents} within {timeout:g} s; "
+                        f"held in place until they are heard again",
+                        {"iteration": str(k), "agents": ",".join(map(str, agents)),
+                         "event": "absent"})
 
     def on_command(self, i: int, data: bytes, _t: int) -> None:
         if self.lockstep.k < 0 or self.finished or self.draining_since is not None:
