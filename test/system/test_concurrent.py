@@ -51,16 +51,23 @@ def test_default_runs_started_together_all_finish_with_correct_bags(tmp_path: Pa
     assert folders == {tmp_path / "runs" / ("default" if i == 0 else f"default-{i + 1}")
                        for i in range(runs)}
     expected = sim.simulate(DEFAULT, iterations=ITERATIONS).x
+    said = {Path(m.group(2)): run.output for run, m in zip(started, announced, strict=True)
+            if m}
     for folder in folders:
         bag = folder / "bag"
         with (bag / "bag.mcap").open("rb") as f:
             assert make_reader(f).get_summary() is not None  # closed, valid
         facts = info(bag)
-        # Should a run stall, say where: each agent's topic counts (its poses from the hub,
-        # its measurements from the field, its commands) and the ends of the logs.
-        assert all(facts["agents"][str(i)]["cmd_vel"] == ITERATIONS
-                   for i in range(DEFAULT.n)), (facts["agents"], facts["faults"][:5],
-                                                _log_ends(folder))
+        # Should a run stall, say where, shortest first (a cut message keeps the start):
+        # the commands per agent, what the launcher said beyond its start, the first
+        # faults; then each agent's topic counts and the ends of the logs.
+        commands = {i: facts["agents"][str(i)]["cmd_vel"] for i in range(DEFAULT.n)}
+        launcher = [line for line in said[folder].splitlines()
+                    if line.startswith("zo-launch:") and "ROS_DOMAIN_ID=" not in line
+                    and "attach the ros2 CLI" not in line]
+        assert all(c == ITERATIONS for c in commands.values()), (
+            f"{folder.name}: commands {commands}", launcher, facts["faults"][:5],
+            facts["agents"], _log_ends(folder))
         # No run heard another's messages, and none acted on a neighbour timeout.
         assert not facts["faults"], (facts["faults"][:5], _log_ends(folder, 20))
         rec = read_run(bag, DEFAULT.n, DEFAULT.dimension, DEFAULT.dt)
