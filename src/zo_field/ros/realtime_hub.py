@@ -11,8 +11,9 @@ node answers each pose as it comes; each agent steps on its own timer
 A command is the agent's velocity (``linear``), held until its next one, for at most the
 agent's step period max(step_time, 1 / rate) (so it moves the agent by one step at most);
 after ``realtime.command_timeout`` seconds without a command the agent is reported absent
-on ``/diagnostics`` as in lockstep ("tick k: no command from agents [...]") and "back" when it
-is heard again. A command stamped with a tick not yet published, not finite, or whose step
+on ``/diagnostics`` as in lockstep ("tick k: no command from agents [...]", k the last tick
+reached when its timeout fell, so it stands from tick k + 1 on) and "back" when it is heard
+again. A command stamped with a tick not yet published, not finite, or whose step
 ‖v‖ · step_time exceeds ``max_step`` is refused. The run ends after its last tick
 (``--duration``), as the lockstep ends after its last iteration.
 
