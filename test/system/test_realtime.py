@@ -11,6 +11,7 @@ import json
 import os
 import re
 import signal
+import time
 
 import numpy as np
 import pytest
@@ -91,6 +92,36 @@ def test_absences_pairs_each_absence_with_the_back_that_ends_it() -> None:
     assert absences(events, 3) == [(9, 12), (72, 104), (110, 140), (200, None)]
     assert absences(events, 1) == [(111, None)]
     assert absences(events, 2) == []
+
+
+def test_a_hub_stopped_for_a_while_names_each_absence_where_its_agent_stands(launched) -> None:
+    """The hub's process stopped for 1.5 s (SIGSTOP, a loaded host at its worst): on
+    waking, one integration crosses 30 ticks, and every agent times out within them, each
+    after moving on its last velocity until its own timeout. The hub names each absence
+    with the last tick before that timeout, so the agent stands from the next tick until it
+    is heard again (the CI failure of 2026-12-22 named the tick the integration began
+    from, and the agent had moved after it)."""
+    run = launched("--mode", "realtime", "--duration", "12", "--set", NEAR, "--no-report",
+                   name="rtstop")
+    wait_for(lambda: run.iteration() >= 40, 60, "tick 40")
+    hub = run.pids()["hub"]
+    os.kill(hub, signal.SIGSTOP)
+    try:
+        time.sleep(1.5)
+    finally:
+        os.kill(hub, signal.SIGCONT)
+    assert run.wait(timeout=120) == 0, run.output
+    sc, rec = load_run(run.folder / "bag")
+    events = [m for _, m in rec.events]
+    found = 0
+    for i in range(sc.n):
+        for k_from, k_to in absences(events, i):
+            found += 1
+            held = rec.x[k_from + 1:k_to, i]
+            np.testing.assert_array_equal(held, np.broadcast_to(held[:1], held.shape),
+                                          err_msg=f"agent {i}, ticks {k_from + 1}..{k_to}: "
+                                                  f"{events}")
+    assert found >= sc.n, events  # the stop outlasted the 0.5 s timeout: everyone timed out
 
 
 @pytest.mark.parametrize("death", ["continue", "respawn"])
