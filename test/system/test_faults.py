@@ -88,10 +88,12 @@ def test_an_agent_killed_at_a_random_iteration(launched, run_index: int) -> None
     else:
         assert run.wait(timeout=180) == 0, run.output
     after = run.pids()
-    for name, pid in before.items():  # no other node crashed or was restarted
-        if name != f"agent_{victim}":
-            assert after[name] == pid, name
-    assert ("restarting it" in run.output) == respawn
+    stuck = _stuck_field_restarted(run.output, before["field"])
+    for name, pid in before.items():  # no other node crashed or was restarted, but a
+        if name not in {f"agent_{victim}", *stuck}:  # field the launcher found stuck
+            assert after[name] == pid, (name, run.output)
+    assert bool(re.search(rf"node agent_{victim} exited with status -?\d+; restarting it",
+                          run.output)) == respawn
     assert ("going on without it" in run.output) == (not respawn)
     assert not any(alive(p) for p in after.values())
     bag = run.folder / "bag"
@@ -124,6 +126,18 @@ def test_an_agent_killed_at_a_random_iteration(launched, run_index: int) -> None
     k_silent = np.flatnonzero(silent)
     assert k_silent.size > 0
     np.testing.assert_array_equal(rec.x[k_silent + 1, victim], rec.x[k_silent, victim])
+
+
+def _stuck_field_restarted(output: str, pid: int) -> set[str]:
+    """{"field"} if the launcher said it restarted the field process ``pid`` as stuck, else
+    {}. A participant can get stuck in Fast DDS 2.14's shared-memory port recovery
+    (eProsima/Fast-DDS#6485, zo_field.launch.stall) when a peer dies or is replaced, and the
+    launcher then replaces the field as designed: seen in CI after a killed agent (10 kills
+    per CI run) and after a deaf agent's replacement. Such a restart is a second, announced
+    fault that the fault tests tolerate; their own claims stay checked."""
+    said = re.search(rf"the field \(pid {pid}\) has answered no pose for [\d.]+ s in "
+                     r"iteration \d+, though its process lives; restarting it \(1/2\)", output)
+    return {"field"} if said else set()
 
 
 def _reported_absent(faults: list[str]) -> set[int]:
@@ -323,12 +337,9 @@ def test_an_agent_deaf_from_the_start_is_replaced_and_catches_up_on_iteration_0(
     assert said == [("/agent_3/agent", "agent_3", str(before["agent_3"]))], run.output
     after = run.pids()
     assert after["agent_3"] != before["agent_3"] and not alive(before["agent_3"])
-    # Nobody else is replaced, but for a field the launcher finds stuck and says so (the
-    # shared-memory deadlock of zo_field.launch.stall, seen once in CI right after the
-    # deaf agent's replacement); the run must be whole all the same.
-    stuck = {"field"} if re.search(
-        rf"the field \(pid {before['field']}\) has answered no pose for [\d.]+ s in "
-        r"iteration \d+, though its process lives; restarting it \(1/2\)", run.output) else set()
+    # Nobody else is replaced, but for a field the launcher finds stuck (seen once in CI
+    # right after the deaf agent's replacement); the run must be whole all the same.
+    stuck = _stuck_field_restarted(run.output, before["field"])
     assert {k: v for k, v in after.items() if k not in {"agent_3", *stuck}} == {
         k: v for k, v in before.items() if k not in {"agent_3", *stuck}}, run.output
     log = (run.folder / "logs" / "agent_3.log").read_text()

@@ -94,13 +94,15 @@ def test_absences_pairs_each_absence_with_the_back_that_ends_it() -> None:
     assert absences(events, 2) == []
 
 
-def test_a_hub_stopped_for_a_while_names_each_absence_where_its_agent_stands(launched) -> None:
-    """The hub's process stopped for 1.5 s (SIGSTOP, a loaded host at its worst): on
-    waking, one integration crosses 30 ticks, and every agent times out within them, each
-    after moving on its last velocity until its own timeout. The hub names each absence
-    with the last tick before that timeout, so the agent stands from the next tick until it
-    is heard again (the CI failure of 2026-12-22 named the tick the integration began
-    from, and the agent had moved after it)."""
+def test_a_hub_stopped_for_a_while_says_it_ran_late_and_blames_no_agent_for_it(launched) -> None:
+    """The hub's process stopped for 1.5 s (SIGSTOP, a loaded host at its worst): on waking
+    its integration crosses about 30 ticks at once. No agent could hear a tick meanwhile,
+    so the hub says it ran late and counts none of them absent in those ticks (the CI
+    failure of 2026-12-22: the hub called all seven absent after such a stall, and named the
+    tick the integration began from, though the agents had moved after it). Any absence
+    reported stands still from the tick after the one it names. (Later absences can
+    follow: a command sent during the stop may wait in the hub's queue for more than the
+    timeout after it wakes; seen in 2 of 7 runs, about 40 ticks after the stop.)"""
     run = launched("--mode", "realtime", "--duration", "12", "--set", NEAR, "--no-report",
                    name="rtstop")
     wait_for(lambda: run.iteration() >= 40, 60, "tick 40")
@@ -113,15 +115,23 @@ def test_a_hub_stopped_for_a_while_names_each_absence_where_its_agent_stands(lau
     assert run.wait(timeout=120) == 0, run.output
     sc, rec = load_run(run.folder / "bag")
     events = [m for _, m in rec.events]
-    found = 0
+    late = [re.match(r"tick (\d+): the hub ran ([\d.]+) s late \(its process did not run\)", m)
+            for m in events]
+    said = [(int(m.group(1)), float(m.group(2))) for m in late if m]
+    assert len(said) == 1 and said[0][0] >= 40 and said[0][1] >= 1.2, events
+    k_late, crossed = said[0][0], int(said[0][1] / sc.dt)  # the ticks the stall crossed
     for i in range(sc.n):
-        for k_from, k_to in absences(events, i):
-            found += 1
+        spans = absences(events, i)
+        assert not [a for a, _ in spans if k_late <= a <= k_late + crossed], (i, events)
+        for k_from, k_to in spans:  # others, on a loaded host
             held = rec.x[k_from + 1:k_to, i]
             np.testing.assert_array_equal(held, np.broadcast_to(held[:1], held.shape),
                                           err_msg=f"agent {i}, ticks {k_from + 1}..{k_to}: "
                                                   f"{events}")
-    assert found >= sc.n, events  # the stop outlasted the 0.5 s timeout: everyone timed out
+    # Everyone commanded again after the stall, to the end.
+    last = max(k for k, _ in rec.velocity)
+    for i in range(sc.n):
+        assert max(k for k, a in rec.velocity if a == i) >= last - 4, i
 
 
 @pytest.mark.parametrize("death", ["continue", "respawn"])

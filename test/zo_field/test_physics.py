@@ -58,6 +58,27 @@ def test_a_late_advance_names_the_tick_each_timeout_fell_in_and_holds_from_the_n
             np.testing.assert_array_equal(x[k][i], x[k_gone + 1][i])
 
 
+def test_time_the_hub_did_not_run_does_not_count_towards_the_timeout() -> None:
+    """The hub's timer came late (its process did not run): no agent could hear a tick, so
+    that time is excused from every command timeout, but not from a velocity's hold."""
+    p = _physics(timeout=0.1)
+    p.command(0, 0, np.array([1.0, 0.0]))
+    p.advance(0.05)
+    p.excuse(0.3)
+    gone, _ = p.advance(0.4)
+    assert gone == []  # 0.4 s on the clock, 0.1 of it counted
+    gone, _ = p.advance(0.5)
+    assert gone == [(8, 0), (8, 1)]  # silent beyond 0.1 s from t = 0.41 (0.3 excused)
+    with pytest.raises(ValueError, match=r"seconds excused must be a number ≥ 0, got -1\.0"):
+        p.excuse(-1.0)
+    held = Physics(np.zeros((1, 2)), physics_rate=100.0, steps_per_tick=5, command_timeout=1.0,
+                   max_step=1.0, step_time=0.1, hold=[0.1])
+    held.command(0, 0, np.array([2.0, 0.0]))
+    held.excuse(0.5)
+    held.advance(0.5)
+    np.testing.assert_allclose(held.x[0], [0.2, 0.0], atol=1e-12)  # one step, as unexcused
+
+
 def test_an_older_command_is_ignored_and_a_long_one_refused() -> None:
     p = _physics()
     p.command(0, 5, np.array([1.0, 0.0]))

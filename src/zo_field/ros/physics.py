@@ -9,7 +9,8 @@ Rules: integration runs in fixed steps of ``1 / physics_rate`` seconds; a veloci
 until the agent's next command replaces it, for at most the agent's ``hold`` seconds (the
 time its step is spread over, so one command moves it by its step at most), and when no
 command has come for ``command_timeout`` seconds the agent is *absent*, held in place, until
-it is heard again. A command older than the agent's last (by stamp) is ignored; one that
+it is heard again; time the hub itself did not run is not counted (:meth:`Physics.excuse`).
+A command older than the agent's last (by stamp) is ignored; one that
 is not finite or whose step ‖v‖ · ``step_time`` exceeds ``max_step`` is refused and
 changes nothing.
 """
@@ -73,6 +74,9 @@ class Physics:
         #: Per agent: when its last command came (seconds on the physics clock; the start
         #: counts as one, so every agent has ``command_timeout`` for its first).
         self.heard_at = np.zeros(self.n)
+        #: Per agent: when its command timeout counts from: its last command, moved later by
+        #: the time the hub itself did not run (:meth:`excuse`).
+        self.waited_from = np.zeros(self.n)
         self.last_stamp = np.full(self.n, -1, dtype=np.int64)
         self.absent: set[int] = set()
         #: Physics time, seconds since the start.
@@ -96,8 +100,20 @@ class Physics:
         self.absent.discard(i)
         self.last_stamp[i] = k
         self.v[i] = v
-        self.heard_at[i] = self.t
+        self.heard_at[i] = self.waited_from[i] = self.t
         return Heard(rejoined)
+
+    def excuse(self, seconds: float) -> None:
+        """The hub's process did not run for ``seconds`` (its timer came that late): no
+        agent could hear a tick meanwhile, so that time does not count towards anyone's
+        command timeout. The velocities still hold for their ``hold`` only.
+
+        Raises:
+            ValueError: If ``seconds`` is not a number ≥ 0.
+        """
+        if not (math.isfinite(seconds) and seconds >= 0.0):
+            raise ValueError(f"seconds excused must be a number ≥ 0, got {seconds!r}")
+        self.waited_from += seconds
 
     @property
     def tick(self) -> int:
@@ -116,7 +132,7 @@ class Physics:
         gone: list[tuple[int, int]] = []
         ticks: list[tuple[int, FloatArray]] = []
         while self.t + self.h <= until + 1e-12:
-            silent = self.t - self.heard_at > self.command_timeout
+            silent = self.t - self.waited_from > self.command_timeout
             for i in np.flatnonzero(silent):
                 if int(i) not in self.absent:
                     self.absent.add(int(i))

@@ -13,8 +13,11 @@ agent's step period max(step_time, 1 / rate) (so it moves the agent by one step 
 after ``realtime.command_timeout`` seconds without a command the agent is reported absent
 on ``/diagnostics`` as in lockstep ("tick k: no command from agents [...]", k the last tick
 reached when its timeout fell, so it stands from tick k + 1 on) and "back" when it is heard
-again. A command stamped with a tick not yet published, not finite, or whose step
-‖v‖ · step_time exceeds ``max_step`` is refused. The run ends after its last tick
+again. Time the hub itself did not run (its timer later than a tick: a loaded host) does not
+count towards that timeout, since no agent could hear a tick meanwhile; when it reaches the
+timeout the hub says so ("tick k: the hub ran S s late ..."). A command stamped with a
+tick not yet published, not finite, or whose step ‖v‖ · step_time exceeds ``max_step`` is
+refused. The run ends after its last tick
 (``--duration``), as the lockstep ends after its last iteration.
 
 Parameters: the lockstep hub's (``command_timeout`` is the real-time one here).
@@ -82,7 +85,20 @@ class RealtimeHub(HubNode):
         """Integrate up to now; publish every tick crossed, the last one final."""
         if self.lockstep.k < 0 or self.finished or self.draining_since is not None:
             return
-        gone, ticks = self.physics.advance(time.monotonic() - self.t_start)
+        now = time.monotonic() - self.t_start
+        # Late by more than a tick: the hub's process did not run (a loaded host, a stop).
+        # Nobody heard a tick meanwhile, so the agents' silence then is not theirs.
+        late = now - self.physics.t - 1.0 / self.scenario.realtime.sensor_rate
+        if late > 0.0:
+            self.physics.excuse(late)
+            if late >= self.physics.command_timeout:
+                k = self.lockstep.k
+                self.report(DiagnosticStatus.WARN,
+                            f"tick {k}: the hub ran {late:.2f} s late (its process did not "
+                            f"run); that time does not count towards the agents' command "
+                            f"timeout", {"iteration": str(k), "seconds": f"{late:.3f}",
+                                         "event": "hub_late"})
+        gone, ticks = self.physics.advance(now)
         for k, x in ticks:
             self.report_absent([g for g in gone if g[0] < k])
             gone = [g for g in gone if g[0] >= k]
