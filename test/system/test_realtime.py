@@ -102,7 +102,7 @@ def test_a_hub_stopped_for_a_while_says_it_ran_late_and_blames_no_agent_for_it(l
     tick the integration began from, though the agents had moved after it). Any absence
     reported stands still from the tick after the one it names. (Later absences can
     follow: a command sent during the stop may wait in the hub's queue for more than the
-    timeout after it wakes; seen in 2 of 7 runs, about 40 ticks after the stop.)"""
+    timeout after it wakes; seen in 3 of 7 runs, about 40 ticks after the stop.)"""
     run = launched("--mode", "realtime", "--duration", "12", "--set", NEAR, "--no-report",
                    name="rtstop")
     wait_for(lambda: run.iteration() >= 40, 60, "tick 40")
