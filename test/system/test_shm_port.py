@@ -1,12 +1,18 @@
-"""The project's Fast DDS profile over real DDS: a burst larger than Fast DDS's default
-shared-memory port (512 messages) reaches a reader that was not running while it came.
+"""The project's Fast DDS profiles over real DDS, with a reader that was not running while a
+burst came.
 
-A subscriber process is stopped (SIGSTOP) while a publisher process writes 1500 messages,
-reliable, to it, then continued. Its port must hold every message meanwhile: a full port
-drops what is pushed into it, and the writer (history depth 100) can repair at most its
-last 100. With the profile (``zo_msgs_py/fastdds_profiles.xml``, a 4096-message port) all
-1500 arrive; without it, as a control that this burst does overflow the default port,
-fewer do.
+A subscriber process is stopped (SIGSTOP) while a publisher process writes a burst,
+reliable, to it, then continued.
+
+* Its shared-memory port must hold every message of 1500 meanwhile: a full port drops what
+  is pushed into it, and the writer (history depth 100) can repair at most its last 100.
+  With the profile (``zo_msgs_py/fastdds_profiles.xml``, a 4096-message port) all 1500
+  arrive; without it, as a control that this burst does overflow the default port, fewer do.
+* A burst larger than the port (or, over UDP, the socket's buffer) loses its middle, and
+  the writer then sends nothing more, as a lockstep writer does until its iteration ends.
+  The writer's last 100 must come soon after the reader has taken what its port held: the
+  reader learns of them only from the writer's periodic heartbeat, 3 s by default and 0.5 s
+  in the profiles, which is less than an agent's 2 s neighbour timeout.
 """
 
 from __future__ import annotations
@@ -16,6 +22,8 @@ import signal
 import subprocess
 import sys
 import time
+
+import pytest
 
 from zo_msgs_py import environment
 
@@ -49,7 +57,11 @@ try:
         sys.stdin.readline()  # the test has counted (or closed stdin)
     else:
         got = set()
-        node.create_subscription(UInt32, topic, lambda m: got.add(m.data), qos)
+        top = [-1]
+        def take(m):
+            got.add(m.data)
+            top[0] = max(top[0], m.data)
+        node.create_subscription(UInt32, topic, take, qos)
         print("subscribed", flush=True)
         end = time.monotonic() + 60
         last = -1
@@ -57,19 +69,22 @@ try:
             rclpy.spin_once(node, timeout_sec=0.05)
             if len(got) != last:
                 last = len(got)
-                print("got", last, flush=True)
+                print("got", last, top[0], flush=True)
 finally:
     node.destroy_node()
     rclpy.try_shutdown()
 """
 
 
-def _burst(env: dict[str, str]) -> int:
-    """Messages of the burst the stopped-then-continued reader has 2 s after it goes on."""
+def _burst(env: dict[str, str], burst: int = BURST, seconds: float = 2.0
+           ) -> list[tuple[float, int, int]]:
+    """What the stopped-then-continued reader took of a burst of ``burst`` messages in the
+    ``seconds`` after it went on: (seconds since it went on, messages so far, the highest
+    message's number) each time the count grew."""
     argv = [sys.executable, "-c", _ROLE]
-    sub = subprocess.Popen([*argv, "sub", str(BURST), str(2 * BURST), TOPIC], env=env,
+    sub = subprocess.Popen([*argv, "sub", str(burst), str(2 * burst), TOPIC], env=env,
                            stdout=subprocess.PIPE, text=True)
-    pub = subprocess.Popen([*argv, "pub", str(BURST), str(WRITER_DEPTH), TOPIC], env=env,
+    pub = subprocess.Popen([*argv, "pub", str(burst), str(WRITER_DEPTH), TOPIC], env=env,
                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     assert sub.stdout is not None and pub.stdout is not None and pub.stdin is not None
     try:
@@ -81,21 +96,24 @@ def _burst(env: dict[str, str]) -> int:
         pub.stdin.flush()
         assert pub.stdout.readline().strip() == "sent"
         os.kill(sub.pid, signal.SIGCONT)
-        got, end, partial = 0, time.monotonic() + 2.0, ""
+        t0 = time.monotonic()
+        taken: list[tuple[float, int, int]] = []
+        end, partial = t0 + seconds, ""
         os.set_blocking(sub.stdout.fileno(), False)
-        while time.monotonic() < end and got < BURST:
+        while time.monotonic() < end and not (taken and taken[-1][1] == burst):
             # A non-blocking read can return part of a line: parse whole lines only.
             line = partial + sub.stdout.readline()
             if line and not line.endswith("\n"):
                 partial = line
-                time.sleep(0.02)
+                time.sleep(0.005)
                 continue
             partial = ""
             if line.startswith("got"):
-                got = int(line.split()[1])
+                _, count, top = line.split()
+                taken.append((time.monotonic() - t0, int(count), int(top)))
             elif not line:
-                time.sleep(0.02)
-        return got
+                time.sleep(0.005)
+        return taken
     finally:
         if sub.poll() is None:
             os.kill(sub.pid, signal.SIGCONT)
@@ -109,13 +127,54 @@ def _burst(env: dict[str, str]) -> int:
                 p.wait(timeout=10)
 
 
-def test_a_burst_beyond_the_default_port_reaches_a_stopped_reader(domain: int) -> None:
+def _count(taken: list[tuple[float, int, int]]) -> int:
+    return taken[-1][1] if taken else 0
+
+
+def _base(domain: int) -> dict[str, str]:
     base = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                 PYTHONUNBUFFERED="1")
     base.pop(environment.FASTDDS_PROFILES_VAR, None)
+    return base
+
+
+def test_a_burst_beyond_the_default_port_reaches_a_stopped_reader(domain: int) -> None:
+    base = _base(domain)
     with_profile, note = environment.fastdds_profile(base)
     assert note is None
     assert with_profile[environment.FASTDDS_PROFILES_VAR] == str(environment.FASTDDS_PROFILES)
-    assert _burst(with_profile) == BURST
+    assert _count(_burst(with_profile)) == BURST
     # The control: Fast DDS's own port drops most of the same burst.
-    assert _burst(base) <= 512 + WRITER_DEPTH
+    assert _count(_burst(base)) <= 512 + WRITER_DEPTH
+
+
+#: A burst past the project's shared-memory port (4096 messages) and past the UDP
+#: profile's 4 MiB socket buffer (about 5000 of these datagrams), for each transport.
+LOSSY_BURST = {"shm": 6000, "udp": 12000}
+#: The longest the writer's last messages may come after the reader has taken the rest:
+#: the profiles' heartbeat period (0.5 s) and time to answer it. Measured (2026-12-23):
+#: 0.02 s in 8 of 8 with the profiles (a heartbeat came while the reader was still taking
+#: its port's 0.7-1.0 s of messages), 1.20-2.17 s in 7 of 7 with Fast DDS's 3 s.
+REPAIR_WITHIN = 1.0
+
+
+@pytest.mark.parametrize("transport", sorted(LOSSY_BURST))
+def test_a_burst_that_loses_messages_has_its_tail_repaired_soon(domain: int,
+                                                               transport: str) -> None:
+    env, note = environment.fastdds_profile(_base(domain), transport)
+    assert note is None
+    burst = LOSSY_BURST[transport]
+    taken = _burst(env, burst, seconds=6.0)
+    assert taken, "the reader took nothing of the burst"
+    last = burst - 1
+    assert taken[-1][2] == last, (
+        f"the writer's last message ({last}) never came in 6 s: took {taken[-3:]}")
+    assert _count(taken) < burst, f"no message of {burst} was lost over {transport}: no test"
+    # The reader takes in order: what its port held, then (after a heartbeat) the tail.
+    before = [t for t, _, top in taken if top < burst - WRITER_DEPTH]
+    tail = next(t for t, _, top in taken if top == last)
+    held = before[-1] if before else 0.0
+    assert tail - held <= REPAIR_WITHIN, (
+        f"over {transport} the writer's last {WRITER_DEPTH} messages came {tail - held:.2f} s "
+        f"after the reader had taken what its port held (at {held:.2f} s), more than "
+        f"{REPAIR_WITHIN} s: is the profiles' heartbeatPeriod still 0.5 s?")
