@@ -32,20 +32,9 @@
   and every domain up to 230 (test/system/test_participant_ports.py).
 
   heartbeatPeriod (every writer: the default data_writer profile): 0.5 s, not Fast DDS's
-  3 s. A reliable writer repairs a lost sample when the reader asks for it, and a
-  reader asks when it sees a gap (a later sample) or hears a heartbeat. In lockstep no later
-  sample comes: each pose, reading and command of an iteration is the last its writer sends
-  until the iteration ends, and the iteration waits for it. So one lost sample stood the run
-  still until the writer's next periodic heartbeat, up to 3 s: longer than an agent's 2 s
-  neighbour timeout, after which the agent acts without that neighbour and the run leaves
-  the simulator's path. Measured (2026-12-23; a burst past a stopped reader's port, then
-  silence, test/system/test_shm_port.py): the writer's last 100 messages came 1.20-2.17 s
-  after the reader had taken the rest with 3 s (7 of 7), 0.02 s with 0.5 s (8 of 8), over
-  shared memory and UDP alike. Cost, alternating runs: the 9-process default run of 1000
-  iterations 270 it/s against 268 with 3 s (4 each); 61 agents as 63 forked processes
-  over UDP 13.4 it/s against 13.9 (6 each of 200 iterations, spreads 12.6-14.6 against
-  13.2-14.8; about 3% more CPU), the price of a lost message repaired well within the
-  neighbour timeout.
+  3 s, as in fastdds_profiles.xml, which says why and what it costs: over UDP a dropped
+  datagram at the end of a lockstep iteration is repaired only at that heartbeat too
+  (test/system/test_shm_port.py covers both profiles).
 -->
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <profiles>
