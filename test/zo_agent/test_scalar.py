@@ -226,3 +226,21 @@ def test_one_compiled_kernel_takes_every_input_layout() -> None:
         for variant in (args, tuple(frozen), strided, listed):
             _equal(want, agent_step(*variant, params))  # type: ignore[arg-type]
     assert len(scalar._kernel.signatures) == 1  # type: ignore[attr-defined]
+
+
+def test_the_kernel_takes_the_callers_arrays_and_leaves_them_as_they_were() -> None:
+    """The float path hands arrays of the kernel's own type to it uncopied (a node's
+    decoded inputs are): the kernel must only read them."""
+    params = AgentParams(lipschitz=4.0, lipschitz_phi=12.0)
+    for name in ("centre", "octahedron"):
+        form = SHAPES[name]()
+        rng = np.random.default_rng(11)
+        x = np.asarray(form.positions, dtype=np.float64) + rng.normal(0.0, 0.1, (form.n,
+                                                                              form.dimension))
+        y = np.sum((x - 20.0) ** 2, axis=1)
+        args = tuple(np.array(a) for a in _inputs(form, x, y, 0, params.sensing_radius))
+        assert all(scalar._kernel_array(a) is a for a in args if np.ndim(a) > 0)
+        before = [a.copy() for a in args]
+        agent_step(*args, params)
+        for a, b in zip(args, before, strict=True):
+            assert np.array_equal(a, b)

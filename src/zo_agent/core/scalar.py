@@ -696,26 +696,44 @@ def _constants(params: AgentParams) -> FloatArray | None:
     return values
 
 
+#: The one array type the kernel is compiled for: float64, C-ordered, aligned, writable (a
+#: read-only or strided input would compile another).
+_F64 = np.dtype(np.float64)
+
+
+def _kernel_array(a: npt.ArrayLike) -> FloatArray:
+    """``a`` itself if it is already the kernel's array type, else such a copy: the node's
+    inputs are (fresh arrays from the decoders), and a copy of each of the five cost about
+    a fifth of a step (5.6 µs against 0.2 µs per check; the kernel only reads them)."""
+    if type(a) is np.ndarray and a.dtype is _F64 and a.flags.carray:
+        return a
+    return np.array(a, dtype=np.float64, order="C")
+
+
 def step(x_i: npt.ArrayLike, y_i: float, x_nb: npt.ArrayLike, y_nb: npt.ArrayLike,
          c_nb: npt.ArrayLike, sensed_rel: npt.ArrayLike, params: AgentParams,
          certify: bool, estimate: GradientEstimate | None = None) -> tuple[Any, ...] | None:
     """:func:`zo_agent.core.step.agent_step`, as the fields of a
     :class:`~zo_agent.core.step.StepResult` in order; None for the numpy path. With its
     default estimator Λ, or with a comparison method's ``estimate`` in its place (its own
-    bound as δ, as the numpy path takes it: no slab certificate)."""
+    bound as δ, as the numpy path takes it: no slab certificate).
+
+    It runs once per agent and iteration around a kernel of about 11 µs, so its own Python
+    is kept to checks that cost less than a copy: 30 → 17 µs per step with 6 neighbours
+    (``python -m bench.inprocess``; docs/benchmarks.md)."""
     if not _compiled:
         _compile()
     constants = _constants(params)
-    # Fresh, writable, C-ordered copies: the one array type the kernel is compiled for (a
-    # read-only or strided input would compile another).
-    xi = np.array(x_i, dtype=np.float64, order="C")
+    xi = _kernel_array(x_i)
     if constants is None or xi.ndim != 1 or xi.shape[0] not in (2, 3):
         return None
     d = xi.shape[0]
-    xn = np.array(x_nb, dtype=np.float64, order="C")
-    yn = np.array(y_nb, dtype=np.float64, order="C").reshape(-1)
-    cn = np.array(c_nb, dtype=np.float64, order="C")
-    rel = np.array(sensed_rel, dtype=np.float64, order="C")
+    xn = _kernel_array(x_nb)
+    yn = _kernel_array(y_nb)
+    cn = _kernel_array(c_nb)
+    rel = _kernel_array(sensed_rel)
+    if yn.ndim != 1:
+        yn = yn.reshape(-1)
     m = yn.shape[0]
     if xn.shape != (m, d) or cn.shape != (m, d) or rel.ndim != 2 or rel.shape[1] != d:
         if xn.size != m * d or cn.size != m * d or rel.size % d:
@@ -734,13 +752,14 @@ def step(x_i: npt.ArrayLike, y_i: float, x_nb: npt.ArrayLike, y_nb: npt.ArrayLik
                       given_used, given_delta)
     except Fallback:
         return None
+    # The scalars as Python floats in one call (tolist), the vectors as views of out.
+    v = out.tolist()
     if estimate is not None:
         status = estimate.status
     else:
-        status = EstimateStatus.OK if out[18] > 0.0 else EstimateStatus.DEGENERATE
-    return (out[0:d], out[3:3 + d], out[6:6 + d], out[9:9 + d], float(out[12]),
-            float(out[13]), float(out[14]), float(out[15]), float(out[16]), float(out[17]),
-            status, int(out[19]))
+        status = EstimateStatus.OK if v[18] > 0.0 else EstimateStatus.DEGENERATE
+    return (out[0:d], out[3:3 + d], out[6:6 + d], out[9:9 + d], v[12], v[13], v[14], v[15],
+            v[16], v[17], status, int(v[19]))
 
 
 def warm_up() -> None:
