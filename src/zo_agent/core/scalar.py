@@ -718,9 +718,9 @@ def step(x_i: npt.ArrayLike, y_i: float, x_nb: npt.ArrayLike, y_nb: npt.ArrayLik
     default estimator Λ, or with a comparison method's ``estimate`` in its place (its own
     bound as δ, as the numpy path takes it: no slab certificate).
 
-    It runs once per agent and iteration around a kernel of about 11 µs, so its own Python
-    is kept to checks that cost less than a copy: 30 → 17 µs per step with 6 neighbours
-    (``python -m bench.inprocess``; docs/benchmarks.md)."""
+    It runs once per agent and iteration around the kernel, so its own Python is kept to
+    checks that cost less than a copy: with copies of the five arrays a 2-D step with 6
+    neighbours took 14 µs, without them 10 µs (``bench.suite.agent_step_cost``)."""
     if not _compiled:
         _compile()
     constants = _constants(params)
