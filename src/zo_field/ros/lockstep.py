@@ -37,6 +37,11 @@ class Offered:
     complete: bool = False
 
 
+#: The four answers, made once: the hub offers every command (a frozen dataclass costs
+#: about 1.5 µs to make, a lookup 0.1 µs).
+_OFFERED = {(r, c): Offered(r, c) for r in (False, True) for c in (False, True)}
+
+
 class Lockstep:
     """See the module docstring.
 
@@ -93,14 +98,14 @@ class Lockstep:
         rejoined = i in self.absent
         self.absent.discard(i)  # alive again: waited for from now on
         if k != self.k or self.have[i] or self.final:
-            return Offered(rejoined)
+            return _OFFERED[rejoined, False]
         self.u[i] = u
         self.have[i] = True
         self.heard += 1
         # Complete when every agent is heard or absent: the two never overlap (only an
         # agent not heard becomes absent, and any command of it ends that), so a count
         # does, where a scan of all n per command made an iteration O(n²).
-        return Offered(rejoined, self.complete)
+        return _OFFERED[rejoined, self.complete]
 
     def overdue(self, timeout: float, spared: Collection[int] = ()) -> list[int] | None:
         """The agents silent for ``timeout`` seconds in this iteration, now absent; None while
