@@ -201,18 +201,27 @@ def test_clipped_polytope_equals_the_enumeration(d: int, m: int, seed: int, symm
         assert got == pytest.approx(want, rel=rel), (name, got, want)
 
 
+def _centre_inputs(name: str, seed: int,
+                   params: AgentParams) -> tuple[shapes.Formation, tuple[np.ndarray, float,
+                                                                         np.ndarray, np.ndarray,
+                                                                         np.ndarray, np.ndarray]]:
+    """Shape ``name`` jittered by 0.1 (generator ``seed``) on a quadratic field: the shape
+    and the step inputs of its agent 0."""
+    form = SHAPES[name]()
+    rng = np.random.default_rng(seed)
+    x = np.asarray(form.positions, dtype=np.float64) + rng.normal(0.0, 0.1, (form.n,
+                                                                          form.dimension))
+    y = np.sum((x - 20.0) ** 2, axis=1)
+    return form, _inputs(form, x, y, 0, params.sensing_radius)
+
+
 def test_one_compiled_kernel_takes_every_input_layout() -> None:
     """Lists, read-only arrays (decoded messages) and strided views, 2-D and 3-D, give the
     reference's result through the one compiled kernel: a new array type would compile
     another (20 s) in the middle of a run."""
     params = AgentParams(lipschitz=4.0, lipschitz_phi=12.0)
     for name in ("centre", "octahedron"):
-        form = SHAPES[name]()
-        rng = np.random.default_rng(7)
-        x = np.asarray(form.positions, dtype=np.float64) + rng.normal(0.0, 0.1, (form.n,
-                                                                              form.dimension))
-        y = np.sum((x - 20.0) ** 2, axis=1)
-        args = _inputs(form, x, y, 0, params.sensing_radius)
+        form, args = _centre_inputs(name, 7, params)
         want = reference_step(*args, params)
         frozen = []
         for a in args:
@@ -233,12 +242,7 @@ def test_the_kernel_takes_the_callers_arrays_and_leaves_them_as_they_were() -> N
     decoded inputs are): the kernel must only read them."""
     params = AgentParams(lipschitz=4.0, lipschitz_phi=12.0)
     for name in ("centre", "octahedron"):
-        form = SHAPES[name]()
-        rng = np.random.default_rng(11)
-        x = np.asarray(form.positions, dtype=np.float64) + rng.normal(0.0, 0.1, (form.n,
-                                                                              form.dimension))
-        y = np.sum((x - 20.0) ** 2, axis=1)
-        args = tuple(np.array(a) for a in _inputs(form, x, y, 0, params.sensing_radius))
+        args = tuple(np.array(a) for a in _centre_inputs(name, 11, params)[1])
         assert all(scalar._kernel_array(a) is a for a in args if np.ndim(a) > 0)
         before = [a.copy() for a in args]
         agent_step(*args, params)
