@@ -201,10 +201,9 @@ def test_clipped_polytope_equals_the_enumeration(d: int, m: int, seed: int, symm
         assert got == pytest.approx(want, rel=rel), (name, got, want)
 
 
-def _centre_inputs(name: str, seed: int,
-                   params: AgentParams) -> tuple[shapes.Formation, tuple[np.ndarray, float,
-                                                                         np.ndarray, np.ndarray,
-                                                                         np.ndarray, np.ndarray]]:
+def _jittered_inputs(name: str, seed: int, params: AgentParams) -> tuple[
+        shapes.Formation, tuple[np.ndarray, float, np.ndarray, np.ndarray, np.ndarray,
+                                np.ndarray]]:
     """Shape ``name`` jittered by 0.1 (generator ``seed``) on a quadratic field: the shape
     and the step inputs of its agent 0."""
     form = SHAPES[name]()
@@ -221,7 +220,7 @@ def test_one_compiled_kernel_takes_every_input_layout() -> None:
     another (20 s) in the middle of a run."""
     params = AgentParams(lipschitz=4.0, lipschitz_phi=12.0)
     for name in ("centre", "octahedron"):
-        form, args = _centre_inputs(name, 7, params)
+        form, args = _jittered_inputs(name, 7, params)
         want = reference_step(*args, params)
         frozen = []
         for a in args:
@@ -242,7 +241,7 @@ def test_the_kernel_takes_the_callers_arrays_and_leaves_them_as_they_were() -> N
     decoded inputs are): the kernel must only read them."""
     params = AgentParams(lipschitz=4.0, lipschitz_phi=12.0)
     for name in ("centre", "octahedron"):
-        args = tuple(np.array(a) for a in _centre_inputs(name, 11, params)[1])
+        args = tuple(np.array(a) for a in _jittered_inputs(name, 11, params)[1])
         assert all(scalar._kernel_array(a) is a for a in args if np.ndim(a) > 0)
         before = [a.copy() for a in args]
         agent_step(*args, params)
