@@ -702,9 +702,9 @@ _F64 = np.dtype(np.float64)
 
 
 def _kernel_array(a: npt.ArrayLike) -> FloatArray:
-    """``a`` itself if it is already the kernel's array type, else such a copy: the node's
-    inputs are (fresh arrays from the decoders), and a copy of each of the five cost about
-    a fifth of a step (5.6 µs against 0.2 µs per check; the kernel only reads them)."""
+    """``a`` itself if it is already the kernel's array type, else such a copy. A node's
+    inputs already are (its decoders make fresh arrays), and copying all five cost about a
+    third of a step (0.6 µs per copy against 0.2 µs per check); the kernel only reads them."""
     if type(a) is np.ndarray and a.dtype is _F64 and a.flags.carray:
         return a
     return np.array(a, dtype=np.float64, order="C")

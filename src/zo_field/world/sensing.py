@@ -31,8 +31,8 @@ def sensed_relative(x: FloatArray, i: int, radius: float) -> FloatArray:
 def sensed_all(x: FloatArray, radius: float) -> list[FloatArray]:
     """Every agent's range reading at once: ``sensed_all(x, r)[i]`` equals
     ``sensed_relative(x, i, r)`` bit for bit (the same differences and norms), computed
-    in one pass over all pairs: the hub's 7 readings in about 17 µs, against 25 µs with a
-    selection per agent and 60 µs in plain Python."""
+    in one pass over all pairs: the hub's 7 readings in about 16 µs, against 24 µs with a
+    selection per agent and 55-70 µs in plain Python."""
     rel = x[np.newaxis, :, :] - x[:, np.newaxis, :]  # rel[i, j] = x_j − x_i
     mask = np.linalg.norm(rel, axis=2) <= radius
     np.fill_diagonal(mask, False)
