@@ -35,6 +35,27 @@
   3 s, as in fastdds_profiles.xml, which says why and what it costs: over UDP a dropped
   datagram at the end of a lockstep iteration is repaired only at that heartbeat too
   (test/system/test_shm_port.py covers both profiles).
+
+  disable_heartbeat_piggyback (every writer, here only): Fast DDS 2.14 adds a heartbeat to
+  every sample a reliable writer sends while its history is full (StatefulWriter::
+  send_heartbeat_piggyback_nts_), and every reader answers each heartbeat with an ACKNACK
+  datagram of its own. A volatile writer drops the samples its readers have acknowledged,
+  so its history rarely fills; a transient local one keeps its last 64 (the lockstep's
+  inputs in a run with catch-up, zo_msgs_py.qos.LOCKSTEP_INPUTS, the default from 16 node
+  processes, as this profile is), full from the 64th sample on. In a lockstep iteration
+  of 100 ms (61 agents as 63 processes) that was one ACKNACK per delivery: on
+  127.0.0.1, 9,654 samples/s came with 10,395 heartbeats and 10,565 ACKNACKs (a raw
+  socket counting RTPS submessages, 8 s of a run, 2026-12-23); without piggybacks 12,958
+  samples/s with 3,012 and 2,792 (the periodic heartbeats alone). The lockstep loses
+  nothing by it: each writer sends one sample per iteration and waits, so a piggyback
+  never came before the periodic heartbeat could repair a loss. 61 agents as 63 forked
+  processes, 200 iterations, alternating with this profile without it (2026-12-23):
+  14.2 and 13.2 it/s against 12.6 and 11.3, CPU over every node 27.3 and 29.6 s against
+  31.1 and 34.5 s (test/system/test_shm_port.py: a transient local writer's receive
+  threads wake 21-27 times over 150 samples to 3 readers, 290-321 with piggybacks). The
+  9-process default run (shared memory, volatile inputs) showed no gain in 4 alternating
+  rounds (213 against 221 it/s, CPU 8.6 against 8.2 ms per iteration, medians), so
+  fastdds_profiles.xml keeps Fast DDS's piggybacks.
 -->
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <profiles>
@@ -60,8 +81,12 @@
         <useBuiltinTransports>false</useBuiltinTransports>
       </rtps>
     </participant>
-    <!-- Every writer's periodic heartbeat: 0.5 s instead of 3 s (see above). -->
+    <!-- Every writer: a periodic heartbeat every 0.5 s instead of 3 s, and none added to
+         its samples (see above). -->
     <data_writer profile_name="zo_writer" is_default_profile="true">
+      <qos>
+        <disable_heartbeat_piggyback>true</disable_heartbeat_piggyback>
+      </qos>
       <times>
         <heartbeatPeriod>
           <sec>0</sec>

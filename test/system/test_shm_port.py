@@ -178,3 +178,100 @@ def test_a_burst_that_loses_messages_has_its_tail_repaired_soon(domain: int,
         f"over {transport} the writer's last {WRITER_DEPTH} messages came {tail - held:.2f} s "
         f"after the reader had taken what its port held (at {held:.2f} s), more than "
         f"{REPAIR_WITHIN} s: is the profiles' heartbeatPeriod still 0.5 s?")
+
+
+#: A writer of the lockstep's inputs in a run with catch-up: reliable, transient local,
+#: keep last 64 (``zo_msgs_py.qos.LOCKSTEP_INPUTS``), paced as a slow lockstep.
+_PACED = r"""
+import sys, time
+from pathlib import Path
+import rclpy
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import UInt32
+samples, readers, topic = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3]
+
+def receive_wakeups():
+    # Voluntary context switches of Fast DDS's UDP receive threads: one per datagram that
+    # found the thread waiting, such as a reader's ACKNACK.
+    total = 0
+    for task in Path("/proc/self/task").iterdir():
+        try:
+            if (task / "comm").read_text().startswith("dds.udp"):
+                status = (task / "status").read_text().splitlines()
+                total += int(next(x for x in status if x.startswith("voluntary_ctxt")).split()[1])
+        except (OSError, StopIteration):
+            pass  # a thread that ended meanwhile
+    return total
+
+rclpy.init()
+node = rclpy.create_node("paced_pub")
+qos = QoSProfile(depth=64, history=HistoryPolicy.KEEP_LAST,
+                 reliability=ReliabilityPolicy.RELIABLE,
+                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
+pub = node.create_publisher(UInt32, topic, qos)
+try:
+    deadline = time.monotonic() + 30
+    while pub.get_subscription_count() < readers and time.monotonic() < deadline:
+        time.sleep(0.05)
+    time.sleep(0.5)  # the discovery traffic's tail
+    before = receive_wakeups()
+    for i in range(samples):
+        pub.publish(UInt32(data=i))
+        time.sleep(0.02)
+    time.sleep(0.1)
+    print("matched", pub.get_subscription_count(), "wakeups", receive_wakeups() - before,
+          flush=True)
+finally:
+    node.destroy_node()
+    rclpy.try_shutdown()
+"""
+
+PACED_SAMPLES, PACED_READERS = 150, 3
+
+
+def _paced(env: dict[str, str]) -> int:
+    """How often the receive threads of a writer process (:data:`_PACED`) woke while it
+    sent :data:`PACED_SAMPLES` samples 20 ms apart to :data:`PACED_READERS` reader
+    processes."""
+    argv = [sys.executable, "-c", _ROLE, "sub", str(PACED_SAMPLES), "64", "/paced_test"]
+    subs = [subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, text=True)
+            for _ in range(PACED_READERS)]
+    try:
+        for sub in subs:
+            assert sub.stdout is not None and sub.stdout.readline().strip() == "subscribed"
+        out = subprocess.run([sys.executable, "-c", _PACED, str(PACED_SAMPLES),
+                              str(PACED_READERS), "/paced_test"], env=env, text=True,
+                             capture_output=True, timeout=90).stdout.split()
+        assert out[:2] == ["matched", str(PACED_READERS)], out
+        return int(out[3])
+    finally:
+        for sub in subs:
+            sub.send_signal(signal.SIGINT)
+        for sub in subs:
+            try:
+                sub.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                sub.kill()
+                sub.wait(timeout=10)
+
+
+def test_a_transient_local_writer_over_udp_draws_no_acknack_per_sample(
+        domain: int, tmp_path) -> None:
+    """Fast DDS 2.14 adds a heartbeat to each sample of a writer whose history is full, as a
+    transient local one's stays, and each reader answers each heartbeat with an ACKNACK:
+    in 61 agents as 63 processes, one datagram back per delivery (fastdds_udp.xml). The
+    UDP profile turns the piggyback off; the control, the same profile with it on, shows
+    that this writer does draw those answers. Measured (2026-12-23): 21 and 27 wake-ups
+    with the profile, 290 and 321 in the control."""
+    env, note = environment.fastdds_profile(_base(domain), "udp")
+    assert note is None
+    quiet = _paced(env)
+    control = tmp_path / "udp_piggyback.xml"
+    text = environment.FASTDDS_UDP_PROFILES.read_text()
+    element = "<disable_heartbeat_piggyback>true</disable_heartbeat_piggyback>"
+    assert element in text
+    control.write_text(text.replace(element, ""))
+    noisy = _paced({**env, environment.FASTDDS_PROFILES_VAR: str(control)})
+    # With piggybacks about one ACKNACK per sample and reader after the 64th sample.
+    assert noisy >= PACED_READERS * (PACED_SAMPLES - 64) // 2, (quiet, noisy)
+    assert quiet <= noisy // 4, (quiet, noisy)
