@@ -13,6 +13,10 @@ reliable, to it, then continued.
   The writer's last 100 must come soon after the reader has taken what its port held: the
   reader learns of them only from the writer's periodic heartbeat, 3 s by default and 0.5 s
   in the profiles, which is less than an agent's 2 s neighbour timeout.
+
+A transient local writer that sends a sample every 20 ms to three reader processes (the
+lockstep's inputs with catch-up) must not draw an ACKNACK from each reader for each sample:
+the profiles turn off the heartbeat Fast DDS adds to every sample of a full history.
 """
 
 from __future__ import annotations
