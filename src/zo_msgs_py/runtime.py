@@ -16,6 +16,7 @@ qualified name and ``message`` ``"ready"`` or ``"waiting: …"``); the hub start
 from __future__ import annotations
 
 import contextlib
+import faulthandler
 import os
 import signal
 import sys
@@ -242,6 +243,22 @@ def steady_timer(node: Node, period: float, callback: Callable[[], None]) -> Tim
     return node.create_timer(period, callback, clock=RosClock(clock_type=ClockType.STEADY_TIME))
 
 
+#: The signal on which a node process writes every thread's Python stack to its log
+#: (:func:`enable_stack_dumps`): what the launcher sends a node that misses its start-up
+#: (:mod:`zo_field.launch.stacks`). SIGUSR1's default action would end the process, so the
+#: launcher sends it only to a process that catches it.
+STACK_SIGNAL = signal.SIGUSR1
+
+
+def enable_stack_dumps() -> None:
+    """Write every thread's Python stack to stderr (the node's log) on :data:`STACK_SIGNAL`.
+
+    :mod:`faulthandler` writes it from the signal handler itself, without the GIL, so it
+    also shows a main thread blocked inside rclpy's C code (a participant stuck in Fast
+    DDS), which a handler written in Python would never run for."""
+    faulthandler.register(STACK_SIGNAL, file=sys.stderr, all_threads=True)
+
+
 def run(prog: str, args: list[str] | None, make_nodes: Callable[[], Iterator[Node]], *,
         errors: tuple[type[Exception], ...] = (ValueError,),
         done: Callable[[list[Node]], bool] | None = None,
@@ -263,6 +280,7 @@ def run(prog: str, args: list[str] | None, make_nodes: Callable[[], Iterator[Nod
     # raised inside a callback (rclpy logs that as FATAL) and no context invalidated while
     # a callback still publishes. rclpy's own handlers are therefore not installed.
     stop = StopSignals()
+    enable_stack_dumps()
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     executor = make_executor()
     nodes: list[Node] = []

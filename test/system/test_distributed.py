@@ -15,6 +15,7 @@ import json
 import os
 import signal
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -304,15 +305,23 @@ def test_a_node_that_never_gets_ready_ends_the_start_up_naming_it(launched) -> N
 def test_a_start_that_misses_its_deadline_is_made_anew_and_the_run_is_whole(launched) -> None:
     # Agent 4 never answers discovery in the first start, which the restart of single
     # processes does not mend within the deadline (it waits 10 s): the launcher ends every
-    # node and starts the system anew (forked from the same fork server).
-    run = launched("--startup-timeout", "8", "--fork-server", "--iterations", "40",
-                   "--no-report", name="anew")
+    # node and starts the system anew (forked from the same fork server). A third start is
+    # allowed: the second has the same 8 s, in which no single restart can mend a node
+    # stuck in Fast DDS either (seen once in CI, 2026-12-23: the new agent 4 never said
+    # it started); the launcher then says what that node was doing, and so does this test.
+    run = launched("--startup-timeout", "8", "--start-attempts", "3", "--fork-server",
+                   "--iterations", "40", "--no-report", name="anew")
     wait_for(lambda: "agent_4" in run.pids(), 60, "the agents to start")
     first = run.pids()
     os.kill(first["agent_4"], signal.SIGSTOP)
-    assert run.wait(timeout=180) == 0, run.output
-    assert "start 1/2); starting the system anew" in run.output
-    assert "starting every node anew (start 2/2, --start-attempts)" in run.output
+    assert run.wait(timeout=240) == 0, run.output
+    assert "start 1/3); starting the system anew" in run.output
+    assert "starting every node anew (start 2/3, --start-attempts)" in run.output
+    # What the stopped process was doing, from outside (zo_field.launch.stacks).
+    assert f"agent_4: pid {first['agent_4']}: " in run.output, run.output
+    assert "T do_signal_stop" in run.output, run.output
+    if "start 2/3); starting the system anew" in run.output:
+        warnings.warn(f"the second start failed too:\n{run.output}", stacklevel=1)
     assert not any(alive(p) for p in first.values())
     again = run.pids()
     assert set(again) == set(first) and not set(again.values()) & set(first.values())

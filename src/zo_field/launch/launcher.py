@@ -87,7 +87,7 @@ from zo_field.analysis import paper
 from zo_field.analysis.report import write_report
 from zo_field.bag.reader import load_run
 from zo_field.bag.recorder import EXIT_BAG_WRITE
-from zo_field.launch import children, shm, stall
+from zo_field.launch import children, shm, stacks, stall
 from zo_field.launch import discovery as discovery_server
 from zo_field.launch.forkserver import ForkedProcess, ForkServer
 from zo_field.world.scenario import (
@@ -1115,6 +1115,10 @@ class Watch:
                and time.monotonic() < deadline
                and f"started (pid {new})" not in c.tail(200)):
             time.sleep(0.05)
+        if new is not None and c.alive() and time.monotonic() >= deadline:
+            print(f"\nzo-launch: the new {c.name} did not say it started within "
+                  f"{stall.REPLACEMENT_WAIT:g} s; {stacks.describe(new, c.log_path)}",
+                  flush=True)
 
     def late(self) -> bool:
         """Whether the nodes missed the start-up deadline (said so)."""
@@ -1129,9 +1133,21 @@ class Watch:
         print(f"\nzo-launch: the nodes did not all start within "
               f"{self.args.startup_timeout:g} s (--startup-timeout, start {self.attempt}/"
               f"{self.args.start_attempts}); {then}. "
-              f"Not ready: {waiting['waiting_for'] if waiting else 'no node heard yet'}",
-              file=sys.stderr, flush=True)
+              f"Not ready: {waiting['waiting_for'] if waiting else 'no node heard yet'}"
+              f"{self.describe_silent(waiting)}", file=sys.stderr, flush=True)
         return True
+
+    def describe_silent(self, waiting: dict[str, Any] | None) -> str:
+        """What the processes of the nodes the hub does not hear are doing (all of the
+        hub's, if it said nothing yet), one line each (:func:`stacks.describe`)."""
+        silent = set(waiting.get("silent", ())) if waiting else set()
+        hub = self.launch.children[1]
+        lines = []
+        for c in self.launch.children:
+            if (c.alive() and c.proc is not None
+                    and (silent.intersection(c.nodes) or (waiting is None and c is hub))):
+                lines.append(f"\n  {c.name}: {stacks.describe(c.proc.pid, c.log_path)}")
+        return "".join(lines)
 
     def show_progress(self) -> None:
         last = self.status.last("progress")
