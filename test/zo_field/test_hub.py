@@ -203,6 +203,26 @@ def test_a_field_that_answers_nothing_is_said_silent_once_until_heard_again(
     assert [e for e, _ in said[4:]] == ["field_silent"]
 
 
+def test_a_long_iteration_0_does_not_make_the_field_silent_in_iteration_1(
+        hub: HubNode, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The field answered iteration 0 at once, then the hub waited a minute for an unfed
+    agent: the field is asked again only when iteration 1 begins, and counts from there."""
+    said: list[str] = []
+    monkeypatch.setattr(hub, "report", lambda level, message, values: said.append(
+        values["event"]))
+    hub.on_minimiser(_ground_truth(0), 0)
+    hub.field_heard_at -= 2 * FIELD_SILENT_AFTER  # answered long ago: a long iteration 0
+    hub.t_start -= 2 * FIELD_SILENT_AFTER
+    for i in range(SC.n):
+        hub.on_command(i, _cmd([0.0, 0.1], 0), 0)
+    assert hub.lockstep.k == 1
+    now = time.monotonic()
+    hub.check_field(now + 1.0)
+    assert said == []
+    hub.check_field(now + FIELD_SILENT_AFTER + 1.0)  # iteration 1 itself unanswered for long
+    assert said == ["field_silent"]
+
+
 def test_a_field_that_answers_each_iteration_is_never_said_silent(
         hub: HubNode, monkeypatch: pytest.MonkeyPatch) -> None:
     said: list[str] = []

@@ -154,6 +154,9 @@ class HubNode(Node):
         self.field_k = -1
         self.field_heard_at = 0.0
         self.field_silent_said = False
+        #: When the hub sent the poses of each iteration the field has not answered yet
+        #: (monotonic s): the field is silent only counting from the first of them.
+        self.poses_sent_at: dict[int, float] = {}
         self.refusals = runtime.Refusals()
         #: Set when the bag could not be written (the run then ends).
         self.write_error: BagWriteError | None = None
@@ -367,6 +370,8 @@ class HubNode(Node):
             return
         self.field_k = max(self.field_k, k)
         self.field_heard_at = time.monotonic()
+        for answered in [j for j in self.poses_sent_at if j <= self.field_k]:
+            del self.poses_sent_at[answered]
         if self.field_silent_said:
             # The agents were absent for want of their readings, which come again: each is
             # waited for in this iteration, rather than held once more while its command,
@@ -491,13 +496,20 @@ class HubNode(Node):
     def check_field(self, now: float) -> None:
         """Say once (again after the field is heard anew) that the field has sent no
         ground truth of the current iteration, nor of any other, for
-        :data:`FIELD_SILENT_AFTER` seconds: a WARN on ``/diagnostics`` and
-        ``field_silent`` in the status, on which the launcher restarts the field's process
-        (its participant is most likely stuck, :mod:`zo_field.launch.stall`). Meanwhile no
-        agent has its reading, so every agent is held in every iteration."""
+        :data:`FIELD_SILENT_AFTER` seconds since the hub sent the poses of the first
+        iteration it has not answered: a WARN on ``/diagnostics`` and ``field_silent`` in
+        the status, on which the launcher restarts the field's process (its participant is
+        most likely stuck, :mod:`zo_field.launch.stall`). Meanwhile no agent has its
+        reading, so every agent is held in every iteration.
+
+        Counted from those poses, not from the field's last answer: an iteration 0 that
+        waited up to :data:`zo_msgs_py.status.START_GRACE` seconds for an unfed agent
+        (answered by the field at once) had the field taken for silent as soon as iteration
+        1 began, and restarted (seen in CI, 2026-12-23)."""
         if self.field_silent_said or self.field_k >= self.lockstep.k:
             return
-        quiet = now - max(self.field_heard_at, self.t_start)
+        asked = self.poses_sent_at.get(self.field_k + 1, self.t_start)
+        quiet = now - max(self.field_heard_at, self.t_start, asked)
         if quiet < FIELD_SILENT_AFTER:
             return
         self.field_silent_said = True
@@ -539,6 +551,8 @@ class HubNode(Node):
             self.publish_iteration(nxt)
 
     def publish_iteration(self, k: int, final: bool = False) -> None:
+        if k > self.field_k:
+            self.poses_sent_at.setdefault(k, time.monotonic())
         self.publish_state(k, self.lockstep.x, final)
         self.lockstep.begin(k)
 
