@@ -220,20 +220,25 @@ class Heartbeat:
 #: ``ZO_FAULT_*`` variable out of a start of the whole system anew (``--start-attempts``).
 #: Unset in every real run.
 FAULT_DEAF = "ZO_FAULT_DEAF_AGENTS"
+#: Likewise for the first replacement with ``--catch-up`` of the listed agents: it drops
+#: every input too, so the launcher has to replace it once more, and leaves every
+#: ``ZO_FAULT_*`` variable out of that one (:func:`zo_field.launch.stall.catch_up_again`).
+FAULT_DEAF_CATCH_UP = "ZO_FAULT_DEAF_CATCH_UP"
 
 
-def injected_deafness(agent_id: int) -> bool:
-    """Whether :data:`FAULT_DEAF` names ``agent_id``.
+def injected_deafness(agent_id: int, catch_up: bool = False) -> bool:
+    """Whether :data:`FAULT_DEAF` (for a process with ``--catch-up``:
+    :data:`FAULT_DEAF_CATCH_UP`) names ``agent_id``.
 
     Raises:
         ValueError: If the variable is set to something that is not a list of ids.
     """
-    text = os.environ.get(FAULT_DEAF, "")
+    var = FAULT_DEAF_CATCH_UP if catch_up else FAULT_DEAF
+    text = os.environ.get(var, "")
     try:
         ids = {int(s) for s in text.split(",") if s.strip()}
     except ValueError:
-        raise ValueError(f"{FAULT_DEAF} must be comma-separated agent ids, got {text!r}") \
-            from None
+        raise ValueError(f"{var} must be comma-separated agent ids, got {text!r}") from None
     return agent_id in ids
 
 

@@ -8,11 +8,13 @@ The hub appends one JSON object per line, each with ``event`` and ``time`` (Unix
   restarts if they stay so (:mod:`zo_field.launch.stall`); ``unready`` lists the nodes
   that have not yet said they are ready;
 * ``started``: iteration 0 was published; ``nodes``;
-* ``unfed``: in iteration 0, when the set changes; ``nodes`` lists the agents that have sent
-  no command of it for :data:`UNFED_AFTER` seconds yet are alive and have not started (they
-  still say their start-up status), most likely deaf: their participant hears nothing.
-  The launcher replaces them (:mod:`zo_field.launch.stall`), and the hub waits for them up
-  to :data:`START_GRACE` seconds from iteration 0's start before it holds them;
+* ``unfed``: in iteration 0, when the set changes, and again every :data:`UNFED_AFTER`
+  seconds while it is not empty; ``nodes`` lists the agents that have sent no command of it
+  for :data:`UNFED_AFTER` seconds yet are alive and have not started (they still say their
+  start-up status), most likely deaf: their participant hears nothing, and that still lack
+  it (empty once all have sent it). The launcher replaces them, and a replacement that
+  stays unfed again (:mod:`zo_field.launch.stall`), and the hub waits for them up to
+  :data:`START_GRACE` seconds from iteration 0's start before it holds them;
 * ``field_silent``: during the run, when the field has sent no ground truth of the current
   iteration ``k``, nor of any other, for ``seconds`` (at least :data:`FIELD_SILENT_AFTER`),
   said once until it is heard again: its process lives (else the launcher would have ended

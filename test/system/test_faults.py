@@ -345,10 +345,13 @@ def test_an_agent_deaf_from_the_start_is_replaced_and_catches_up_on_iteration_0(
     log = (run.folder / "logs" / "agent_3.log").read_text()
     assert log.count(runtime.FAULT_DEAF) == 1, log  # the first process only
     # The deaf one stopped cleanly (its participant said it was leaving), then the new one.
-    assert log.count("stopping: on SIGINT") == 2, log
+    # A replacement that never caught up is replaced once more (seen in CI, 2026-12-23: it
+    # never said it was ready), which is announced; stuck, it may need SIGKILL.
+    retries = run.output.count("still sent no command of iteration 0; replacing it once more")
+    assert 2 <= log.count("stopping: on SIGINT") <= 2 + retries, log
     run.status.poll()
     done = run.status.last("done")
-    assert done is not None and done["held"] == 0, done
+    assert done is not None and done["held"] == 0, (done, run.output)
     facts = info(run.folder / "bag")
     unfed = [f for f in facts["faults"] if "most likely their participant hears nothing" in f]
     assert len(unfed) == 1 and "agents [3]" in unfed[0], facts["faults"]
@@ -360,6 +363,44 @@ def test_an_agent_deaf_from_the_start_is_replaced_and_catches_up_on_iteration_0(
     assert {offered[t] for t in ("/agent_3/pose", "/agent_3/proximity",
                                  "/agent_3/measurement")} == {"transient_local"}
     assert offered["/agent_3/cmd_vel"] == "volatile"
+
+
+def test_a_replacement_that_stays_unfed_is_replaced_once_more(launched) -> None:
+    """Agent 3's first process and its first replacement both hear nothing (injected). The
+    hub says every 3 s that agent 3 still lacks its command of iteration 0; 15 s after the
+    first replacement the launcher says what that one is doing and replaces it once more,
+    without the injected fault. Iteration 0 then completes within the hub's 60 s, nobody
+    is held, and the run equals the simulator."""
+    k_total = 30
+    run = launched("--fork-server", "--iterations", str(k_total), "--no-report",
+                   "--catch-up", "on", name="deaf_twice",
+                   env={runtime.FAULT_DEAF: "3", runtime.FAULT_DEAF_CATCH_UP: "3"})
+    wait_for(lambda: run.iteration() >= 0, 60, "the run to start")
+    first = run.pids()["agent_3"]
+    wait_for(lambda: run.pids().get("agent_3") != first, 30, "the first replacement")
+    second = run.pids()["agent_3"]
+    assert run.wait(timeout=180) == 0, run.output
+    assert re.findall(r"\(agent_3, pid (\d+)\) sent no command of iteration 0 within 3 s",
+                      run.output) == [str(first)], run.output
+    again = re.findall(r"/agent_3/agent \(agent_3\), replaced (\d+) s ago, still sent no "
+                       r"command of iteration 0; replacing it once more \(2/3\)\. It was "
+                       r"pid (\d+): \d+ threads: [^;]+; Python, innermost first: (\S+)",
+                       run.output)
+    assert len(again) == 1 and again[0][1] == str(second), run.output
+    assert 15 <= int(again[0][0]) < 30, again  # stall.CATCH_UP_RETRY, then the next status
+    third = run.pids()["agent_3"]
+    assert third not in (first, second) and not alive(first) and not alive(second)
+    log = (run.folder / "logs" / "agent_3.log").read_text()
+    assert log.count(runtime.FAULT_DEAF_CATCH_UP) == 1, log  # the first replacement only
+    assert log.count(f"{runtime.FAULT_DEAF}:") == 1, log
+    assert log.count("(most recent call first)") >= 1, log  # its stacks, for the record
+    run.status.poll()
+    done = run.status.last("done")
+    assert done is not None and done["held"] == 0, (done, run.output)
+    facts = info(run.folder / "bag")
+    assert all(facts["agents"][str(i)]["cmd_vel"] == k_total for i in range(DEFAULT.n)), facts
+    rec = read_run(run.folder / "bag", DEFAULT.n, DEFAULT.dimension, DEFAULT.dt)
+    np.testing.assert_array_equal(rec.x, sim.simulate(DEFAULT, iterations=k_total).x)
 
 
 @pytest.mark.parametrize("fork", [False, True], ids=["cold", "forked"])

@@ -301,6 +301,12 @@ def test_an_agent_alive_but_unfed_in_iteration_0_is_named_and_waited_for(
     assert "agents [2] sent no command within" in said[-1]
     hub.check_silent(t0 + START_GRACE - 1.0)  # its statuses stopped: still waited for
     assert hub.lockstep.k == 0 and len(said) == 2
+    # ... and still named on the status channel (for the launcher, which replaces a
+    # replacement that stays unfed), though said on /diagnostics once.
+    unfed = [e for e in read_status(tmp_path / "status.jsonl") if e["event"] == "unfed"]
+    assert [e["nodes"] for e in unfed] == [[topics.agent_node_fqn(2)]] * 2
+    hub.check_silent(t0 + START_GRACE - 0.5)  # not again within UNFED_AFTER
+    assert len([e for e in read_status(tmp_path / "status.jsonl") if e["event"] == "unfed"]) == 2
     hub.check_silent(t0 + START_GRACE + 0.1)  # the grace is over: held
     assert hub.lockstep.k == 1 and hub.lockstep.absent == {2, 5}
     assert said[-1].startswith("iteration 0: no command from agents [2]")
@@ -319,6 +325,23 @@ def test_an_unfed_agent_heard_in_time_completes_iteration_0(catch_up_hub: HubNod
     assert hub.lockstep.k == 1 and hub.lockstep.held == 0
     hub.check_silent(time.monotonic())  # iteration 1: nobody spared any more
     assert hub.check_unfed(time.monotonic()) == set()
+
+
+def test_the_unfed_status_names_only_those_still_without_a_command(
+        catch_up_hub: HubNode, tmp_path: Path) -> None:
+    hub = catch_up_hub
+    hub.set_parameters([Parameter("command_timeout", value=0.01)])
+    for i in range(2, SC.n):
+        hub.on_command(i, _cmd([0.1, 0.0], 0), 0)
+    hub.lockstep.sent_at = time.monotonic() - UNFED_AFTER - 1.0
+    _statuses(hub, [topics.agent_node_fqn(0), topics.agent_node_fqn(1)], "ready")
+    hub.check_silent(time.monotonic())
+    hub.on_command(1, _cmd([0.1, 0.0], 0), 0)  # agent 1's replacement caught up
+    hub.check_silent(time.monotonic())
+    assert hub.lockstep.k == 0
+    unfed = [e["nodes"] for e in read_status(tmp_path / "status.jsonl") if e["event"] == "unfed"]
+    assert unfed == [[topics.agent_node_fqn(0), topics.agent_node_fqn(1)],
+                     [topics.agent_node_fqn(0)]]
 
 
 def test_without_catch_up_an_alive_agent_is_held_after_the_command_timeout(

@@ -8,9 +8,12 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from zo_field.launch.stall import (
+    CATCH_UP_RETRY,
+    MAX_CATCH_UPS,
     STALL_AFTER,
     StallWatch,
     beyond_replacement,
+    catch_up_again,
     catch_up_restarts,
     idle,
     most_restarted,
@@ -136,6 +139,20 @@ def test_catch_up_restarts_replaces_each_unfed_process_once() -> None:
                "agents_4-7": tuple(f"/agent_{i}/agent" for i in range(4, 8))}
     assert catch_up_restarts(["/agent_1/agent", "/agent_2/agent"], grouped, []) == [
         "agents_0-3"]  # one process, however many of its agents
+
+
+def test_a_replacement_still_unfed_after_the_retry_time_is_replaced_again() -> None:
+    t = 1000.0  # when agent_3 was last replaced (Unix s)
+    done = {"agent_3": (1, t)}
+    unfed = ["/agent_3/agent"]
+    assert catch_up_again(unfed, HOSTS, done, t + CATCH_UP_RETRY - 0.1) == []  # too soon
+    assert catch_up_again(unfed, HOSTS, done, t + CATCH_UP_RETRY) == ["agent_3"]
+    assert catch_up_again([], HOSTS, done, t + 60) == []  # it caught up
+    assert catch_up_again(["/agent_7/agent"], HOSTS, done, t + 60) == []  # never replaced
+    assert catch_up_again(unfed, HOSTS, {"agent_3": (MAX_CATCH_UPS, t)}, t + 60) == []
+    grouped = {"agents_0-3": tuple(f"/agent_{i}/agent" for i in range(4))}
+    assert catch_up_again(["/agent_2/agent"], grouped, {"agents_0-3": (2, t)}, t + 15) == [
+        "agents_0-3"]
 
 
 def test_catch_up_restarts_nobody_when_many_are_unfed() -> None:

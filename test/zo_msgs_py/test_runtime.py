@@ -10,10 +10,17 @@ from zo_msgs_py import runtime
 def test_the_injected_deafness_names_agents_and_refuses_junk(
         monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.delenv(runtime.FAULT_DEAF, raising=False)
+    monkeypatch.delenv(runtime.FAULT_DEAF_CATCH_UP, raising=False)
     assert not runtime.injected_deafness(3)
     monkeypatch.setenv(runtime.FAULT_DEAF, "1, 3")
     assert runtime.injected_deafness(3) and runtime.injected_deafness(1)
     assert not runtime.injected_deafness(2)
+    assert not runtime.injected_deafness(3, catch_up=True)  # a replacement hears
+    monkeypatch.setenv(runtime.FAULT_DEAF_CATCH_UP, "3")
+    assert runtime.injected_deafness(3, catch_up=True)  # ... unless made deaf too
+    monkeypatch.setenv(runtime.FAULT_DEAF_CATCH_UP, "x")
+    with pytest.raises(ValueError, match=r"ZO_FAULT_DEAF_CATCH_UP.*'x'"):
+        runtime.injected_deafness(3, catch_up=True)
     monkeypatch.setenv(runtime.FAULT_DEAF, "three")
     with pytest.raises(ValueError, match=r"ZO_FAULT_DEAF_AGENTS.*'three'"):
         runtime.injected_deafness(3)

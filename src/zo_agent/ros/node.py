@@ -185,10 +185,11 @@ class AgentNode(Node):
         lockstep = qos.LOCKSTEP.profile
         # A replacement asks for what was sent before it existed (qos.LOCKSTEP_INPUTS).
         inputs = qos.LOCKSTEP_INPUTS.profile if self.catch_up else lockstep
-        deaf = runtime.injected_deafness(i) and not self.catch_up
+        deaf = runtime.injected_deafness(i, self.catch_up)
         if deaf:
-            self.get_logger().warning(f"{runtime.FAULT_DEAF}: this process drops every input "
-                                      "(a fault injected for a test)")
+            var = runtime.FAULT_DEAF_CATCH_UP if self.catch_up else runtime.FAULT_DEAF
+            self.get_logger().warning(f"{var}: this process drops every input (a fault "
+                                      "injected for a test)")
 
         def heard(callback: Callable[..., None]) -> Callable[..., None]:
             return (lambda *_: None) if deaf else callback

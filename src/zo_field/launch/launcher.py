@@ -332,7 +332,10 @@ class Child:
     started_at: float = 0.0
     stall_restarts: int = 0
     silent_restarts: int = 0
-    caught_up: bool = False
+    #: How many times it was replaced for an unfed agent, and when last (Unix s, as the
+    #: hub's statuses say time).
+    catch_ups: int = 0
+    caught_up_at: float = 0.0
     #: Its participant's shared-memory ports (:func:`shm.lock_ports`) and UDP ports
     #: (:func:`shm.bound_ports`), noted once the run has begun and after each new start:
     #: should it die, both are kept from its successor (:meth:`Watch.respawn`).
@@ -787,7 +790,7 @@ def _start_anew(launch: Launch, folder: Path, attempt: int, attempts: int, grace
     if bag.exists():
         bag.rename(aside)
     for c in launch.children:
-        c.stall_restarts, c.silent_restarts, c.caught_up = 0, 0, False
+        c.stall_restarts, c.silent_restarts, c.catch_ups = 0, 0, 0
     launch.lost = []
     print(f"\nzo-launch: starting every node anew (start {attempt}/{attempts}, "
           "--start-attempts)", flush=True)
@@ -965,7 +968,7 @@ class Watch:
             return False  # nobody unfed, or iteration 0 is over
         agents = {c.name: c for c in self.launch.children if c.name.startswith("agent")}
         hosts = {n: c.nodes for n, c in agents.items()}
-        replaced = [n for n, c in agents.items() if c.caught_up]
+        replaced = {n: (c.catch_ups, c.caught_up_at) for n, c in agents.items() if c.catch_ups}
         if stall.beyond_replacement(last["nodes"], hosts, replaced):
             if self.attempt < self.args.start_attempts:
                 print(f"\nzo-launch: {len(last['nodes'])} agents sent no command of iteration "
@@ -974,20 +977,31 @@ class Watch:
                       "likely hears or sends nothing; starting the system anew", flush=True)
             return True
         todo = stall.catch_up_restarts(last["nodes"], hosts, replaced)
-        for name in todo:
+        again = stall.catch_up_again(last["nodes"], hosts, replaced, last["time"])
+        for name in todo + again:
             c = agents[name]
-            if not c.alive():
+            if not c.alive() or c.proc is None:
                 continue
-            c.caught_up = True
-            hit = sorted(set(last["nodes"]).intersection(c.nodes))
-            print(f"\nzo-launch: {', '.join(hit)} ({c.name}, pid "
-                  f"{c.proc.pid if c.proc else '?'}) sent no command of iteration 0 within "
-                  f"{UNFED_AFTER:g} s yet still says its start-up status; replacing it by one "
-                  "that catches up on the iteration's inputs (--catch-up): its DDS participant "
-                  "most likely hears nothing (a Fast DDS 2.14 shared-memory port re-created "
-                  "under it; zo_field.launch.stall)", flush=True)
-            self.replace(c, extra=["--catch-up"], graceful=True)
-        if todo:
+            hit = ", ".join(sorted(set(last["nodes"]).intersection(c.nodes)))
+            if c.catch_ups == 0:
+                print(f"\nzo-launch: {hit} ({c.name}, pid {c.proc.pid}) sent no command of "
+                      f"iteration 0 within {UNFED_AFTER:g} s yet still says its start-up "
+                      "status; replacing it by one that catches up on the iteration's inputs "
+                      "(--catch-up): its DDS participant most likely hears nothing (a Fast DDS "
+                      "2.14 shared-memory port re-created under it; zo_field.launch.stall)",
+                      flush=True)
+                env = self.env
+            else:
+                print(f"\nzo-launch: {hit} ({c.name}), replaced {time.time() - c.caught_up_at:.0f} "
+                      "s ago, still sent no command of iteration 0; replacing it once more "
+                      f"({c.catch_ups + 1}/{stall.MAX_CATCH_UPS}). It was "
+                      f"{stacks.describe(c.proc.pid, c.log_path)}", flush=True)
+                # An injected fault holds for the first replacement at most.
+                env = {k: v for k, v in self.env.items() if not k.startswith(FAULT_PREFIX)}
+            c.catch_ups += 1
+            c.caught_up_at = time.time()
+            self.replace(c, extra=["--catch-up"], graceful=True, env=env)
+        if todo or again:
             _write_pids(self.folder, self.launch)
         return False
 
@@ -1065,7 +1079,8 @@ class Watch:
             bag.rename(self.folder / "logs" / f"bag_of_stalled_hub_{pid}")
 
     def replace(self, c: Child, before_start: Callable[[], None] | None = None,
-                extra: Sequence[str] = (), graceful: bool = False) -> None:
+                extra: Sequence[str] = (), graceful: bool = False,
+                env: dict[str, str] | None = None) -> None:
         """Start ``c`` anew (with ``extra`` options), then end the old process once the
         new one has its participant: the new one then cannot get the old one's port
         numbers, which other processes still have open. A stalled process is killed (its
@@ -1075,13 +1090,14 @@ class Watch:
         leaves to their watchdog (seen once: the hub deadlocked in Fast DDS's port recovery,
         eProsima/Fast-DDS#6485, after two deaf agents were killed). SIGKILL follows after
         :data:`DEFAULT_GRACE` seconds. The old process's shared-memory ports go with it
-        (:func:`shm.release`, :func:`shm.remove`)."""
+        (:func:`shm.release`, :func:`shm.remove`). ``env``: the new process's environment,
+        if not the run's."""
         old = c.proc
         ports = shm.lock_ports(old.pid) if old is not None else []
         if before_start is not None:
             before_start()
         try:
-            c.start(self.env, self.server, extra)
+            c.start(self.env if env is None else env, self.server, extra)
             self.await_participant(c)
         finally:
             if old is not None:

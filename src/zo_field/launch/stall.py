@@ -35,7 +35,13 @@ start-up status (its ``unfed`` status), and waits for them up to
 processes to replace, each once, and only when they are few. The replacement runs with
 ``--catch-up``: it subscribes its inputs transient local, and the hub and the field offer
 them so (:data:`zo_msgs_py.qos.LOCKSTEP_INPUTS`), so it gets iteration 0's inputs, sent
-before it existed, and the run stays whole. The deaf process is stopped with SIGINT, not
+before it existed, and the run stays whole. A replacement can fail the same way: in 2 of 4
+CI runs (2026-12-23) one never said it was ready, and the hub held its agent after 60 s.
+So the hub says the unfed agents again every :data:`zo_msgs_py.status.UNFED_AFTER` seconds
+while they lack their command, and a process still named :data:`CATCH_UP_RETRY` seconds
+after its replacement is replaced once more (:func:`catch_up_again`), up to
+:data:`MAX_CATCH_UPS` times, the launcher first saying what it was doing
+(:mod:`zo_field.launch.stacks`). The deaf process is stopped with SIGINT, not
 killed: its participant says it is leaving, and nobody goes on writing into its ports (after
 two deaf agents were killed the hub once deadlocked in Fast DDS's port recovery). Offering
 the inputs transient local costs the lockstep about a tenth of its rate, so ``zo-launch
@@ -107,6 +113,13 @@ MAX_STALL_RESTARTS = 2
 #: replacement needs, cost the default run about a tenth of its rate (10 paired rounds of
 #: 1500 iterations, 2026-12-21: median ratio 0.89, 0.81-1.09).
 CATCH_UP_PROCESSES = 16
+#: Seconds a replacement for an unfed agent has to catch up before, still unfed, it is
+#: replaced once more (:func:`catch_up_again`), and how many replacements one agent
+#: process gets in one start. A replacement that caught up did so within 2 s here; two
+#: in CI (2026-12-23) never said they were ready, and the hub held their agent after its
+#: 60 s (``zo_msgs_py.status.START_GRACE``): three tries fit in that time.
+CATCH_UP_RETRY = 15.0
+MAX_CATCH_UPS = 3
 
 
 def most_restarted(expected: int) -> int:
@@ -202,6 +215,32 @@ def catch_up_restarts(unfed: Iterable[str], hosts: dict[str, tuple[str, ...]],
         return []
     names, done = set(unfed), set(replaced)
     return [p for p, nodes in hosts.items() if names.intersection(nodes) and p not in done]
+
+
+def catch_up_again(unfed: Iterable[str], hosts: dict[str, tuple[str, ...]],
+                   replaced: dict[str, tuple[int, float]], said_at: float,
+                   retry: float = CATCH_UP_RETRY, most: int = MAX_CATCH_UPS) -> list[str]:
+    """The processes to replace once more: their replacement (``--catch-up``) is unfed too.
+
+    Args:
+        unfed: The nodes the hub's latest ``unfed`` status names (it says it again every
+            :data:`zo_msgs_py.status.UNFED_AFTER` seconds while they lack their command).
+        hosts: Every agent process: its name → the nodes it hosts.
+        replaced: The processes replaced for this so far: how many times, and when last
+            (Unix s).
+        said_at: When the hub said that status (Unix s, its ``time``).
+        retry: Seconds a replacement is given to catch up.
+        most: Replacements of one process in one start, at most.
+
+    Returns:
+        The replaced processes hosting an unfed node that the hub still names ``retry``
+        seconds or more after their last replacement, and replaced fewer than ``most``
+        times, in ``hosts`` order.
+    """
+    names = set(unfed)
+    return [p for p, nodes in hosts.items()
+            if p in replaced and names.intersection(nodes) and replaced[p][0] < most
+            and said_at - replaced[p][1] >= retry]
 
 
 def beyond_replacement(unfed: Iterable[str], hosts: dict[str, tuple[str, ...]],

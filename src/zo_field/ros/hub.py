@@ -143,6 +143,9 @@ class HubNode(Node):
         self.heard_at: dict[str, float] = {}
         #: Agents found unfed in iteration 0, waited for up to START_GRACE seconds.
         self.unfed: set[int] = set()
+        #: The unfed agents still without a command as last said (``unfed``), and when.
+        self.unfed_said: list[int] = []
+        self.unfed_said_at = 0.0
         self.catch_up = bool(self.get_parameter("catch_up").value)
         self.last_waiting = time.monotonic()
         self.expected = {topics.agent_node_fqn(i) for i in range(self.n)} | {
@@ -464,9 +467,13 @@ class HubNode(Node):
                         f"nothing; waiting for them up to {START_GRACE:g} s (the launcher "
                         "replaces them)", {"iteration": "0", "agents": ",".join(map(str, found)),
                                            "event": "unfed"})
-            self.status.write("unfed", nodes=[topics.agent_node_fqn(i)
-                                              for i in sorted(self.unfed)
-                                              if not step.have[i]])
+        # Said when the set changes, and again every UNFED_AFTER seconds while one of them
+        # still lacks its command: the launcher replaces a replacement that stays unfed.
+        lacking = [i for i in sorted(self.unfed) if not step.have[i]]
+        if found or lacking != self.unfed_said or (
+                lacking and now - self.unfed_said_at >= UNFED_AFTER):
+            self.unfed_said, self.unfed_said_at = lacking, now
+            self.status.write("unfed", nodes=[topics.agent_node_fqn(i) for i in lacking])
         return self.unfed.intersection(step.unheard()) | set(alive)
 
     def check_silent(self, now: float) -> None:
