@@ -2,7 +2,7 @@
 <!--
   Fast DDS profile of every node process (zo_msgs_py.environment.fastdds_profile).
 
-  Three changes to Fast DDS's defaults. First, each participant's shared-memory port (the
+  Four changes to Fast DDS's defaults. First, each participant's shared-memory port (the
   queue its listener takes incoming messages from) holds 4096 messages instead of 512. A
   port that is full drops what is pushed into it, silently, and a reliable writer repairs
   the loss only at its next periodic heartbeat (3 s later by default; see the third). 61
@@ -40,6 +40,18 @@
   over UDP 13.4 it/s against 13.9 (6 each of 200 iterations, spreads 12.6-14.6 against
   13.2-14.8; about 3% more CPU), the price of a lost message repaired well within the
   neighbour timeout.
+
+  Fourth, disable_heartbeat_piggyback (every writer): no heartbeat added to a sample. Fast
+  DDS 2.14 adds one to each sample a reliable writer sends while its history is full, as a
+  transient local writer's stays (the lockstep's inputs with catch-up, on from 16 node
+  processes), and every reader answers each with an ACKNACK: a datagram back for every
+  delivery (fastdds_udp.xml, which turns it off too, has the counts). Only the periodic
+  heartbeat above can reveal a lost lockstep sample, so nothing is lost by it. 19 agents as
+  21 forked processes over shared memory with catch-up, 600 iterations, alternating
+  (2026-12-23): 55.0, 80.1 and 74.6 it/s against 39.3, 68.3 and 68.2, CPU over the nodes
+  20.8, 13.8 and 15.4 s against 29.3, 17.2 and 16.8. The 9-process default run (volatile
+  inputs, whose histories do not fill) showed no difference in 4 rounds (213 against 221
+  it/s, medians).
 -->
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <profiles>
@@ -61,8 +73,12 @@
         <useBuiltinTransports>false</useBuiltinTransports>
       </rtps>
     </participant>
-    <!-- Every writer's periodic heartbeat: 0.5 s instead of 3 s (see above). -->
+    <!-- Every writer: a periodic heartbeat every 0.5 s instead of 3 s, and none added to
+         its samples (see above). -->
     <data_writer profile_name="zo_writer" is_default_profile="true">
+      <qos>
+        <disable_heartbeat_piggyback>true</disable_heartbeat_piggyback>
+      </qos>
       <times>
         <heartbeatPeriod>
           <sec>0</sec>

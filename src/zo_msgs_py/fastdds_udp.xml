@@ -36,9 +36,9 @@
   datagram at the end of a lockstep iteration is repaired only at that heartbeat too
   (test/system/test_shm_port.py covers both profiles).
 
-  disable_heartbeat_piggyback (every writer, here only): Fast DDS 2.14 adds a heartbeat to
-  every sample a reliable writer sends while its history is full (StatefulWriter::
-  send_heartbeat_piggyback_nts_), and every reader answers each heartbeat with an ACKNACK
+  disable_heartbeat_piggyback (every writer, as in fastdds_profiles.xml): Fast DDS 2.14
+  adds a heartbeat to every sample a reliable writer sends while its history is full
+  (StatefulWriter::send_heartbeat_piggyback_nts_), and every reader answers each with an ACKNACK
   datagram of its own. A volatile writer drops the samples its readers have acknowledged,
   so its history rarely fills; a transient local one keeps its last 64 (the lockstep's
   inputs in a run with catch-up, zo_msgs_py.qos.LOCKSTEP_INPUTS, the default from 16 node
@@ -52,10 +52,7 @@
   processes, 200 iterations, alternating with this profile without it (2026-12-23):
   14.2 and 13.2 it/s against 12.6 and 11.3, CPU over every node 27.3 and 29.6 s against
   31.1 and 34.5 s (test/system/test_shm_port.py: a transient local writer's receive
-  threads wake 21-27 times over 150 samples to 3 readers, 290-321 with piggybacks). The
-  9-process default run (shared memory, volatile inputs) showed no gain in 4 alternating
-  rounds (213 against 221 it/s, CPU 8.6 against 8.2 ms per iteration, medians), so
-  fastdds_profiles.xml keeps Fast DDS's piggybacks.
+  threads wake 21-27 times over 150 samples to 3 readers, 290-321 with piggybacks).
 -->
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <profiles>

@@ -14,10 +14,9 @@ reliable, to it, then continued.
   reader learns of them only from the writer's periodic heartbeat, 3 s by default and 0.5 s
   in the profiles, which is less than an agent's 2 s neighbour timeout.
 
-A transient local writer that sends a sample every 20 ms over UDP to three reader processes
-(the lockstep's inputs with catch-up) must not draw an ACKNACK from each reader for each
-sample: the UDP profile turns off the heartbeat Fast DDS adds to every sample of a full
-history.
+A transient local writer that sends a sample every 20 ms to three reader processes (the
+lockstep's inputs with catch-up) must not draw an ACKNACK from each reader for each sample:
+the profiles turn off the heartbeat Fast DDS adds to every sample of a full history.
 """
 
 from __future__ import annotations
@@ -27,6 +26,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
@@ -193,15 +193,16 @@ from pathlib import Path
 import rclpy
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import UInt32
-samples, readers, topic = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3]
+samples, readers, topic, threads = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3], sys.argv[4]
 
 def receive_wakeups():
-    # Voluntary context switches of Fast DDS's UDP receive threads: one per datagram that
-    # found the thread waiting, such as a reader's ACKNACK.
+    # Voluntary context switches of Fast DDS's receive threads (dds.udp.PORT over UDP,
+    # dds.shm.PORT over shared memory): one per message that found the thread waiting,
+    # such as a reader's ACKNACK.
     total = 0
     for task in Path("/proc/self/task").iterdir():
         try:
-            if (task / "comm").read_text().startswith("dds.udp"):
+            if (task / "comm").read_text().startswith(threads):
                 status = (task / "status").read_text().splitlines()
                 total += int(next(x for x in status if x.startswith("voluntary_ctxt")).split()[1])
         except (OSError, StopIteration):
@@ -234,10 +235,14 @@ finally:
 PACED_SAMPLES, PACED_READERS = 150, 3
 
 
-def _paced(env: dict[str, str]) -> int:
+#: The receive threads of each transport, by the name Fast DDS gives them.
+RECEIVE_THREADS = {"udp": "dds.udp.", "shm": "dds.shm."}
+
+
+def _paced(env: dict[str, str], transport: str) -> int:
     """How often the receive threads of a writer process (:data:`_PACED`) woke while it
     sent :data:`PACED_SAMPLES` samples 20 ms apart to :data:`PACED_READERS` reader
-    processes."""
+    processes over ``transport``."""
     argv = [sys.executable, "-c", _ROLE, "sub", str(PACED_SAMPLES), "64", "/paced_test"]
     subs = [subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, text=True)
             for _ in range(PACED_READERS)]
@@ -245,7 +250,8 @@ def _paced(env: dict[str, str]) -> int:
         for sub in subs:
             assert sub.stdout is not None and sub.stdout.readline().strip() == "subscribed"
         out = subprocess.run([sys.executable, "-c", _PACED, str(PACED_SAMPLES),
-                              str(PACED_READERS), "/paced_test"], env=env, text=True,
+                              str(PACED_READERS), "/paced_test", RECEIVE_THREADS[transport]],
+                             env=env, text=True,
                              capture_output=True, timeout=90).stdout.split()
         assert out[:2] == ["matched", str(PACED_READERS)], out
         return int(out[3])
@@ -260,23 +266,25 @@ def _paced(env: dict[str, str]) -> int:
                 sub.wait(timeout=10)
 
 
-def test_a_transient_local_writer_over_udp_draws_no_acknack_per_sample(
-        domain: int, tmp_path) -> None:
+@pytest.mark.parametrize("transport", sorted(RECEIVE_THREADS))
+def test_a_transient_local_writer_draws_no_acknack_per_sample(
+        domain: int, tmp_path, transport: str) -> None:
     """Fast DDS 2.14 adds a heartbeat to each sample of a writer whose history is full, as a
     transient local one's stays, and each reader answers each heartbeat with an ACKNACK:
-    in 61 agents as 63 processes, one datagram back per delivery (fastdds_udp.xml). The
-    UDP profile turns the piggyback off; the control, the same profile with it on, shows
-    that this writer does draw those answers. Measured (2026-12-23): 21 and 27 wake-ups
-    with the profile, 290 and 321 in the control."""
-    env, note = environment.fastdds_profile(_base(domain), "udp")
+    in 61 agents as 63 processes, one datagram back per delivery (fastdds_udp.xml). Both
+    profiles turn the piggyback off; the control, the same profile with it on, shows
+    that this writer does draw those answers. Measured (2026-12-23): over UDP 21 and 27
+    wake-ups with the profile, 290 and 321 in the control; over shared memory 27 and 28,
+    228 and 230."""
+    env, note = environment.fastdds_profile(_base(domain), transport)
     assert note is None
-    quiet = _paced(env)
-    control = tmp_path / "udp_piggyback.xml"
-    text = environment.FASTDDS_UDP_PROFILES.read_text()
+    quiet = _paced(env, transport)
+    control = tmp_path / "piggyback.xml"
+    text = Path(env[environment.FASTDDS_PROFILES_VAR]).read_text()
     element = "<disable_heartbeat_piggyback>true</disable_heartbeat_piggyback>"
     assert element in text
     control.write_text(text.replace(element, ""))
-    noisy = _paced({**env, environment.FASTDDS_PROFILES_VAR: str(control)})
+    noisy = _paced({**env, environment.FASTDDS_PROFILES_VAR: str(control)}, transport)
     # With piggybacks about one ACKNACK per sample and reader after the 64th sample.
     assert noisy >= PACED_READERS * (PACED_SAMPLES - 64) // 2, (quiet, noisy)
     assert quiet <= noisy // 4, (quiet, noisy)
