@@ -120,16 +120,23 @@ def _burst(env: dict[str, str], burst: int = BURST, seconds: float = 2.0
                 time.sleep(0.005)
         return taken
     finally:
-        if sub.poll() is None:
-            os.kill(sub.pid, signal.SIGCONT)
-            sub.send_signal(signal.SIGINT)
-        pub.stdin.close()
-        for p in (pub, sub):
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait(timeout=10)
+        pub.stdin.close()  # the writer ends on it
+        _end([sub, pub])
+
+
+def _end(procs: list[subprocess.Popen[str]]) -> None:
+    """Stop the role processes (SIGINT, after SIGCONT should one be stopped) and wait for
+    them, killing any that does not end within 10 s."""
+    for p in procs:
+        if p.poll() is None:
+            os.kill(p.pid, signal.SIGCONT)
+            p.send_signal(signal.SIGINT)
+    for p in procs:
+        try:
+            p.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait(timeout=10)
 
 
 def _count(taken: list[tuple[float, int, int]]) -> int:
@@ -256,14 +263,7 @@ def _paced(env: dict[str, str], transport: str) -> int:
         assert out[:2] == ["matched", str(PACED_READERS)], out
         return int(out[3])
     finally:
-        for sub in subs:
-            sub.send_signal(signal.SIGINT)
-        for sub in subs:
-            try:
-                sub.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                sub.kill()
-                sub.wait(timeout=10)
+        _end(subs)
 
 
 @pytest.mark.parametrize("transport", sorted(RECEIVE_THREADS))
