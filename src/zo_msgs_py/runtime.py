@@ -226,9 +226,9 @@ FAULT_DEAF = "ZO_FAULT_DEAF_AGENTS"
 FAULT_DEAF_CATCH_UP = "ZO_FAULT_DEAF_CATCH_UP"
 
 
-def injected_deafness(agent_id: int, catch_up: bool = False) -> bool:
-    """Whether :data:`FAULT_DEAF` (for a process with ``--catch-up``:
-    :data:`FAULT_DEAF_CATCH_UP`) names ``agent_id``.
+def injected_deafness(agent_id: int, catch_up: bool = False) -> str | None:
+    """The variable, :data:`FAULT_DEAF` (for a process with ``--catch-up``:
+    :data:`FAULT_DEAF_CATCH_UP`), if it names ``agent_id``, else None.
 
     Raises:
         ValueError: If the variable is set to something that is not a list of ids.
@@ -239,7 +239,7 @@ def injected_deafness(agent_id: int, catch_up: bool = False) -> bool:
         ids = {int(s) for s in text.split(",") if s.strip()}
     except ValueError:
         raise ValueError(f"{var} must be comma-separated agent ids, got {text!r}") from None
-    return agent_id in ids
+    return var if agent_id in ids else None
 
 
 def steady_timer(node: Node, period: float, callback: Callable[[], None]) -> Timer:

@@ -22,6 +22,7 @@ from zo_field.launch.launcher import (
     ros_env,
     run_folder,
     transport_for,
+    without_faults,
     write_ros_env,
 )
 from zo_field.launch.launcher import main as launch_main
@@ -112,6 +113,13 @@ def test_the_discovery_server_starts_and_stops(tmp_path: Path) -> None:
     finally:
         server.stop()
     assert server.proc.poll() is not None
+
+
+def test_the_injected_faults_are_left_out_of_an_environment_and_nothing_else() -> None:
+    env = {"ZO_FAULT_DEAF_AGENTS": "3", "ZO_FAULT_DEAF_CATCH_UP": "3", "ROS_DOMAIN_ID": "7",
+           "PATH": "/bin"}
+    assert without_faults(env) == {"ROS_DOMAIN_ID": "7", "PATH": "/bin"}
+    assert "ZO_FAULT_DEAF_AGENTS" in env  # the caller's is left as it was
 
 
 def test_a_node_process_and_its_threads_get_the_runs_scheduling_policy() -> None:

@@ -11,13 +11,14 @@ def test_the_injected_deafness_names_agents_and_refuses_junk(
         monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.delenv(runtime.FAULT_DEAF, raising=False)
     monkeypatch.delenv(runtime.FAULT_DEAF_CATCH_UP, raising=False)
-    assert not runtime.injected_deafness(3)
+    assert runtime.injected_deafness(3) is None
     monkeypatch.setenv(runtime.FAULT_DEAF, "1, 3")
-    assert runtime.injected_deafness(3) and runtime.injected_deafness(1)
-    assert not runtime.injected_deafness(2)
-    assert not runtime.injected_deafness(3, catch_up=True)  # a replacement hears
+    assert runtime.injected_deafness(3) == runtime.injected_deafness(1) == runtime.FAULT_DEAF
+    assert runtime.injected_deafness(2) is None
+    assert runtime.injected_deafness(3, catch_up=True) is None  # a replacement hears
     monkeypatch.setenv(runtime.FAULT_DEAF_CATCH_UP, "3")
-    assert runtime.injected_deafness(3, catch_up=True)  # ... unless made deaf too
+    # ... unless made deaf too
+    assert runtime.injected_deafness(3, catch_up=True) == runtime.FAULT_DEAF_CATCH_UP
     monkeypatch.setenv(runtime.FAULT_DEAF_CATCH_UP, "x")
     with pytest.raises(ValueError, match=r"ZO_FAULT_DEAF_CATCH_UP.*'x'"):
         runtime.injected_deafness(3, catch_up=True)

@@ -187,8 +187,7 @@ class AgentNode(Node):
         inputs = qos.LOCKSTEP_INPUTS.profile if self.catch_up else lockstep
         deaf = runtime.injected_deafness(i, self.catch_up)
         if deaf:
-            var = runtime.FAULT_DEAF_CATCH_UP if self.catch_up else runtime.FAULT_DEAF
-            self.get_logger().warning(f"{var}: this process drops every input (a fault "
+            self.get_logger().warning(f"{deaf}: this process drops every input (a fault "
                                       "injected for a test)")
 
         def heard(callback: Callable[..., None]) -> Callable[..., None]:

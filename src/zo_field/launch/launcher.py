@@ -117,6 +117,11 @@ START_FAILED = -1
 FAULT_PREFIX = "ZO_FAULT_"
 
 
+def without_faults(env: dict[str, str]) -> dict[str, str]:
+    """``env`` without the injected faults' variables (:data:`FAULT_PREFIX`)."""
+    return {k: v for k, v in env.items() if not k.startswith(FAULT_PREFIX)}
+
+
 #: Domain ids the launcher picks from: 1–101 (0 is every ROS shell's default, and ids
 #: above 101 put Fast DDS's unicast ports into Linux's ephemeral range).
 DOMAIN_IDS = range(1, 102)
@@ -730,7 +735,7 @@ def _run(args: argparse.Namespace, sc: Scenario, src: Path | dict[str, Any], ite
                   "for later runs)", flush=True)
         for attempt in range(1, args.start_attempts + 1):
             if attempt > 1:  # an injected fault is the first start's only
-                env = {k: v for k, v in env.items() if not k.startswith(FAULT_PREFIX)}
+                env = without_faults(env)
             for c in launch.children:
                 c.start(env, server)
             _write_pids(folder, launch)
@@ -997,7 +1002,7 @@ class Watch:
                       f"({c.catch_ups + 1}/{stall.MAX_CATCH_UPS}). It was "
                       f"{stacks.describe(c.proc.pid, c.log_path)}", flush=True)
                 # An injected fault holds for the first replacement at most.
-                env = {k: v for k, v in self.env.items() if not k.startswith(FAULT_PREFIX)}
+                env = without_faults(self.env)
             c.catch_ups += 1
             c.caught_up_at = time.time()
             self.replace(c, extra=["--catch-up"], graceful=True, env=env)
