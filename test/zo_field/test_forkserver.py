@@ -71,3 +71,36 @@ def test_a_server_that_dies_before_it_is_prepared_is_an_error() -> None:
             server.spawn("zo_agent.ros.node", [], Path(os.devnull))
     finally:
         server.close()
+
+
+PROBE = """
+import os, threading
+
+def main(argv):
+    seen = []
+    t = threading.Thread(target=lambda: seen.append(os.getpriority(os.PRIO_PROCESS, 0)))
+    t.start(); t.join()
+    print(os.getpriority(os.PRIO_PROCESS, 0), seen[0], flush=True)
+    return 0
+"""
+
+
+def test_a_forked_node_and_its_threads_run_at_the_nice_value_asked_for(tmp_path: Path) -> None:
+    """An agent process on a crowded host runs at nice 10 (children.agent_nice); a node
+    asked for none keeps the server's 0; a bad value is refused before anything forks."""
+    (tmp_path / "nice_probe.py").write_text(PROBE)
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(tmp_path), env.get("PYTHONPATH", "")])
+    server = ForkServer(env)
+    try:
+        server.wait_prepared()
+        logs = {nice: tmp_path / f"{nice}.log" for nice in (10, 0)}
+        for nice, log in logs.items():
+            assert server.spawn("nice_probe", [], log, nice=nice).wait(timeout=20) == 0
+        assert logs[10].read_text().split() == ["10", "10"]
+        assert logs[0].read_text().split() == ["0", "0"]
+        with pytest.raises(ValueError, match="got 20"):
+            server.spawn("nice_probe", [], tmp_path / "x.log", nice=20)
+        assert not (tmp_path / "x.log").exists()
+    finally:
+        server.close()

@@ -140,6 +140,36 @@ def test_a_node_process_and_its_threads_get_the_runs_scheduling_policy() -> None
     assert os.sched_getscheduler(0) == os.SCHED_OTHER
 
 
+def test_a_node_process_and_its_threads_get_the_nice_value_asked_for() -> None:
+    code = ("import os, threading\n"
+            "t = threading.Thread(target=lambda: print(os.getpriority(os.PRIO_PROCESS, 0)))\n"
+            "t.start(); t.join(); print(os.getpriority(os.PRIO_PROCESS, 0))\n")
+    run = functools.partial(subprocess.run, [sys.executable, "-c", code], capture_output=True,
+                            text=True, check=True)
+    assert run(preexec_fn=children.setup("normal", 10)).stdout.split() == ["10", "10"]
+    assert run(preexec_fn=children.setup("normal")).stdout.split() == ["0", "0"]
+    for bad in (-5, 20, 1.5):
+        with pytest.raises(ValueError, match=f"got {bad}"):
+            children.setup("normal", bad)  # type: ignore[arg-type]
+
+
+def test_agents_run_at_nice_10_only_beyond_the_processes_per_core(tmp_path: Path,
+                                                                   capsys) -> None:
+    """127 agents as 129 processes on 2 cores: the hub and the field, each serving every
+    agent, starved at an agent's share; 61 as 63, and the default run's 9, keep nice 0."""
+    limit = children.DEMOTE_PER_CORE
+    assert children.agent_nice(129, cores=2) == children.AGENT_NICE == 10
+    assert children.agent_nice(63, cores=2) == children.agent_nice(9, cores=2) == 0
+    assert children.agent_nice(2 * limit, cores=2) == 0
+    assert children.agent_nice(2 * limit + 1, cores=2) == 10
+    assert children.agent_nice(129, cores=4) == 0
+    with pytest.raises(ValueError, match="got 0 and 2"):
+        children.agent_nice(0, cores=2)
+    assert launch_main(["--agent-nice", "20", "--check",
+                        "--runs-dir", str(tmp_path / "runs")]) == 2
+    assert "--agent-nice must be in 0..19, got 20" in capsys.readouterr().err
+
+
 def test_a_node_process_leads_its_own_group_in_the_launchers_session() -> None:
     """Out of reach of the terminal's Ctrl-C (another process group), yet in the launcher's
     session and so its scheduling autogroup."""

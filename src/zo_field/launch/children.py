@@ -1,6 +1,6 @@
 """How every node process the launcher starts is set up before it runs: it dies with its
 parent, it leads a process group of its own in the launcher's session, and it runs under
-the run's CPU scheduling policy.
+the run's CPU scheduling policy and, an agent process on a crowded host, a nice value.
 
 Both are set between fork and exec (``subprocess.Popen(preexec_fn=...)``), before the
 process has any thread, so every thread it creates later (rclpy's, Fast DDS's) inherits
@@ -35,6 +35,23 @@ with the threads kept (one started after 107 s; one started after 40 s, while di
 still ran, went at 1.0). At 63 processes (32 per core) demoting them still pays: 61 agents
 ran 300 iterations at 12.4 and 12.2 it/s against 10.0 and 11.0 with them kept
 (alternating, 2026-12-22).
+
+Agents' nice value: on a host of more than :data:`DEMOTE_PER_CORE` node processes per
+core, every agent process runs at nice :data:`AGENT_NICE` (:func:`agent_nice`; ``zo-launch
+--agent-nice``), the field and the hub at 0. Linux shares a core between runnable threads
+by weight, one thread as much as another at the same nice value; but the hub and the field
+each serve every agent (the hub sends n poses and takes n commands per iteration, and takes
+the statuses of all n nodes before the start), so among 127 agent processes they got a
+127th of what they needed. 127 agents as 129 processes, 2026-12-24: with every process at
+nice 0 the hub's receive socket stood full (8 MiB) and dropped 45,000-52,000 datagrams
+in starts that then failed, as the hub heard the ready nodes only now and then (the same
+node silent for 6 s, then 50 s); 3 of 9 starts had every node ready, after 92-96 s, and
+one run of 200 iterations took 322 s with 604 agent-iterations held. With the agents at
+nice 10 (weight 110 against 1024), 2 of 2 starts had every node ready after 40 and 38 s and
+ran 200 iterations in 73 and 53 s (99 and 0 agent-iterations held). Raising a nice value
+needs no privilege. Below the threshold the agents keep nice 0: there the nodes are few
+enough that the fair share served them (the 9-process default run, 61 agents as 63
+processes at 12-14 it/s).
 
 Process group, not session: a node is the leader of its own process group, so a Ctrl-C in
 the launcher's terminal reaches the launcher alone, which stops the nodes in order; but it
@@ -74,6 +91,13 @@ _PR_SET_PDEATHSIG = 1
 DEMOTE_PER_CORE = 40
 
 
+#: The nice value of every agent process beyond :data:`DEMOTE_PER_CORE` node processes per
+#: core (see the module docstring); the field and the hub keep 0.
+AGENT_NICE = 10
+#: The range of ``zo-launch --agent-nice`` (Linux's nice values that need no privilege).
+NICE_RANGE = range(0, 20)
+
+
 def _check(policy: str) -> None:
     if policy not in POLICIES:
         raise ValueError(f"scheduling policy must be one of {', '.join(POLICIES)}, "
@@ -106,20 +130,42 @@ def own_process_group() -> None:
     os.setpgid(0, 0)
 
 
-def setup(policy: str) -> Callable[[], None]:
-    """The ``preexec_fn`` of a node process: :func:`die_with_parent`,
-    :func:`own_process_group` and ``policy``.
+def check_nice(nice: int) -> None:
+    """Raises ValueError naming ``nice`` if it is not in :data:`NICE_RANGE`."""
+    if not isinstance(nice, int) or nice not in NICE_RANGE:
+        raise ValueError(f"nice value must be an integer from {NICE_RANGE.start} to "
+                         f"{NICE_RANGE.stop - 1}, got {nice!r}")
+
+
+def set_nice(nice: int) -> None:
+    """Raise the calling thread's nice value to ``nice`` (never lower it: that would need
+    privilege), before it creates the threads that inherit it; 0 leaves it as it is.
 
     Raises:
-        ValueError: If ``policy`` is not one of :data:`POLICIES` (here, in the parent,
-            not in the child).
+        ValueError: If ``nice`` is not in :data:`NICE_RANGE`.
+    """
+    check_nice(nice)
+    now = os.getpriority(os.PRIO_PROCESS, 0)
+    if nice > now:
+        os.nice(nice - now)
+
+
+def setup(policy: str, nice: int = 0) -> Callable[[], None]:
+    """The ``preexec_fn`` of a node process: :func:`die_with_parent`,
+    :func:`own_process_group`, ``policy`` and ``nice`` (:func:`set_nice`).
+
+    Raises:
+        ValueError: If ``policy`` is not one of :data:`POLICIES`, or ``nice`` is out of
+            :data:`NICE_RANGE` (here, in the parent, not in the child).
     """
     _check(policy)
+    check_nice(nice)
 
     def preexec() -> None:  # runs in the child between fork and exec
         die_with_parent()
         own_process_group()
         set_policy(policy)
+        set_nice(nice)
 
     return preexec
 
@@ -132,9 +178,30 @@ def event_threads_env(processes: int, cores: int | None = None) -> dict[str, str
     Raises:
         ValueError: If ``processes`` or ``cores`` is not a positive count.
     """
+    return {EVENT_THREADS_VAR: "keep"} if _crowded(processes, cores) else {}
+
+
+def agent_nice(processes: int, cores: int | None = None) -> int:
+    """The nice value of the agent processes of a run of ``processes`` node processes on
+    ``cores`` cores (default: this machine's): :data:`AGENT_NICE` beyond
+    :data:`DEMOTE_PER_CORE` processes per core (see the module docstring), else 0.
+
+    Raises:
+        ValueError: If ``processes`` or ``cores`` is not a positive count.
+    """
+    return AGENT_NICE if _crowded(processes, cores) else 0
+
+
+def _crowded(processes: int, cores: int | None) -> bool:
+    """Whether ``processes`` node processes are more than :data:`DEMOTE_PER_CORE` per core
+    of ``cores`` (default: this machine's).
+
+    Raises:
+        ValueError: If ``processes`` or ``cores`` is not a positive count.
+    """
     if cores is None:
         cores = (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
                  else os.cpu_count() or 1)
     if processes < 1 or cores < 1:
         raise ValueError(f"processes and cores must be ≥ 1, got {processes} and {cores}")
-    return {EVENT_THREADS_VAR: "keep"} if processes > DEMOTE_PER_CORE * cores else {}
+    return processes > DEMOTE_PER_CORE * cores

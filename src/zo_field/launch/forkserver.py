@@ -13,7 +13,8 @@ started with another environment (a start of the whole system anew leaves out th
 faults, ``ZO_FAULT_*``) has the difference applied to ``os.environ`` before its ``main``.
 
 Protocol (JSON lines): the launcher writes ``{"id": N, "module": M, "argv": [...], "log":
-PATH}`` (and ``"env"``: variables to set, ``"unset"``: names to remove) to the server's
+PATH}`` (and ``"env"``: variables to set, ``"unset"``: names to remove, ``"nice"``: the
+child's nice value, :func:`zo_field.launch.children.set_nice`) to the server's
 stdin; the server says ``{"prepared": SECONDS, "step_s": S}`` once it has imported and
 loaded everything (S: of that, the compiled step; numba compiles it there on a fresh clone),
 answers each request with ``{"id": N, "pid": P}`` once forked, and says
@@ -147,22 +148,28 @@ class ForkServer:
             return self.prepared
 
     def spawn(self, module: str, argv: list[str], log: Path,
-              env: dict[str, str] | None = None) -> ForkedProcess:
-        """Fork a node running ``module``'s ``main`` with ``argv``, its output to ``log``;
+              env: dict[str, str] | None = None, nice: int = 0) -> ForkedProcess:
+        """Fork a node running ``module``'s ``main`` with ``argv``, its output to ``log``,
+        at nice value ``nice`` (from the server's, 0 unless the system set another);
         ``env``: its environment, if not the server's (the child sets what differs and
         unsets what ``env`` lacks before the node starts; ``/proc/PID/environ`` still
         shows the server's).
 
         Raises:
+            ValueError: If ``nice`` is out of :data:`children.NICE_RANGE`.
             RuntimeError: If the server is not prepared (:meth:`wait_prepared`) or does not
                 answer within ``timeout`` seconds.
         """
+        children.check_nice(nice)
         self.wait_prepared()
         assert self.proc.stdin is not None
         with self._lock:
             ident = self._next
             self._next += 1
-        request = {"id": ident, "module": module, "argv": argv, "log": str(log)}
+        request: dict[str, Any] = {"id": ident, "module": module, "argv": argv,
+                                   "log": str(log)}
+        if nice:
+            request["nice"] = nice
         if env is not None:
             request["env"] = {k: v for k, v in env.items() if self.env.get(k) != v}
             request["unset"] = sorted(set(self.env) - set(env))
@@ -211,6 +218,7 @@ def _child(request: dict[str, Any], keep: list[int]) -> None:
         for name in request.get("unset", ()):
             os.environ.pop(name, None)
         os.environ.update(request.get("env", {}))
+        children.set_nice(int(request.get("nice", 0)))
         main = importlib.import_module(request["module"]).main
         argv = [request["module"], *request["argv"]]
         sys.argv = argv

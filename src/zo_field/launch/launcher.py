@@ -33,6 +33,11 @@
   under batch each node's Fast DDS event thread goes under ``SCHED_IDLE`` once the run has
   begun, except in runs of more than :data:`children.DEMOTE_PER_CORE` node processes per
   core (``ZO_EVENT_THREADS=keep`` in their environment, unless the caller's shell sets it).
+* ``--agent-nice N``: every agent process runs at nice value N (0-19), the field and the
+  hub at 0; by default :data:`children.AGENT_NICE` beyond
+  :data:`children.DEMOTE_PER_CORE` node processes per core, where the hub and the field,
+  each serving every agent, got too small a share of the cores, else 0
+  (:mod:`zo_field.launch.children`).
 * ``--mode realtime`` (lockstep is the default): no node waits for another. The hub
   integrates ẋ = v on the wall clock, each agent steps on its own timer (``--rate HZ``,
   per-agent rates and jitter in the scenario's ``realtime:`` section,
@@ -329,6 +334,8 @@ class Child:
     #: Its CPU scheduling policy (:mod:`zo_field.launch.children`); a forked node has the
     #: fork server's.
     policy: str = children.DEFAULT_POLICY
+    #: Its nice value (an agent process on a crowded host, :func:`children.agent_nice`).
+    nice: int = 0
     #: The nodes it hosts whose readiness the hub waits for (fully qualified names).
     nodes: tuple[str, ...] = ()
     #: When it was last started (monotonic s), its restarts in start-up for a stall, its
@@ -354,14 +361,14 @@ class Child:
         self.started_at = time.monotonic()
         argv = [*self.argv[:3], *extra, *self.argv[3:]]  # [python, -m, module, args...]
         if server is not None:
-            self.proc = server.spawn(argv[2], argv[3:], self.log_path, env)
+            self.proc = server.spawn(argv[2], argv[3:], self.log_path, env, nice=self.nice)
             return
         if self.log is not None:
             self.log.close()
         self.log = open(self.log_path, "ab")  # appends across respawns
         self.proc = subprocess.Popen(argv, stdout=self.log, stderr=subprocess.STDOUT,
                                      stdin=subprocess.DEVNULL, env=env,
-                                     preexec_fn=children.setup(self.policy))
+                                     preexec_fn=children.setup(self.policy, self.nice))
 
     def alive(self) -> bool:
         return self.proc is not None and self.proc.poll() is None
@@ -490,6 +497,10 @@ def _parser() -> argparse.ArgumentParser:
                         "preemption on wake-up: fewer wake-ups, more iterations per second) "
                         "or normal (SCHED_OTHER); default: batch in lockstep, normal in "
                         "real time")
+    p.add_argument("--agent-nice", type=int, default=None, metavar="N",
+                   help="nice value (0-19) of every agent process, the field and the hub "
+                        f"at 0; default: {children.AGENT_NICE} beyond "
+                        f"{children.DEMOTE_PER_CORE} node processes per core, else 0")
     p.add_argument("--fork-server", action="store_true",
                    help="fork every node from one interpreter that has imported them (each "
                         "stays its own process and DDS participant; starts many agents faster)")
@@ -546,6 +557,8 @@ def _bad_argument(args: argparse.Namespace) -> str | None:
         (args.startup_timeout > 0, f"--startup-timeout must be > 0, got {args.startup_timeout}"),
         (args.start_attempts >= 1, f"--start-attempts must be ≥ 1, got {args.start_attempts}"),
         (args.max_respawns >= 0, f"--max-respawns must be ≥ 0, got {args.max_respawns}"),
+        (args.agent_nice is None or args.agent_nice in children.NICE_RANGE,
+         f"--agent-nice must be in 0..19, got {args.agent_nice}"),
         (args.domain_id is None or 0 <= args.domain_id <= 232,
          f"--domain-id must be in 0..232, got {args.domain_id}"),
         (args.mode == "realtime" or (args.rate is None and args.duration is None),
@@ -664,13 +677,19 @@ def _announce(args: argparse.Namespace, sc: Scenario, launch: Launch, folder: Pa
     attach = write_ros_env(folder, env)
     print(f"zo-launch: {sc.name}: {sc.n} agents, {iterations} iterations, "
           f"{len(launch.children)} processes (scheduling {args.scheduling}"
-          f"{_event_threads(args.scheduling, env)}), topic data "
+          f"{_event_threads(args.scheduling, env)}{_agents_nice(launch)}), topic data "
           f"over {transport if local else 'Fast DDS default transports'}, "
           f"ROS_DOMAIN_ID={domain}, output {folder}",
           flush=True)
     print(f"zo-launch: attach the ros2 CLI with: source {attach}", flush=True)
     if args.foxglove:
         print(f"zo-launch: live view for Foxglove on ws://127.0.0.1:{args.foxglove}", flush=True)
+
+
+def _agents_nice(launch: Launch) -> str:
+    """What the announcement says of the agent processes' nice value, if not 0."""
+    nice = max((c.nice for c in launch.children), default=0)
+    return f", agents at nice {nice}" if nice else ""
 
 
 def _event_threads(policy: str, env: dict[str, str]) -> str:
@@ -687,8 +706,11 @@ def _run(args: argparse.Namespace, sc: Scenario, src: Path | dict[str, Any], ite
     is the scenario file, or the document with the ``--set`` overrides applied."""
     folder, params = _prepare(args, sc, src, iterations)
     launch = Launch(build_children(sc, folder, params, args.agents_per_process))
+    nice = (children.agent_nice(len(launch.children)) if args.agent_nice is None
+            else args.agent_nice)
     for c in launch.children:
         c.policy = args.scheduling
+        c.nice = nice if c.name.startswith("agent") else 0
     transport = transport_for(args.transport, sc, args.agents_per_process, args.discovery)
     env = ros_env(domain, args.discovery, args.peers, args.executor, transport)
     for var, value in children.event_threads_env(len(launch.children)).items():
