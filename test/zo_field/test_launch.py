@@ -19,6 +19,7 @@ from zo_field.launch.launcher import (
     DomainLock,
     Launch,
     Watch,
+    build_children,
     ros_env,
     run_folder,
     transport_for,
@@ -165,6 +166,22 @@ def test_agents_run_at_nice_10_only_beyond_the_processes_per_core(tmp_path: Path
     assert children.agent_nice(129, cores=4) == 0
     with pytest.raises(ValueError, match="got 0 and 2"):
         children.agent_nice(0, cores=2)
+    doc = yaml.safe_load(scenario.builtin("lattice").read_text())
+    doc["formation"]["rings"] = 6  # 127 agents
+    doc["initial"] = {"kind": "random_box", "low": [-40.0, -40.0], "high": [40.0, 40.0],
+                      "min_separation": 2.0}
+    (tmp_path / "run").mkdir()
+    launch = Launch(build_children(scenario.parse(doc), tmp_path / "run", tmp_path / "p", 1))
+    assert len(launch.children) == 129
+    launch.schedule("batch")  # as this machine's cores decide
+    nice = children.agent_nice(129)
+    assert {c.name: c.nice for c in launch.children} == {
+        "field": 0, "hub": 0, **{f"agent_{i}": nice for i in range(127)}}
+    assert {c.policy for c in launch.children} == {"batch"}
+    launch.schedule("normal", 7)  # asked for: every agent, whatever the count
+    assert {c.name: c.nice for c in launch.children} == {
+        "field": 0, "hub": 0, **{f"agent_{i}": 7 for i in range(127)}}
+    assert {c.policy for c in launch.children} == {"normal"}
     assert launch_main(["--agent-nice", "20", "--check",
                         "--runs-dir", str(tmp_path / "runs")]) == 2
     assert "--agent-nice must be in 0..19, got 20" in capsys.readouterr().err

@@ -405,6 +405,15 @@ class Launch:
     #: Agent processes that died and are left dead (--on-agent-death continue).
     lost: list[Child] = field(default_factory=list)
 
+    def schedule(self, policy: str, agent_nice: int | None = None) -> None:
+        """Put every node process under ``policy``, and every agent process at nice value
+        ``agent_nice`` (None: :func:`children.agent_nice` of this many processes), the field
+        and the hub at 0."""
+        nice = children.agent_nice(len(self.children)) if agent_nice is None else agent_nice
+        for c in self.children:
+            c.policy = policy
+            c.nice = nice if c.name.startswith("agent") else 0
+
     def stop(self, grace: float = DEFAULT_GRACE) -> None:
         """SIGINT, then SIGTERM, then SIGKILL; waits for every child."""
         for sig, wait in ((signal.SIGINT, grace), (signal.SIGTERM, 3.0), (signal.SIGKILL, 5.0)):
@@ -706,11 +715,7 @@ def _run(args: argparse.Namespace, sc: Scenario, src: Path | dict[str, Any], ite
     is the scenario file, or the document with the ``--set`` overrides applied."""
     folder, params = _prepare(args, sc, src, iterations)
     launch = Launch(build_children(sc, folder, params, args.agents_per_process))
-    nice = (children.agent_nice(len(launch.children)) if args.agent_nice is None
-            else args.agent_nice)
-    for c in launch.children:
-        c.policy = args.scheduling
-        c.nice = nice if c.name.startswith("agent") else 0
+    launch.schedule(args.scheduling, args.agent_nice)
     transport = transport_for(args.transport, sc, args.agents_per_process, args.discovery)
     env = ros_env(domain, args.discovery, args.peers, args.executor, transport)
     for var, value in children.event_threads_env(len(launch.children)).items():
