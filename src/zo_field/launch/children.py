@@ -47,8 +47,9 @@ nice 0 the hub's receive socket stood full (8 MiB) and dropped 45,000-52,000 dat
 in starts that then failed, as the hub heard the ready nodes only now and then (the same
 node silent for 6 s, then 50 s); 3 of 9 starts had every node ready, after 92-96 s, and
 one run of 200 iterations took 322 s with 604 agent-iterations held. With the agents at
-nice 10 (weight 110 against 1024), 2 of 2 starts had every node ready after 40 and 38 s and
-ran 200 iterations in 73 and 53 s (99 and 0 agent-iterations held). Raising a nice value
+nice 10 (weight 110 against 1024), 5 of 6 starts had every node ready, after 38-61 s, and
+ran 200 iterations in 53-73 s (0-99 agent-iterations held; docs/ros_graph.md, "More than
+100 processes on one host"). Raising a nice value
 needs no privilege. Below the threshold the agents keep nice 0: there the nodes are few
 enough that the fair share served them (the 9-process default run, 61 agents as 63
 processes at 12-14 it/s).
