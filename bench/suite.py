@@ -54,6 +54,9 @@ GOAL = 0.12
 #: lockstep ran 600 iterations against the graph's 2000, and that second weighed three
 #: times as much in its rate). 1000 each keeps the bench about as long as it was.
 GRAPH_ITERATIONS = 1000
+#: The signal that starts :mod:`bench.profiled`'s profiler in a node (not the nodes' own
+#: stack-dump signal, ``zo_msgs_py.runtime.STACK_SIGNAL``).
+PROFILE_SIGNAL = signal.SIGUSR2
 DEFAULT_DOC: dict[str, Any] = yaml.safe_load(scenario.builtin("default").read_text())
 
 
@@ -274,7 +277,7 @@ def launch(doc: dict[str, Any], iterations: int, *, executor: str = "events",
                 cpu_start = {pid: _process_cpu(pid) or 0.0 for pid in pids.values()}
                 if profile:
                     for pid in pids.values():
-                        os.kill(pid, signal.SIGUSR1)
+                        os.kill(pid, PROFILE_SIGNAL)
             if cpu_start and math.isnan(run_cpu) and status.last("done") is not None:
                 run_cpu = sum((_process_cpu(pid) or c) - c for pid, c in cpu_start.items())
             if started is not None and status.last("done") is None:

@@ -2,9 +2,12 @@
 
 ``bench.suite`` prepends this folder to ``PYTHONPATH`` and sets ``ZO_BENCH_PROFILE=DIR``;
 Python then imports this module at start-up in every process of the run. Nothing is
-measured until the benchmark sends ``SIGUSR1`` (once the run has started, so start-up and
+measured until the benchmark sends ``SIGUSR2`` (once the run has started, so start-up and
 discovery are left out); from then on cProfile counts the main thread's process time, and
-at exit the statistics go to ``DIR/<pid>.prof``.
+at exit the statistics go to ``DIR/<pid>.prof``. Not SIGUSR1: every node registers that
+for its stack dumps (``zo_msgs_py.runtime.STACK_SIGNAL``, after this module has run), which
+took the signal from the profiler and left the bench's profile tables empty
+(2026-12-24).
 """
 
 import os
@@ -30,5 +33,5 @@ if _folder:
             os.makedirs(folder, exist_ok=True)
             _profile.dump_stats(os.path.join(folder, f"{os.getpid()}.prof"))
 
-    signal.signal(signal.SIGUSR1, _start)
+    signal.signal(signal.SIGUSR2, _start)  # bench.suite.PROFILE_SIGNAL
     atexit.register(_dump)

@@ -132,6 +132,26 @@ def test_the_profile_names_the_products_own_functions(tmp_path) -> None:
     assert bench.product_functions(tmp_path, 999) == []
 
 
+def test_a_profiled_run_profiles_every_node_from_iteration_0(
+        monkeypatch: pytest.MonkeyPatch, domain: int, tmp_path) -> None:
+    """Each of the nine processes leaves its profile, and the profiles name the nodes' own
+    callbacks: the signal that starts the profiler is not the nodes' stack-dump signal,
+    which had taken it over and left the bench's profile tables empty."""
+    from zo_msgs_py import runtime
+
+    assert bench.PROFILE_SIGNAL != runtime.STACK_SIGNAL
+    monkeypatch.setattr(bench, "DOMAIN", domain)
+    r = bench.launch(bench.DEFAULT_DOC, 60, profile=tmp_path)
+    assert r["iterations"] == 60
+    assert len(list(tmp_path.glob("*.prof"))) == 9
+    split = bench.profile_split(tmp_path)
+    assert split["node callbacks (Python)"] > 0.0
+    names = {name for f in tmp_path.glob("*.prof")
+             for name, _, _ in bench.product_functions(tmp_path, int(f.stem), top=50)}
+    assert "zo_field/ros/hub:on_command" in names
+    assert "zo_agent/ros/node:on_measurement" in names
+
+
 def test_skeleton_refuses_a_bad_role() -> None:
     res = subprocess.run([sys.executable, "-m", "bench.skeleton", "agent_7", "10"],
                          capture_output=True, text=True, timeout=60,
