@@ -184,7 +184,13 @@ def test_agents_run_at_nice_10_only_beyond_the_processes_per_core(tmp_path: Path
     assert {c.policy for c in launch.children} == {"normal"}
     assert launch_main(["--agent-nice", "20", "--check",
                         "--runs-dir", str(tmp_path / "runs")]) == 2
-    assert "--agent-nice must be in 0..19, got 20" in capsys.readouterr().err
+    assert "--agent-nice: nice value must be an integer from 0 to 19, got 20" in \
+        capsys.readouterr().err
+    (tmp_path / "grouped").mkdir()
+    grouped = build_children(scenario.parse(doc), tmp_path / "grouped", tmp_path / "p", 32)
+    assert [c.name for c in grouped if c.is_agent] == [
+        "agents_0-31", "agents_32-63", "agents_64-95", "agents_96-126"]
+    assert [c.name for c in grouped if not c.is_agent] == ["field", "hub"]
 
 
 def test_a_node_process_leads_its_own_group_in_the_launchers_session() -> None:

@@ -120,6 +120,8 @@ START_FAILED = -1
 #: The environment variables of the faults that tests inject (``ZO_FAULT_DEAF_AGENTS``,
 #: :mod:`zo_msgs_py.runtime`): they hold for the system's first start only.
 FAULT_PREFIX = "ZO_FAULT_"
+#: How the name of every agent process begins (:func:`build_children`, :attr:`Child.is_agent`).
+AGENT_PREFIX = "agent"
 
 
 def without_faults(env: dict[str, str]) -> dict[str, str]:
@@ -354,6 +356,11 @@ class Child:
     ports: tuple[int, ...] = ()
     udp_ports: tuple[int, ...] = ()
 
+    @property
+    def is_agent(self) -> bool:
+        """Whether it hosts agents (``agent_<i>`` or ``agents_<i>-<j>``, :func:`build_children`)."""
+        return self.name.startswith(AGENT_PREFIX)
+
     def start(self, env: dict[str, str], server: ForkServer | None = None,
               extra: Sequence[str] = ()) -> None:
         """Start (or restart) the node: a new interpreter, or forked by ``server``;
@@ -412,7 +419,7 @@ class Launch:
         nice = children.agent_nice(len(self.children)) if agent_nice is None else agent_nice
         for c in self.children:
             c.policy = policy
-            c.nice = nice if c.name.startswith("agent") else 0
+            c.nice = nice if c.is_agent else 0
 
     def stop(self, grace: float = DEFAULT_GRACE) -> None:
         """SIGINT, then SIGTERM, then SIGKILL; waits for every child."""
@@ -449,7 +456,8 @@ def build_children(sc: Scenario, folder: Path, params: Path,
     ids = list(range(sc.n))
     for s in range(0, sc.n, agents_per_process):
         group = ids[s:s + agents_per_process]
-        name = f"agent_{group[0]}" if len(group) == 1 else f"agents_{group[0]}-{group[-1]}"
+        name = (f"{AGENT_PREFIX}_{group[0]}" if len(group) == 1
+                else f"{AGENT_PREFIX}s_{group[0]}-{group[-1]}")
         out.append(Child(name, [*py, agent, "--ids", ",".join(map(str, group)), *ros],
                          logs / f"{name}.log",
                          nodes=tuple(topics.agent_node_fqn(i) for i in group)))
@@ -552,6 +560,15 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+def _message(check: Callable[[Any], None], value: Any) -> str:
+    """The message of the ValueError ``check(value)`` raises ("" if none)."""
+    try:
+        check(value)
+    except ValueError as e:
+        return str(e)
+    return ""
+
+
 def _bad_argument(args: argparse.Namespace) -> str | None:
     """What is wrong with the command line, if anything."""
     checks = [
@@ -567,7 +584,7 @@ def _bad_argument(args: argparse.Namespace) -> str | None:
         (args.start_attempts >= 1, f"--start-attempts must be ≥ 1, got {args.start_attempts}"),
         (args.max_respawns >= 0, f"--max-respawns must be ≥ 0, got {args.max_respawns}"),
         (args.agent_nice is None or args.agent_nice in children.NICE_RANGE,
-         f"--agent-nice must be in 0..19, got {args.agent_nice}"),
+         f"--agent-nice: {_message(children.check_nice, args.agent_nice)}"),
         (args.domain_id is None or 0 <= args.domain_id <= 232,
          f"--domain-id must be in 0..232, got {args.domain_id}"),
         (args.mode == "realtime" or (args.rate is None and args.duration is None),
@@ -911,7 +928,7 @@ class Watch:
         """Apply --on-agent-death to dead agents; returns the deaths that end the run."""
         revived = []
         for c in dead:
-            if not c.name.startswith("agent") or c in self.launch.lost:
+            if not c.is_agent or c in self.launch.lost:
                 continue
             code = c.proc.returncode if c.proc is not None else None
             if self.args.on_agent_death == "continue":
@@ -998,7 +1015,7 @@ class Watch:
         last, progress = self.status.last("unfed"), self.status.last("progress")
         if last is None or (progress is not None and progress["k"] > 0):
             return False  # nobody unfed, or iteration 0 is over
-        agents = {c.name: c for c in self.launch.children if c.name.startswith("agent")}
+        agents = {c.name: c for c in self.launch.children if c.is_agent}
         hosts = {n: c.nodes for n, c in agents.items()}
         replaced = {n: (c.catch_ups, c.caught_up_at) for n, c in agents.items() if c.catch_ups}
         if stall.beyond_replacement(last["nodes"], hosts, replaced):
