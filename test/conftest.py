@@ -1,5 +1,5 @@
 """Shared test settings: hypothesis profiles (CI runs the same example counts), and no
-zombie Fast DDS shared-memory port in the domains the tests use."""
+zombie Fast DDS shared-memory port in the domains the tests use, and no zombie segment."""
 
 from __future__ import annotations
 
@@ -18,6 +18,7 @@ def pytest_sessionstart(session: pytest.Session) -> None:
     data of whichever node opens them again (:mod:`zo_field.launch.shm`); the in-process
     node tests do not go through the launcher, so clean every test domain once here."""
     shm.clean([*(shm.domain_ports(d) for d in TEST_DOMAINS), shm.HOST_PORTS])
+    shm.clean_segments()  # memory that killed participants hold until the host restarts
     # Compile the agent's step once (numba caches it) before any test starts node processes,
     # which would otherwise each compile it at the same time on a fresh clone.
     scalar.warm_up()

@@ -61,6 +61,8 @@ def test_an_agent_killed_at_a_random_iteration(launched, run_index: int) -> None
     wait_for(lambda: _hub_k(run.folder) >= at, 60, f"iteration {at}")
     dead_ports = _ports(before[f"agent_{victim}"])
     assert all(dead_ports), dead_ports  # its participant's shared-memory and UDP ports
+    dead_segments = shm.own_segments(before[f"agent_{victim}"])
+    assert dead_segments  # its participant's sample memory (two with the project's profile)
     os.kill(before[f"agent_{victim}"], signal.SIGKILL)
     if respawn:
         back = re.compile(rf"agent {victim} is back at iteration (\d+)")
@@ -96,6 +98,9 @@ def test_an_agent_killed_at_a_random_iteration(launched, run_index: int) -> None
                           run.output)) == respawn
     assert ("going on without it" in run.output) == (not respawn)
     assert not any(alive(p) for p in after.values())
+    # The killed participant's segment, which Fast DDS never removes, is gone with the run.
+    assert not any((shm.SHM_DIR / n).exists() for n in dead_segments), run.output
+    assert "zombie Fast DDS shared-memory segment(s)" in run.output
     bag = run.folder / "bag"
     with (bag / "bag.mcap").open("rb") as f:
         assert make_reader(f).get_summary() is not None  # valid, closed bag
@@ -570,9 +575,13 @@ def test_children_run_isolated_on_localhost_with_the_runs_domain(launched) -> No
 def test_zombie_shm_ports_of_the_runs_domain_are_removed_before_its_nodes_start(
         tmp_path: Path, domain: int) -> None:
     """What a killed process leaves in /dev/shm (a port file, no lock file) on the port a
-    node of this run will listen on; the launcher removes it and the run is whole."""
+    node of this run will listen on, and a segment; the launcher removes them and the run is
+    whole."""
     port = shm.domain_ports(domain)[11]  # the user-data port of the domain's first node
     planted = [shm.SHM_DIR / f"fastrtps_port{port}", shm.SHM_DIR / f"sem.fastrtps_port{port}_mutex"]
+    # And a killed participant's segment with its lock file, held by nobody.
+    segment = f"fastrtps_{domain:016x}"
+    planted += [shm.SHM_DIR / segment, shm.SHM_DIR / f"{segment}_el"]
     old = time.time() - 3600.0
     for f in planted:
         f.write_bytes(b"\xff" * 64)
@@ -580,11 +589,14 @@ def test_zombie_shm_ports_of_the_runs_domain_are_removed_before_its_nodes_start(
     run = LaunchedRun(tmp_path / "runs", "zombie", domain, ["--iterations", "20"])
     try:
         assert run.wait(120) == 0, run.output
+        assert not any(f.exists() for f in planted), run.output
     finally:
         run.kill()
         for f in planted:
             f.unlink(missing_ok=True)
     assert re.search(rf"removed \d+ zombie Fast DDS shared-memory port\(s\) [^\n]*{port}",
+                     run.output), run.output
+    assert re.search(r"removed \d+ zombie Fast DDS shared-memory segment\(s\) \(\d+\.\d MiB\)",
                      run.output), run.output
     facts = info(run.folder / "bag")
     assert facts["iterations"] == 20 and facts["faults"] == []

@@ -65,6 +65,65 @@ def test_a_held_port_a_young_port_and_other_domains_are_kept(tmp_path: Path) -> 
 
 def test_a_missing_directory_has_no_zombies(tmp_path: Path) -> None:
     assert shm.clean([shm.domain_ports(1)], tmp_path / "absent") == []
+    assert shm.zombie_segments(tmp_path / "absent") == []
+
+
+def _segment(d: Path, name: str, lock: bool = True, age: float = 3600.0,
+             size: int = 1000) -> list[Path]:
+    """A participant's segment and (with ``lock``) its lock file, ``age`` s old."""
+    files = [d / name] + ([d / f"{name}_el"] if lock else [])
+    t = time.time() - age
+    for f, n in zip(files, (size, 0), strict=False):
+        f.write_bytes(b"\0" * n)
+        os.utime(f, (t, t))
+    return files
+
+
+def test_segments_no_live_process_holds_are_zombies_and_go_with_their_lock_files(
+        tmp_path: Path) -> None:
+    """A killed participant's segment: its lock file held by nobody, or gone. A held one, a
+    young one (its owner may not have locked it yet), a port and other names are kept."""
+    unlocked = _segment(tmp_path, "fastrtps_00000000000000a1", size=3000)
+    lockless = _segment(tmp_path, "fastrtps_00000000000000a2", lock=False, size=500)
+    held = _segment(tmp_path, "fastrtps_00000000000000a3")
+    young = _segment(tmp_path, "fastrtps_00000000000000a4", age=0.0)
+    port = _port(tmp_path, 52411, age=3600.0)
+    other = _segment(tmp_path, "fastrtps_0000000000000xyz")  # not 16 hex digits
+    with open(held[1], "rb") as f:  # its live participant holds the lock
+        fcntl.flock(f, fcntl.LOCK_EX)
+        assert shm.zombie_segments(tmp_path) == [
+            "fastrtps_00000000000000a1", "fastrtps_00000000000000a2"]
+        assert shm.clean_segments(tmp_path) == (2, 3500)
+    assert not any(p.exists() for p in unlocked + lockless)
+    assert all(p.exists() for p in [*held, *young, *port, *other])
+    # Once its holder is gone, and once the young one is old enough, they go too.
+    assert shm.clean_segments(tmp_path, now=time.time() + 10.0) == (2, 2000)
+    assert all(p.exists() for p in [*port, *other])
+
+
+def test_a_live_participant_owns_its_segment_and_a_killed_ones_is_a_zombie() -> None:
+    """A real Fast DDS participant (rclpy) in its own process: while it lives its segment
+    is not a zombie; SIGKILLed, it leaves the segment behind, which clean_segments removes."""
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID="231")
+    code = ("import rclpy, sys\nrclpy.init()\nnode = rclpy.create_node('segment_owner')\n"
+            "print('up', flush=True)\nsys.stdin.readline()\n")
+    proc = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, env=env, text=True)
+    try:
+        assert proc.stdout is not None and proc.stdout.readline() == "up\n"
+        owned = shm.own_segments(proc.pid)
+        assert len(owned) == 1, owned
+        files = [shm.SHM_DIR / owned[0], shm.SHM_DIR / f"{owned[0]}_el"]
+        assert all(p.exists() for p in files)
+        assert owned[0] not in shm.zombie_segments(min_age=0.0)
+    finally:
+        proc.kill()
+        proc.wait(timeout=10)
+    assert all(p.exists() for p in files)  # nobody removes a killed owner's segment
+    assert owned[0] in shm.zombie_segments(min_age=0.0)
+    count, freed = shm.clean_segments(min_age=0.0)
+    assert count >= 1 and freed > 0
+    assert not any(p.exists() for p in files)
 
 
 _LISTENER = """

@@ -634,11 +634,23 @@ def main(argv: list[str] | None = None) -> int:
         print(f"zo-launch: removed {len(zombies)} zombie Fast DDS shared-memory port(s) "
               f"{_ranges(zombies)} from {shm.SHM_DIR}, left by processes that were killed",
               flush=True)
+    _clean_segments()
     try:
         return _run(args, sc, doc if args.set or args.mode == "realtime" else src, iterations,
                     domain)
     finally:
+        _clean_segments()  # those its own killed nodes left
         lock.release()
+
+
+def _clean_segments() -> None:
+    """Remove the zombie shared-memory segments on this host (:func:`shm.clean_segments`):
+    memory that killed participants hold until the host restarts."""
+    count, freed = shm.clean_segments()
+    if count:
+        print(f"zo-launch: removed {count} zombie Fast DDS shared-memory segment(s) "
+              f"({freed / 2**20:.1f} MiB) from {shm.SHM_DIR}, left by processes that were "
+              "killed", flush=True)
 
 
 def _ranges(ports: list[int]) -> str:

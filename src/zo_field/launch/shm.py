@@ -22,6 +22,19 @@ the LOCALHOST discovery range also listens (observed: UDP and SHM port 7000 + it
 The test suite does the same for the domains its tests use, once per session
 (``test/conftest.py``).
 
+Each participant also has a segment ``/dev/shm/fastrtps_<16 hex digits>``, the memory its
+samples are written to (about 0.5-0.7 MB here), and its lock file ``…_el``, which it holds
+while it lives. A killed participant leaves both behind, and Fast DDS never removes them:
+on this machine (2026-12-24) 5,411 such segments, 2.9 GB of memory in ``/dev/shm``, had
+piled up over a day of tests and benchmarks, each bench adding about 200 (the nodes of the
+starts it lets fail, and of 129-process runs killed at their end). A new participant never
+opens an old segment (each gets a new random name), so they cost only memory, but that is not
+given back until the host restarts. So the launcher removes every zombie segment
+(:func:`clean_segments`: the lock file held by nobody, every file older than
+:data:`MIN_AGE`) before its nodes start and again once they are gone, as the wheels'
+``fastdds shm clean`` does, but with the age guard, since another run on the host may be
+creating one now; the test suite does before its tests.
+
 Pure standard library.
 """
 
@@ -50,6 +63,7 @@ HOST_PORTS = range(7000, PORT_BASE)
 MIN_AGE = 2.0
 
 _PORT_FILE = re.compile(r"fastrtps_port(\d+)")
+_SEGMENT_FILE = re.compile(r"fastrtps_[0-9a-f]{16}")
 _LOCKS = ("_el", "_sl")
 
 
@@ -115,6 +129,44 @@ def clean(ranges: Iterable[range], shm_dir: Path = SHM_DIR, min_age: float = MIN
     return ports
 
 
+def zombie_segments(shm_dir: Path = SHM_DIR, min_age: float = MIN_AGE,
+                    now: float | None = None) -> list[str]:
+    """The names of the participants' segments in ``shm_dir`` whose lock file ``…_el``
+    no live process holds (or that have none), and no file of which is younger than
+    ``min_age`` seconds, sorted."""
+    now = time.time() if now is None else now
+    try:
+        names = os.listdir(shm_dir)
+    except FileNotFoundError:
+        return []
+    out = []
+    for name in names:
+        if _SEGMENT_FILE.fullmatch(name) is None:
+            continue
+        files = [p for p in (shm_dir / name, shm_dir / f"{name}_el") if p.exists()]
+        try:
+            young = any(now - p.stat().st_mtime < min_age for p in files)
+        except FileNotFoundError:  # its owner removed it meanwhile: not a zombie
+            continue
+        if not young and not _locked(shm_dir / f"{name}_el"):
+            out.append(name)
+    return sorted(out)
+
+
+def clean_segments(shm_dir: Path = SHM_DIR, min_age: float = MIN_AGE,
+                   now: float | None = None) -> tuple[int, int]:
+    """Remove every zombie segment (:func:`zombie_segments`) and its lock file; returns
+    how many segments, and their bytes."""
+    count = freed = 0
+    for name in zombie_segments(shm_dir, min_age, now):
+        for path in (shm_dir / name, shm_dir / f"{name}_el"):
+            with contextlib.suppress(FileNotFoundError):
+                freed += path.stat().st_size
+                path.unlink()
+        count += 1
+    return count, freed
+
+
 def lock_ports(pid: int, proc: Path = Path("/proc")) -> list[int]:
     """The SHM ports process ``pid`` listens on: those whose lock file it holds locked
     (``flock``, as ``/proc/locks`` lists it), so never a port whose lock file it has only
@@ -127,6 +179,26 @@ def lock_ports(pid: int, proc: Path = Path("/proc")) -> list[int]:
     UDP (7002 and 7003, 7003 and 7002), and so had each of 5 agents respawned before
     :func:`held` kept the dead one's numbers (7008 and 7009, for example)."""
     return participant_ports(pid, proc)[0]
+
+
+def own_segments(pid: int, proc: Path = Path("/proc")) -> list[str]:
+    """The names of the segments process ``pid``'s participants own: those whose lock file
+    it has open and holds an ``flock`` on (it also maps its peers' segments, to read what
+    they write, but holds none of their locks)."""
+    held = _flocked_inodes(pid, proc)
+    try:
+        fds = list((proc / str(pid) / "fd").iterdir())
+    except OSError:  # gone, or not ours to read
+        return []
+    out = []
+    for fd in fds:
+        try:
+            m = _SEGMENT_LOCK.fullmatch(os.readlink(fd))
+            if m is not None and fd.stat().st_ino in held:
+                out.append(m.group(1))
+        except OSError:  # closed meanwhile
+            continue
+    return sorted(out)
 
 
 def bound_ports(pid: int, proc: Path = Path("/proc")) -> list[int]:
@@ -185,6 +257,7 @@ def _flocked_inodes(pid: int, proc: Path) -> set[int]:
 
 
 _LOCK_TARGET = re.compile(r".*/fastrtps_port(\d+)(?:_el|_sl)")
+_SEGMENT_LOCK = re.compile(r".*/(fastrtps_[0-9a-f]{16})_el")
 _SOCKET = re.compile(r"socket:\[(\d+)\]")
 
 
