@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import itertools
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -319,3 +320,28 @@ def test_a_scale_run_that_differs_from_the_simulator_says_whether_agents_were_he
     assert bench._equality(True, 0) == "yes"
     assert bench._equality(False, 3) == "**no**: 3 agent-iterations held"
     assert bench._equality(False, 0) == "**no**"  # differs with every command on time: a bug
+
+
+def test_the_ratio_benchmark_prints_every_round_and_the_medians(
+        monkeypatch: pytest.MonkeyPatch, domain: int, capsys: pytest.CaptureFixture[str]) -> None:
+    """``python -m bench.ratio``: goal 1 alone, the lockstep and both graphs of each round
+    run for real; nothing checks a speed, only that each round has its three rates."""
+    from bench import ratio
+
+    monkeypatch.setattr(bench, "DOMAIN", domain)
+    assert ratio.main(["1", "60"]) == 0
+    out = capsys.readouterr().out
+    rates = re.search(r"round 1: lockstep ([\d.]+) it/s, skeleton ([\d.]+), essential ([\d.]+)",
+                      out)
+    assert rates is not None, out
+    assert all(float(v) > 0 for v in rates.groups())
+    assert re.search(r"lockstep/skeleton: \d\.\d\d \(median of 1 rounds", out), out
+
+
+@pytest.mark.parametrize("args", [["x"], ["0"], ["3", "5"]])
+def test_the_ratio_benchmark_refuses_bad_arguments(args: list[str],
+                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    from bench import ratio
+
+    assert ratio.main(args) == 2
+    assert str(args[0]) in capsys.readouterr().err
