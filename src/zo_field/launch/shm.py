@@ -100,25 +100,35 @@ def zombie_ports(ranges: Iterable[range], shm_dir: Path = SHM_DIR, min_age: floa
     than ``min_age`` seconds, in increasing order."""
     now = time.time() if now is None else now
     wanted = [r for r in ranges if len(r)]
-    try:
-        names = os.listdir(shm_dir)
-    except FileNotFoundError:
-        return []
     out = []
-    for name in names:
+    for name in _listed(shm_dir):
         m = _PORT_FILE.fullmatch(name)
         if m is None or not any(int(m.group(1)) in r for r in wanted):
             continue
         port = int(m.group(1))
-        files = port_files(shm_dir, port)
-        try:
-            young = any(now - p.stat().st_mtime < min_age for p in files)
-        except FileNotFoundError:  # its owner removed it meanwhile: not a zombie
-            continue
-        if young or any(_locked(shm_dir / f"{name}{s}") for s in _LOCKS):
-            continue
-        out.append(port)
+        if _is_zombie(port_files(shm_dir, port), [shm_dir / f"{name}{s}" for s in _LOCKS],
+                      now, min_age):
+            out.append(port)
     return sorted(out)
+
+
+def _listed(shm_dir: Path) -> list[str]:
+    try:
+        return os.listdir(shm_dir)
+    except FileNotFoundError:
+        return []
+
+
+def _is_zombie(files: list[Path], locks: list[Path], now: float, min_age: float) -> bool:
+    """Whether no live process holds any of ``locks`` and no one of ``files`` is younger
+    than ``min_age`` s (one being created may not be locked yet); not if a file went
+    meanwhile (its owner removed it)."""
+    try:
+        if any(now - p.stat().st_mtime < min_age for p in files):
+            return False
+    except FileNotFoundError:
+        return False
+    return not any(_locked(p) for p in locks)
 
 
 def clean(ranges: Iterable[range], shm_dir: Path = SHM_DIR, min_age: float = MIN_AGE,
@@ -135,20 +145,13 @@ def zombie_segments(shm_dir: Path = SHM_DIR, min_age: float = MIN_AGE,
     no live process holds (or that have none), and no file of which is younger than
     ``min_age`` seconds, sorted."""
     now = time.time() if now is None else now
-    try:
-        names = os.listdir(shm_dir)
-    except FileNotFoundError:
-        return []
     out = []
-    for name in names:
+    for name in _listed(shm_dir):
         if _SEGMENT_FILE.fullmatch(name) is None:
             continue
-        files = [p for p in (shm_dir / name, shm_dir / f"{name}_el") if p.exists()]
-        try:
-            young = any(now - p.stat().st_mtime < min_age for p in files)
-        except FileNotFoundError:  # its owner removed it meanwhile: not a zombie
-            continue
-        if not young and not _locked(shm_dir / f"{name}_el"):
+        lock = shm_dir / f"{name}_el"
+        files = [shm_dir / name, *([lock] if lock.exists() else [])]
+        if _is_zombie(files, [lock], now, min_age):
             out.append(name)
     return sorted(out)
 
