@@ -22,7 +22,14 @@ import pytest
 from zo_msgs_py import runtime
 from zo_msgs_py.status import STATUS_FILE, StatusReader
 
-_domains = itertools.count(120 + os.getpid() % 50)
+#: The ROS domains the tests take, one per test, from one that depends on the process (two
+#: sessions at once rarely meet) up to LAST_DOMAIN and round again from FIRST_DOMAIN: Fast
+#: DDS refuses a domain above 232, and above 230 the port numbers of a participant that
+#: moves past taken ones can exceed 65535 (``test_participant_ports.py``). Counting on
+#: without a bound, 64 tests that take a domain ran past 232 on some process ids.
+FIRST_DOMAIN, LAST_DOMAIN = 120, 230
+_domains = (FIRST_DOMAIN + (os.getpid() % 50 + i) % (LAST_DOMAIN - FIRST_DOMAIN + 1)
+            for i in itertools.count())
 
 
 def wait_for(predicate: Callable[[], bool], timeout: float, what: str,
