@@ -26,7 +26,7 @@ from zo_msgs_py.status import STATUS_FILE, StatusReader
 #: sessions at once rarely meet) up to LAST_DOMAIN and round again from FIRST_DOMAIN: Fast
 #: DDS refuses a domain above 232, and above 230 the port numbers of a participant that
 #: moves past taken ones can exceed 65535 (``test_participant_ports.py``). Counting on
-#: without a bound, 64 tests that take a domain ran past 232 on some process ids.
+#: without a bound, the 75 tests that take one ran past 232 on some process ids.
 FIRST_DOMAIN, LAST_DOMAIN = 120, 230
 _domains = (FIRST_DOMAIN + (os.getpid() % 50 + i) % (LAST_DOMAIN - FIRST_DOMAIN + 1)
             for i in itertools.count())
