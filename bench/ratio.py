@@ -13,7 +13,6 @@ little, and a median of many says more.
 
 from __future__ import annotations
 
-import statistics
 import sys
 
 from bench import suite
@@ -32,23 +31,23 @@ def main(argv: list[str] | None = None) -> int:
         print(f"bench.ratio: ROUNDS must be >= 1 and ITERATIONS >= 10, got {rounds} and "
               f"{iterations}", file=sys.stderr)
         return 2
-    bare, essential = [], []
+    lock, graph, work = [], [], []
     for r in range(rounds):
         speed = [suite.host_speed()]
-        lock = suite.launch(suite.DEFAULT_DOC, iterations)["ips"]
+        lock.append(suite.launch(suite.DEFAULT_DOC, iterations)["ips"])
         speed.append(suite.host_speed())
-        graph = suite.skeleton("events", iterations)[0]
+        graph.append(suite.skeleton("events", iterations)[0])
         speed.append(suite.host_speed())
-        work = suite.skeleton("events", iterations, essential=True)[0]
-        bare.append(lock / graph)
-        essential.append(work / graph)
-        print(f"round {r + 1}: lockstep {lock:.1f} it/s, skeleton {graph:.1f}, essential "
-              f"{work:.1f}; lockstep/skeleton {lock / graph:.2f}, essential/skeleton "
-              f"{work / graph:.2f}; host loop {', '.join(f'{s:.2f}' for s in speed)} s",
-              flush=True)
-    print(f"lockstep/skeleton: {statistics.median(bare):.2f} (median of {rounds} rounds, "
-          f"{min(bare):.2f}-{max(bare):.2f}; goal 0.85); essential/skeleton: "
-          f"{statistics.median(essential):.2f}", flush=True)
+        work.append(suite.skeleton("events", iterations, essential=True)[0])
+        print(f"round {r + 1}: lockstep {lock[-1]:.1f} it/s, skeleton {graph[-1]:.1f}, "
+              f"essential {work[-1]:.1f}; lockstep/skeleton {lock[-1] / graph[-1]:.2f}, "
+              f"essential/skeleton {work[-1] / graph[-1]:.2f}; host loop "
+              f"{', '.join(f'{s:.2f}' for s in speed)} s", flush=True)
+    bare, bare_each = suite.paired(lock, graph)
+    essential, _ = suite.paired(work, graph)
+    print(f"lockstep/skeleton: {bare:.2f} (median of {rounds} rounds, "
+          f"{min(bare_each):.2f}-{max(bare_each):.2f}; goal 0.85); essential/skeleton: "
+          f"{essential:.2f}", flush=True)
     return 0
 
 

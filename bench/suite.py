@@ -348,7 +348,7 @@ def launch(doc: dict[str, Any], iterations: int, *, executor: str = "events",
                 "tracking": tracking}
 
 
-def _paired(a: list[float], b: list[float]) -> tuple[float, list[float]]:
+def paired(a: list[float], b: list[float]) -> tuple[float, list[float]]:
     """The median of the ratios a_i / b_i of runs taken one after the other, and the
     ratios: this machine's speed changes between rounds by up to 2×, so a ratio of two
     medians can pair a fast round's run with a slow round's. A shorter list holds runs of
@@ -1061,7 +1061,7 @@ def run(quick: bool) -> str:
     old_ips = statistics.median(b[0] for b in before)
     old_ms = statistics.median(b[1] for b in before)
     lock_ips = statistics.median(r["ips"] for r in lock["events"])
-    lock_bare, lock_bare_each = _paired([r["ips"] for r in lock["events"]], [b[0] for b in bare])
+    lock_bare, lock_bare_each = paired([r["ips"] for r in lock["events"]], [b[0] for b in bare])
     lines += [f"The graph alone (`python -m bench.skeleton`: the same nine processes, "
               f"topics, types, QoS, executor and codecs, {deliveries} deliveries per iteration, "
               f"but callbacks that only count, no computation, recording or checks) runs at "
@@ -1081,8 +1081,8 @@ def run(quick: bool) -> str:
               f"over {bare_ips:.0f}, give {lock_ips / bare_ips:.2f}, but this machine's speed "
               f"changes between rounds; goal 0.85).", ""]
     ess_ips = statistics.median(b[0] for b in essential)
-    ess_bare, ess_bare_each = _paired([b[0] for b in essential], [b[0] for b in bare])
-    lock_ess, lock_ess_each = _paired([r["ips"] for r in lock["events"]],
+    ess_bare, ess_bare_each = paired([b[0] for b in essential], [b[0] for b in bare])
+    lock_ess, lock_ess_each = paired([r["ips"] for r in lock["events"]],
                                       [b[0] for b in essential])
     lines += [f"The same graph doing the product's essential work and nothing else "
               f"(`bench.skeleton --essential`: the hub records every message with the "
@@ -1152,18 +1152,18 @@ def run(quick: bool) -> str:
         r = statistics.median(rates)
         return (f"| {name} | {g:.0f} ({', '.join(f'{b[0]:.0f}' for b in graph)}) | {r:.1f} "
                 f"({', '.join(f'{x:.1f}' for x in rates)}) | "
-                f"{_paired(rates, [b[0] for b in graph])[0]:.2f} | "
+                f"{paired(rates, [b[0] for b in graph])[0]:.2f} | "
                 f"{sum(v['cpu_ms'] for v in per.values()):.1f} | "
                 f"{sum(v['wakeups'] for v in per.values()):.0f} |")
 
     normal_ips = statistics.median(r["ips"] for r in lock_normal)
     keep_ips = statistics.median(r["ips"] for r in lock_keep)
     keep_runs = ", ".join(f"{r['ips']:.1f}" for r in lock_keep)
-    keep_gain, keep_gain_each = _paired([r["ips"] for r in lock["events"]],
+    keep_gain, keep_gain_each = paired([r["ips"] for r in lock["events"]],
                                         [r["ips"] for r in lock_keep])
     bare_normal_ips = statistics.median(b[0] for b in bare_normal)
     r_batch = lock_bare
-    r_normal = _paired([r["ips"] for r in lock_normal], [b[0] for b in bare_normal])[0]
+    r_normal = paired([r["ips"] for r in lock_normal], [b[0] for b in bare_normal])[0]
     gap = ("leaves the ratio of the two about where it was" if abs(r_batch - r_normal) < 0.03
            else "the lockstep gains more, so the ratio of the two rises" if r_batch > r_normal
            else "the graph gains more, so the ratio of the two falls")

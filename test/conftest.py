@@ -17,8 +17,8 @@ def pytest_sessionstart(session: pytest.Session) -> None:
     """Killed processes of earlier sessions leave SHM ports behind that silently eat the
     data of whichever node opens them again (:mod:`zo_field.launch.shm`); the in-process
     node tests do not go through the launcher, so clean every test domain once here."""
-    shm.clean([*(shm.domain_ports(d) for d in TEST_DOMAINS), shm.HOST_PORTS])
-    shm.clean_segments()  # memory that killed participants hold until the host restarts
+    # And every zombie segment: memory that killed participants hold until the host restarts.
+    shm.clean_all([*(shm.domain_ports(d) for d in TEST_DOMAINS), shm.HOST_PORTS])
     # Compile the agent's step once (numba caches it) before any test starts node processes,
     # which would otherwise each compile it at the same time on a fresh clone.
     scalar.warm_up()

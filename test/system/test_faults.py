@@ -100,7 +100,8 @@ def test_an_agent_killed_at_a_random_iteration(launched, run_index: int) -> None
     assert not any(alive(p) for p in after.values())
     # The killed participant's segment, which Fast DDS never removes, is gone with the run.
     assert not any((shm.SHM_DIR / n).exists() for n in dead_segments), run.output
-    assert "zombie Fast DDS shared-memory segment(s)" in run.output
+    assert re.search(r"removed zombie Fast DDS shared memory [^\n]* \d+ segment\(s\)",
+                     run.output), run.output
     bag = run.folder / "bag"
     with (bag / "bag.mcap").open("rb") as f:
         assert make_reader(f).get_summary() is not None  # valid, closed bag
@@ -594,9 +595,9 @@ def test_zombie_shm_ports_of_the_runs_domain_are_removed_before_its_nodes_start(
         run.kill()
         for f in planted:
             f.unlink(missing_ok=True)
-    assert re.search(rf"removed \d+ zombie Fast DDS shared-memory port\(s\) [^\n]*{port}",
-                     run.output), run.output
-    assert re.search(r"removed \d+ zombie Fast DDS shared-memory segment\(s\) \(\d+\.\d MiB\)",
+    # One line says both: "... killed: 1 port(s) 52411 and 1 segment(s) (0.0 MiB)".
+    assert re.search(rf"removed zombie Fast DDS shared memory [^\n]*: \d+ port\(s\) [^\n]*"
+                     rf"{port}[^\n]* and \d+ segment\(s\) \(\d+\.\d MiB\)",
                      run.output), run.output
     facts = info(run.folder / "bag")
     assert facts["iterations"] == 20 and facts["faults"] == []

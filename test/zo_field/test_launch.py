@@ -182,6 +182,11 @@ def test_agents_run_at_nice_10_only_beyond_the_processes_per_core(tmp_path: Path
     assert {c.name: c.nice for c in launch.children} == {
         "field": 0, "hub": 0, **{f"agent_{i}": 7 for i in range(127)}}
     assert {c.policy for c in launch.children} == {"normal"}
+    assert children.nice_problem(0) is None and children.nice_problem(19) is None
+    assert children.nice_problem(-1) == "nice value must be an integer from 0 to 19, got -1"
+    assert "got '3'" in str(children.nice_problem("3"))
+    with pytest.raises(ValueError, match="got 20"):
+        children.check_nice(20)
     assert launch_main(["--agent-nice", "20", "--check",
                         "--runs-dir", str(tmp_path / "runs")]) == 2
     assert "--agent-nice: nice value must be an integer from 0 to 19, got 20" in \

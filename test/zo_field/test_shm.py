@@ -101,6 +101,19 @@ def test_segments_no_live_process_holds_are_zombies_and_go_with_their_lock_files
     assert all(p.exists() for p in [*port, *other])
 
 
+def test_clean_all_removes_the_zombie_ports_of_the_ranges_and_every_zombie_segment(
+        tmp_path: Path) -> None:
+    """The launcher's one call before and after its run."""
+    ports = _port(tmp_path, 52411, lock=None) + _port(tmp_path, 7003, lock="_sl")
+    elsewhere = _port(tmp_path, 9000, lock=None)  # not in the ranges asked for
+    segment = _segment(tmp_path, "fastrtps_00000000000000b1", size=700)
+    done = shm.clean_all([shm.domain_ports(180), shm.HOST_PORTS], tmp_path)
+    assert done == shm.Cleaned(ports=[7003, 52411], segments=1, freed=700) and done
+    assert not any(p.exists() for p in ports + segment)
+    assert all(p.exists() for p in elsewhere)
+    assert not shm.clean_all([shm.domain_ports(180)], tmp_path)  # nothing left: falsy
+
+
 def test_a_live_participant_owns_its_segment_and_a_killed_ones_is_a_zombie() -> None:
     """A real Fast DDS participant (rclpy) in its own process: while it lives its segment
     is not a zombie; SIGKILLed, it leaves the segment behind, which clean_segments removes."""

@@ -131,11 +131,21 @@ def own_process_group() -> None:
     os.setpgid(0, 0)
 
 
+def nice_problem(nice: object) -> str | None:
+    """What is wrong with ``nice`` as a nice value (naming it), or ``None`` if it is one of
+    :data:`NICE_RANGE`."""
+    if isinstance(nice, int) and nice in NICE_RANGE:
+        return None
+    return (f"nice value must be an integer from {NICE_RANGE.start} to {NICE_RANGE.stop - 1}, "
+            f"got {nice!r}")
+
+
 def check_nice(nice: int) -> None:
-    """Raises ValueError naming ``nice`` if it is not in :data:`NICE_RANGE`."""
-    if not isinstance(nice, int) or nice not in NICE_RANGE:
-        raise ValueError(f"nice value must be an integer from {NICE_RANGE.start} to "
-                         f"{NICE_RANGE.stop - 1}, got {nice!r}")
+    """Raises ValueError with :func:`nice_problem`'s message if ``nice`` is not in
+    :data:`NICE_RANGE`."""
+    problem = nice_problem(nice)
+    if problem:
+        raise ValueError(problem)
 
 
 def set_nice(nice: int) -> None:

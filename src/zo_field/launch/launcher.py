@@ -560,15 +560,6 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def _message(check: Callable[[Any], None], value: Any) -> str:
-    """The message of the ValueError ``check(value)`` raises ("" if none)."""
-    try:
-        check(value)
-    except ValueError as e:
-        return str(e)
-    return ""
-
-
 def _bad_argument(args: argparse.Namespace) -> str | None:
     """What is wrong with the command line, if anything."""
     checks = [
@@ -583,8 +574,8 @@ def _bad_argument(args: argparse.Namespace) -> str | None:
         (args.startup_timeout > 0, f"--startup-timeout must be > 0, got {args.startup_timeout}"),
         (args.start_attempts >= 1, f"--start-attempts must be ≥ 1, got {args.start_attempts}"),
         (args.max_respawns >= 0, f"--max-respawns must be ≥ 0, got {args.max_respawns}"),
-        (args.agent_nice is None or args.agent_nice in children.NICE_RANGE,
-         f"--agent-nice: {_message(children.check_nice, args.agent_nice)}"),
+        (args.agent_nice is None or not children.nice_problem(args.agent_nice),
+         f"--agent-nice: {children.nice_problem(args.agent_nice)}"),
         (args.domain_id is None or 0 <= args.domain_id <= 232,
          f"--domain-id must be in 0..232, got {args.domain_id}"),
         (args.mode == "realtime" or (args.rate is None and args.duration is None),
@@ -629,28 +620,27 @@ def main(argv: list[str] | None = None) -> int:
         domain = lock.acquire(args.domain_id)
     except RuntimeError as exc:
         return bad(str(exc))
-    zombies = shm.clean([shm.domain_ports(domain), shm.HOST_PORTS])
-    if zombies:  # left by killed processes; a node that opened one would hear nothing
-        print(f"zo-launch: removed {len(zombies)} zombie Fast DDS shared-memory port(s) "
-              f"{_ranges(zombies)} from {shm.SHM_DIR}, left by processes that were killed",
-              flush=True)
-    _clean_segments()
+    _clean_shm(domain)
     try:
         return _run(args, sc, doc if args.set or args.mode == "realtime" else src, iterations,
                     domain)
     finally:
-        _clean_segments()  # those its own killed nodes left
+        _clean_shm(domain)  # what its own killed nodes left
         lock.release()
 
 
-def _clean_segments() -> None:
-    """Remove the zombie shared-memory segments on this host (:func:`shm.clean_segments`):
-    memory that killed participants hold until the host restarts."""
-    count, freed = shm.clean_segments()
-    if count:
-        print(f"zo-launch: removed {count} zombie Fast DDS shared-memory segment(s) "
-              f"({freed / 2**20:.1f} MiB) from {shm.SHM_DIR}, left by processes that were "
-              "killed", flush=True)
+def _clean_shm(domain: int) -> None:
+    """Remove what killed processes left in shared memory (:func:`shm.clean_all`): the
+    zombie ports of ``domain`` and of the host-wide range, which a node that opened one
+    again would hear nothing on, and every zombie segment on this host, memory held until
+    the host restarts; say what went."""
+    done = shm.clean_all([shm.domain_ports(domain), shm.HOST_PORTS])
+    what = [f"{len(done.ports)} port(s) {_ranges(done.ports)}"] if done.ports else []
+    if done.segments:
+        what.append(f"{done.segments} segment(s) ({done.freed / 2**20:.1f} MiB)")
+    if done:
+        print(f"zo-launch: removed zombie Fast DDS shared memory from {shm.SHM_DIR}, left by "
+              f"processes that were killed: {' and '.join(what)}", flush=True)
 
 
 def _ranges(ports: list[int]) -> str:

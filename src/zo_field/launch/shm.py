@@ -13,9 +13,10 @@ never answers. The wheels' ``fastdds shm clean`` does not help: it only looks at
 still have a lock file, and these had none.
 
 So before its nodes start, the launcher removes the zombie ports its run can meet
-(:func:`clean`): a port is a zombie when no process holds its lock file (or the lock file
-is gone), and every file of it is older than :data:`MIN_AGE` (a port being created right
-now, whose lock is not yet taken, is left alone). It looks only at the port numbers of its
+(:func:`clean`; with the segments below in one call, :func:`clean_all`): a port is a
+zombie when no process holds its lock file (or the lock file is gone), and every file of it
+is older than :data:`MIN_AGE` (a port being created right now, whose lock is not yet taken,
+is left alone). It looks only at the port numbers of its
 own domain, whose id it holds (:class:`zo_field.launch.launcher.DomainLock`), and at the
 host-wide range below the first domain's (:data:`HOST_PORTS`), where each participant of
 the LOCALHOST discovery range also listens (observed: UDP and SHM port 7000 + its index).
@@ -47,6 +48,7 @@ import re
 import socket
 import time
 from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO
 
@@ -168,6 +170,28 @@ def clean_segments(shm_dir: Path = SHM_DIR, min_age: float = MIN_AGE,
                 path.unlink()
         count += 1
     return count, freed
+
+
+@dataclass(frozen=True)
+class Cleaned:
+    """What :func:`clean_all` removed."""
+
+    #: The zombie ports, in increasing order.
+    ports: list[int]
+    #: How many zombie segments, and their bytes.
+    segments: int
+    freed: int
+
+    def __bool__(self) -> bool:
+        return bool(self.ports or self.segments)
+
+
+def clean_all(ranges: Iterable[range], shm_dir: Path = SHM_DIR, min_age: float = MIN_AGE,
+              now: float | None = None) -> Cleaned:
+    """Remove the zombie ports of ``ranges`` (:func:`clean`) and every zombie segment on
+    the host (:func:`clean_segments`), as the launcher does before and after its run."""
+    ports = clean(ranges, shm_dir, min_age, now)
+    return Cleaned(ports, *clean_segments(shm_dir, min_age, now))
 
 
 def lock_ports(pid: int, proc: Path = Path("/proc")) -> list[int]:
