@@ -1,53 +1,49 @@
-"""Goal 1 alone: ``python -m bench.ratio [ROUNDS] [ITERATIONS]``.
+"""Goal 1 alone: ``python -m bench.ratio [RUNS] [ITERATIONS]``.
 
 The default lockstep over its own graph (lockstep/skeleton), and the graph doing the
 product's essential work over the graph (essential/skeleton), measured as the whole bench
-does (:func:`bench.suite.launch`, :func:`bench.suite.skeleton`), in ROUNDS rounds
-(default 6) of ITERATIONS iterations (default 1000): each round the lockstep, the graph,
-the graph with the essential work, one right after the other, and this host's speed (the
-fixed loop of :func:`bench.suite.host_speed`) before each. It prints a line per round and
-the medians of the rounds' ratios, in a few minutes instead of the bench's twenty: on this
-shared host the speed changes by up to 2x within one round, so one round's ratio says
-little, and a median of many says more.
+does: the three run at once and take turns on the cores (:func:`bench.suite.interleaved`,
+:mod:`bench.interleave`), ITERATIONS iterations each (default 3000), RUNS times (default
+1). It prints, per run, each one's rate over its turns and the ratios of the turns of each
+cycle, in about a minute and a half a run instead of the bench's twenty: on this shared
+host the speed changes by up to 2x within seconds, and runs taken one after the other
+compare two hosts (their ratios ran from 0.61 to 1.27), turns a fraction of a second apart
+one.
 """
 
 from __future__ import annotations
 
 import sys
 
-from bench import suite
+from bench import interleave, suite
 
 
 def main(argv: list[str] | None = None) -> int:
     args = sys.argv[1:] if argv is None else argv
     try:
-        rounds = int(args[0]) if args else 6
-        iterations = int(args[1]) if len(args) > 1 else suite.GRAPH_ITERATIONS
+        runs = int(args[0]) if args else 1
+        iterations = int(args[1]) if len(args) > 1 else suite.INTERLEAVED_ITERATIONS
     except ValueError:
-        print(f"bench.ratio: ROUNDS and ITERATIONS must be integers, got {args}",
+        print(f"bench.ratio: RUNS and ITERATIONS must be integers, got {args}",
               file=sys.stderr)
         return 2
-    if rounds < 1 or iterations < 10:
-        print(f"bench.ratio: ROUNDS must be >= 1 and ITERATIONS >= 10, got {rounds} and "
+    if runs < 1 or iterations < 100:
+        print(f"bench.ratio: RUNS must be >= 1 and ITERATIONS >= 100, got {runs} and "
               f"{iterations}", file=sys.stderr)
         return 2
-    lock, graph, work = [], [], []
-    for r in range(rounds):
-        speed = [suite.host_speed()]
-        lock.append(suite.launch(suite.DEFAULT_DOC, iterations)["ips"])
-        speed.append(suite.host_speed())
-        graph.append(suite.skeleton("events", iterations)[0])
-        speed.append(suite.host_speed())
-        work.append(suite.skeleton("events", iterations, essential=True)[0])
-        print(f"round {r + 1}: lockstep {lock[-1]:.1f} it/s, skeleton {graph[-1]:.1f}, "
-              f"essential {work[-1]:.1f}; lockstep/skeleton {lock[-1] / graph[-1]:.2f}, "
-              f"essential/skeleton {work[-1] / graph[-1]:.2f}; host loop "
-              f"{', '.join(f'{s:.2f}' for s in speed)} s", flush=True)
-    bare, bare_each = suite.paired(lock, graph)
-    essential, _ = suite.paired(work, graph)
-    print(f"lockstep/skeleton: {bare:.2f} (median of {rounds} rounds, "
-          f"{min(bare_each):.2f}-{max(bare_each):.2f}; goal 0.85); essential/skeleton: "
-          f"{essential:.2f}", flush=True)
+    for r in range(runs):
+        rates = suite.interleaved(iterations)
+        pooled = {name: interleave.pooled(turns) for name, turns in rates.items()}
+        print(f"run {r + 1}: over their turns lockstep {pooled['lockstep']:.1f} it/s, "
+              f"skeleton {pooled['skeleton']:.1f}, essential {pooled['essential']:.1f}",
+              flush=True)
+        print(f"lockstep/skeleton: "
+              f"{interleave.summary(interleave.cycle_ratios(rates, 'lockstep', 'skeleton'))}; "
+              f"essential/skeleton: "
+              f"{interleave.summary(interleave.cycle_ratios(rates, 'essential', 'skeleton'))}; "
+              f"lockstep/essential: "
+              f"{interleave.summary(interleave.cycle_ratios(rates, 'lockstep', 'essential'))}; "
+              f"goal 0.85", flush=True)
     return 0
 
 

@@ -1,7 +1,7 @@
 """The lockstep's graph with nothing but the messages: an upper bound on its rate.
 
-``python -m bench.skeleton ROLE ITERATIONS [--clock-subscribers] [--essential]`` with ROLE
-``hub``,
+``python -m bench.skeleton ROLE ITERATIONS [--clock-subscribers] [--essential]`` (and for
+the hub ``[--times FILE] [--go FILE]``, :mod:`bench.interleave`'s) with ROLE ``hub``,
 ``field`` or ``agent_I``: nine processes (for the default scenario) with the system's
 topics, message types, QoS, executor and raw codecs (:mod:`zo_msgs_py.convert`), so exactly
 the deliveries of a real iteration, 7n + 4|E| + 2, but callbacks that only count: no
@@ -108,6 +108,8 @@ class _Hub(_Skeleton):
         self.seen: set[str] = set()
         self.done = False
         self.t0 = self.cpu0 = self.seconds = self.cpu = 0.0
+        #: The wall-clock time (``time.time()``) each iteration began: ``--times``' file.
+        self.started: list[float] = []
         for i in range(n):
             self.sub(TwistStamped, topics.command(i), functools.partial(self.on_command, i))
             self.sub(Temperature, topics.measurement(i), self.ignore)  # the recorder's
@@ -124,6 +126,7 @@ class _Hub(_Skeleton):
 
     def publish(self, k: int) -> None:
         self.k = k
+        self.started.append(time.time())
         self.have = [False] * len(self.have)
         sent = [(p, convert.encode_point(self.x, k, self.dt_ns)) for p in self.poses]
         sent += [(p, convert.encode_proximity(self.rel, k, self.dt_ns, i))
@@ -165,7 +168,8 @@ class _Hub(_Skeleton):
             self.recorder.close()
             self.bag.cleanup()
 
-    def run(self, executor: Executor) -> int:
+    def run(self, executor: Executor, go: Path | None = None) -> int:
+        """Wait for every node (and, with ``go``, for that file to exist), then run."""
         others = {"field", *(f"agent_{i}" for i in range(self.sc.n))}
         deadline = time.monotonic() + 60
         while (self.ready.missing() or self.seen < others) and time.monotonic() < deadline:
@@ -174,6 +178,8 @@ class _Hub(_Skeleton):
             print(f"bench_skeleton: not ready: {self.ready.missing()}, heard "
                   f"{sorted(self.seen)}", file=sys.stderr)
             return 1
+        while go is not None and not go.exists():
+            executor.spin_once(timeout_sec=0.01)
         self.t0, self.cpu0 = time.monotonic(), time.process_time()
         self.publish(0)
         runtime.demote_event_threads()  # as the system's hub does
@@ -304,6 +310,18 @@ def main(argv: list[str] | None = None) -> int:
     clock_subscribers = "--clock-subscribers" in argv
     essential = "--essential" in argv
     argv = [a for a in argv if a not in ("--clock-subscribers", "--essential")]
+    # The hub's --times FILE: it writes each iteration's start (time.time()) there, a line
+    # each; --go FILE: it starts iteration 0 once that file exists (bench.interleave).
+    files: dict[str, Path] = {}
+    for option in ("--times", "--go"):
+        if option in argv:
+            at = argv.index(option)
+            if at + 1 >= len(argv):
+                print(f"bench_skeleton: {option} needs a file", file=sys.stderr)
+                return 2
+            files[option] = Path(argv[at + 1])
+            del argv[at:at + 2]
+    times = files.get("--times")
     role, iterations = argv[1], int(argv[2])
     sc = scenario.load(scenario.builtin("default"))
     agent = role[6:] if role.startswith("agent_") else ""
@@ -319,8 +337,11 @@ def main(argv: list[str] | None = None) -> int:
         _Agent(sc, int(agent), clock_subscribers, essential=essential))
     executor.add_node(node)
     try:
-        return node.run(executor)
+        return node.run(executor, files.get("--go")) if isinstance(node, _Hub) else \
+            node.run(executor)
     finally:
+        if times is not None and isinstance(node, _Hub):
+            times.write_text("".join(f"{t:.6f}\n" for t in node.started))
         runtime.shutdown(executor, [node])
 
 

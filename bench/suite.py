@@ -36,13 +36,15 @@ from typing import Any
 
 import numpy as np
 import yaml
+from mcap.reader import make_reader
 
+from bench import interleave
 from zo_field import sim
 from zo_field.analysis import paper
 from zo_field.launch import children
 from zo_field.launch.launcher import transport_for
 from zo_field.world import scenario
-from zo_msgs_py import environment
+from zo_msgs_py import environment, topics
 from zo_msgs_py.status import STATUS_FILE, StatusReader
 
 DOMAIN = 200 + os.getpid() % 30
@@ -54,6 +56,9 @@ GOAL = 0.12
 #: lockstep ran 600 iterations against the graph's 2000, and that second weighed three
 #: times as much in its rate). 1000 each keeps the bench about as long as it was.
 GRAPH_ITERATIONS = 1000
+#: Iterations of each of the three graphs of :func:`interleaved`: about 30 cycles of turns
+#: in the span in which all three step (22 and 30 in two runs on 2026-12-24).
+INTERLEAVED_ITERATIONS = 3000
 #: The signal that starts :mod:`bench.profiled`'s profiler in a node (not the nodes' own
 #: stack-dump signal, ``zo_msgs_py.runtime.STACK_SIGNAL``).
 PROFILE_SIGNAL = signal.SIGUSR2
@@ -152,20 +157,10 @@ def skeleton(executor: str, iterations: int = GRAPH_ITERATIONS, clock_subscriber
     (recording, f_k, the step) as well. ``per_process``, if given, is filled with each
     process's :func:`_threads` figures per iteration, as :func:`launch` gives them for the
     real run, over the middle of the run (:func:`_sampled_per_iteration`)."""
-    env = _env(ZO_EXECUTOR=executor)
-    cmd = [sys.executable, "-m", "bench.skeleton",
-           *(["--clock-subscribers"] if clock_subscribers else []),
-           *(["--essential"] if essential else [])]
-    n = scenario.parse(DEFAULT_DOC).n
-    setup = children.setup(scheduling)
-    roles = ("field", *(f"agent_{i}" for i in range(n)))
-    others = [subprocess.Popen([*cmd, role, str(iterations)], env=env, text=True,
-                               stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
-                               preexec_fn=setup)
-              for role in roles]
-    outs = []
-    hub = subprocess.Popen([*cmd, "hub", str(iterations)], env=env, stdout=subprocess.PIPE,
-                           stderr=subprocess.PIPE, text=True, preexec_fn=setup)
+    hub, others = _start_skeleton(executor, iterations, clock_subscribers, scheduling,
+                                  essential)
+    outs: list[str] = []
+    roles = _skeleton_roles()
     pids = {"hub": hub.pid, **{r: p.pid for r, p in zip(roles, others, strict=True)}}
     sampled: list[tuple[float, dict[str, tuple[float, float, int, int]]]] = []
     try:
@@ -176,19 +171,69 @@ def skeleton(executor: str, iterations: int = GRAPH_ITERATIONS, clock_subscriber
         out, err = hub.communicate(timeout=300)
         t_end = time.monotonic()
     finally:
-        if hub.poll() is None:
-            hub.kill()
-        for p in others:
-            p.send_signal(2)
-        for p in others:
-            try:
-                outs.append(p.communicate(timeout=10)[0])
-            except subprocess.TimeoutExpired:
-                p.kill()
-                outs.append(p.communicate()[0])
+        outs = _end_skeleton(hub, others)
+    k, seconds, cpu = _skeleton_result(hub.returncode, out, err, outs)
+    if per_process is not None:
+        # The iterations ran in the last ``seconds`` before the hub ended.
+        per_process.update(_sampled_per_iteration(sampled, t_end - seconds, seconds, k))
+    return k / seconds, cpu / k * 1e3
+
+
+def _skeleton_roles() -> tuple[str, ...]:
+    """The graph's processes besides its hub."""
+    return ("field", *(f"agent_{i}" for i in range(scenario.parse(DEFAULT_DOC).n)))
+
+
+def _start_skeleton(executor: str, iterations: int, clock_subscribers: bool = False,
+                    scheduling: str = children.DEFAULT_POLICY, essential: bool = False,
+                    domain: int = DOMAIN, times: Path | None = None, go: Path | None = None,
+                    ) -> tuple[subprocess.Popen[str], list[subprocess.Popen[str]]]:
+    """Start :mod:`bench.skeleton`'s processes on ``domain``: (hub, the others); with
+    ``times``, the hub writes each iteration's start there; with ``go``, it starts once
+    that file exists."""
+    env = _env(ZO_EXECUTOR=executor)
+    env["ROS_DOMAIN_ID"] = str(domain)
+    cmd = [sys.executable, "-m", "bench.skeleton",
+           *(["--clock-subscribers"] if clock_subscribers else []),
+           *(["--essential"] if essential else [])]
+    setup = children.setup(scheduling)
+    others = [subprocess.Popen([*cmd, role, str(iterations)], env=env, text=True,
+                               stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                               preexec_fn=setup)
+              for role in _skeleton_roles()]
+    hub = subprocess.Popen([*cmd, "hub", str(iterations),
+                            *(["--times", str(times)] if times else []),
+                            *(["--go", str(go)] if go else [])],
+                           env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                           preexec_fn=setup)
+    return hub, others
+
+
+def _end_skeleton(hub: subprocess.Popen[str], others: list[subprocess.Popen[str]]) -> list[str]:
+    """End the graph's processes (the hub killed if it still runs, the others asked to
+    stop, SIGKILL after 10 s); the others' outputs."""
+    if hub.poll() is None:
+        hub.kill()
+        hub.wait()
+    for p in others:
+        p.send_signal(signal.SIGINT)
+    outs = []
+    for p in others:
+        try:
+            outs.append(p.communicate(timeout=10)[0])
+        except subprocess.TimeoutExpired:
+            p.kill()
+            outs.append(p.communicate()[0])
+    return outs
+
+
+def _skeleton_result(code: int | None, out: str, err: str,
+                     outs: list[str]) -> tuple[int, float, float]:
+    """(iterations, seconds, CPU seconds of all its processes) of a graph run, from what
+    its hub and the others printed."""
     m = re.search(r"SKELETON iterations=(\d+) seconds=([\d.]+) cpu_s=([\d.]+)", out)
     if not m:
-        raise RuntimeError(f"skeleton hub (exit {hub.returncode}) printed no result: "
+        raise RuntimeError(f"skeleton hub (exit {code}) printed no result: "
                            f"{out!r} {err[-1000:]!r}")
     k, seconds, cpu = int(m.group(1)), float(m.group(2)), float(m.group(3))
     for o in outs:
@@ -196,10 +241,73 @@ def skeleton(executor: str, iterations: int = GRAPH_ITERATIONS, clock_subscriber
         if not mo or int(mo.group(1)) < k:
             raise RuntimeError(f"a skeleton node answered too few iterations: {o!r}")
         cpu += float(mo.group(2))
-    if per_process is not None:
-        # The iterations ran in the last ``seconds`` before the hub ended.
-        per_process.update(_sampled_per_iteration(sampled, t_end - seconds, seconds, k))
-    return k / seconds, cpu / k * 1e3
+    return k, seconds, cpu
+
+
+def _ended(proc: subprocess.Popen[Any]) -> bool:
+    return proc.poll() is not None
+
+
+def interleaved(iterations: int = INTERLEAVED_ITERATIONS, turn: float = interleave.TURN
+                ) -> dict[str, list[interleave.Turn]]:
+    """The default lockstep, its graph alone and its graph with the essential work
+    (``"lockstep"``, ``"skeleton"``, ``"essential"``), ``iterations`` each, run at once
+    and taking turns (:mod:`bench.interleave`); each one's turns in the span in which all
+    three were stepping. Raises :class:`RunFailed` if the lockstep failed or held an agent,
+    and RuntimeError if a graph did not finish."""
+    with tempfile.TemporaryDirectory() as tmp:
+        src = Path(tmp) / "scenario.yaml"
+        src.write_text(yaml.safe_dump(DEFAULT_DOC))
+        with (Path(tmp) / "launch.out").open("w") as log:
+            lock = subprocess.Popen(
+                [sys.executable, "-m", "zo_field.launch", str(src), "--runs-dir", tmp,
+                 "--name", "b", "--iterations", str(iterations), "--no-report",
+                 "--domain-id", str(DOMAIN)], env=_env(), stdout=log, stderr=subprocess.STDOUT)
+        go = Path(tmp) / "go"
+        graphs = {name: _start_skeleton("events", iterations, essential=name == "essential",
+                                        domain=DOMAIN + 1 + j, times=Path(tmp) / f"{name}.times",
+                                        go=go)
+                  for j, name in enumerate(("skeleton", "essential"))}
+        runners = [interleave.Runner("lockstep", [lock.pid], functools.partial(_ended, lock))]
+        runners += [interleave.Runner(name, [hub.pid, *(p.pid for p in others)],
+                                      functools.partial(_ended, hub))
+                    for name, (hub, others) in graphs.items()]
+        folder = Path(tmp) / "b"
+        status = StatusReader(folder / STATUS_FILE)
+        try:
+            # All start at once, without turns (which would make the lockstep's start, the
+            # longest, three times as long), and the graphs wait at iteration 0 for the
+            # turns, which begin once the lockstep steps.
+            deadline = time.monotonic() + 180.0
+            while status.last("started") is None and lock.poll() is None \
+                    and time.monotonic() < deadline:
+                status.poll()
+                time.sleep(0.05)
+            for r in runners:
+                r.send(signal.SIGSTOP)
+            go.touch()
+            interleave.take_turns(runners, turn)
+            code = lock.wait(timeout=60)
+            for hub, others in graphs.values():
+                out, err = hub.communicate(timeout=60)
+                _skeleton_result(hub.returncode, out, err, _end_skeleton(hub, others))
+        finally:
+            if lock.poll() is None:
+                lock.kill()
+                lock.wait()
+            for hub, others in graphs.values():
+                _end_skeleton(hub, others)
+        said = (Path(tmp) / "launch.out").read_text(errors="replace")
+        status.poll()
+        done = status.last("done")
+        if code != 0 or done is None or done["held"]:
+            raise RunFailed(f"interleaved lockstep: exit {code}, end {done}: {said[-2000:]}", 0)
+        with (folder / "bag" / "bag.mcap").open("rb") as f:
+            clock = [m.log_time / 1e9 for _, _, m in make_reader(f).iter_messages(
+                topics=[topics.CLOCK])]
+        starts = {"lockstep": clock, **{name: [float(t) for t in (Path(tmp) / f"{name}.times")
+                                               .read_text().split()] for name in graphs}}
+        return interleave.turn_rates(starts, {r.name: r.turns for r in runners})
 
 
 # --------------------------------------------------------------------- 2.–4. the system
@@ -393,7 +501,6 @@ def inprocess_costs(iterations: int = 1000, rounds: int = 2) -> dict[str, dict[s
 
 def compression_ratio(mcap_path: Path) -> float:
     """Uncompressed over compressed bytes of a bag's chunks (from its summary)."""
-    from mcap.reader import make_reader
 
     with mcap_path.open("rb") as f:
         summary = make_reader(f).get_summary()
@@ -976,8 +1083,9 @@ def run(quick: bool) -> str:
               "| executor | one-hop latency | 3-ring rounds/s: median (range) | CPU per "
               "delivery: alone / 12 together | lockstep it/s (median) | runs | ratio to ring |",
               "|---|---|---|---|---|---|---|"]
-    # Five rounds: their ratios ran from 0.64 to 1.15 in one bench of three on this host.
-    runs_n, k_lock = (2, 300) if quick else (5, GRAPH_ITERATIONS)
+    # Four rounds: the ratio of goal 1 comes from the graphs taking turns (turns, below).
+    runs_n, k_lock = (2, 300) if quick else (4, GRAPH_ITERATIONS)
+    k_turns = 600 if quick else INTERLEAVED_ITERATIONS
     lock: dict[str, list[dict[str, Any]]] = {}
     ring_rate: dict[str, float] = {}
     costs: dict[str, tuple[float, float]] = {}
@@ -1028,6 +1136,9 @@ def run(quick: bool) -> str:
                     log("lockstep, event threads kept under batch")
                     lock_keep.append(launch(DEFAULT_DOC, k_lock, extra_env=keep,
                                             threads=cpu_keep))
+        if ex == "events":
+            log("the lockstep and its graphs taking turns")
+            turns = interleaved(k_turns)
         three = statistics.median(threes)
         ring_rate[ex], costs[ex] = three, (alone, batched)
         med = statistics.median(r["ips"] for r in lock[ex])
@@ -1061,6 +1172,11 @@ def run(quick: bool) -> str:
     old_ips = statistics.median(b[0] for b in before)
     old_ms = statistics.median(b[1] for b in before)
     lock_ips = statistics.median(r["ips"] for r in lock["events"])
+    turn_ips = {name: interleave.pooled(t) for name, t in turns.items()}
+    turn_lock = interleave.cycle_ratios(turns, "lockstep", "skeleton")
+    goal_1 = interleave.quartiles(turn_lock)
+    turn_ess = interleave.cycle_ratios(turns, "essential", "skeleton")
+    turn_lock_ess = interleave.cycle_ratios(turns, "lockstep", "essential")
     lock_bare, lock_bare_each = paired([r["ips"] for r in lock["events"]], [b[0] for b in bare])
     lines += [f"The graph alone (`python -m bench.skeleton`: the same nine processes, "
               f"topics, types, QoS, executor and codecs, {deliveries} deliveries per iteration, "
@@ -1075,11 +1191,25 @@ def run(quick: bool) -> str:
               f"the same graph ran at {old_ips:.0f} it/s "
               f"({', '.join(f'{b[0]:.0f}' for b in before)}) and cost {old_ms:.1f} ms, "
               f"alternating with the runs above.", "",
-              f"lockstep/skeleton: {lock_bare:.2f} (the median of the {len(bare)} rounds' "
-              f"ratios, {_listed(lock_bare_each)}: each round's default run over its graph "
-              f"run, taken one after the other; the medians of the runs, {lock_ips:.1f} it/s "
-              f"over {bare_ips:.0f}, give {lock_ips / bare_ips:.2f}, but this machine's speed "
-              f"changes between rounds; goal 0.85).", ""]
+              f"Taken one after the other, each round's default run over its graph run "
+              f"gave {lock_bare:.2f} (the median of the {len(bare)} rounds' ratios, "
+              f"{_listed(lock_bare_each)}; the medians of the runs, {lock_ips:.1f} it/s over "
+              f"{bare_ips:.0f}, give {lock_ips / bare_ips:.2f}), but this machine's speed "
+              f"changes by up to 2× within seconds, so such runs compare two hosts. Goal 1 is "
+              f"therefore measured with the three graphs run at once, taking turns on the "
+              f"cores (`bench.interleave`, alone: `python -m bench.ratio`): the default "
+              f"lockstep, the graph alone and the graph with the essential work (below), "
+              f"{k_turns} iterations each, each on its own domain, one running for "
+              f"{interleave.TURN:.2f} s while the others are stopped (SIGSTOP); each one's "
+              f"rate is the iterations it began in its own turns of the span in which all "
+              f"three stepped, and each cycle of three turns, within a second, gives one "
+              f"ratio. Over their turns: the lockstep {turn_ips['lockstep']:.1f} it/s, the "
+              f"graph alone {turn_ips['skeleton']:.1f}, with the essential work "
+              f"{turn_ips['essential']:.1f}.", "",
+              f"lockstep/skeleton: {goal_1[1]:.2f} (the median over {len(turn_lock)} cycles "
+              f"of turns, quartiles {goal_1[0]:.2f}-{goal_1[2]:.2f}, of the lockstep's rate "
+              f"in its turn over the graph's in the same cycle; goal 0.85: "
+              f"{'met' if goal_1[1] >= 0.85 else 'not met'}).", ""]
     ess_ips = statistics.median(b[0] for b in essential)
     ess_bare, ess_bare_each = paired([b[0] for b in essential], [b[0] for b in bare])
     lock_ess, lock_ess_each = paired([r["ips"] for r in lock["events"]],
@@ -1087,11 +1217,13 @@ def run(quick: bool) -> str:
     lines += [f"The same graph doing the product's essential work and nothing else "
               f"(`bench.skeleton --essential`: the hub records every message with the "
               f"product's recorder, the field evaluates f_k through the scenario's sensors, each "
-              f"agent computes `agent_step` with certification) runs at {ess_ips:.0f} it/s "
-              f"({', '.join(f'{b[0]:.0f}' for b in essential)}, alternating with the runs "
-              f"above), {ess_bare:.2f} of the graph alone (round by round "
-              f"{_listed(ess_bare_each)}): that is as high as lockstep/skeleton can go with "
-              f"this work, and the lockstep reaches {lock_ess:.2f} of it "
+              f"agent computes `agent_step` with certification) runs in turns at "
+              f"{interleave.summary(turn_ess)} of the graph alone: that is as high as "
+              f"lockstep/skeleton can go with this work, and the lockstep reaches "
+              f"{interleave.summary(turn_lock_ess)} of it. Taken one after the other, it ran "
+              f"at {ess_ips:.0f} it/s ({', '.join(f'{b[0]:.0f}' for b in essential)}, "
+              f"alternating with the runs above), {ess_bare:.2f} of the graph alone (round by "
+              f"round {_listed(ess_bare_each)}), and the lockstep at {lock_ess:.2f} of it "
               f"({_listed(lock_ess_each)}). Per process and iteration, the first lockstep "
               f"run against the first run of each graph (from `/proc`, sampled every 0.5 s, "
               f"over the middle of the run; *scheduled*: times a thread got a core, "

@@ -322,20 +322,23 @@ def test_a_scale_run_that_differs_from_the_simulator_says_whether_agents_were_he
     assert bench._equality(False, 0) == "**no**"  # differs with every command on time: a bug
 
 
-def test_the_ratio_benchmark_prints_every_round_and_the_medians(
+def test_the_ratio_benchmark_prints_the_rates_over_the_turns_and_the_ratios(
         monkeypatch: pytest.MonkeyPatch, domain: int, capsys: pytest.CaptureFixture[str]) -> None:
-    """``python -m bench.ratio``: goal 1 alone, the lockstep and both graphs of each round
-    run for real; nothing checks a speed, only that each round has its three rates."""
+    """``python -m bench.ratio``: goal 1 alone, the lockstep and both graphs run for real,
+    at once, taking turns; nothing checks a speed, only that there are cycles of turns in
+    the span in which all three stepped, and the three rates."""
     from bench import ratio
 
-    monkeypatch.setattr(bench, "DOMAIN", domain)
-    assert ratio.main(["1", "60"]) == 0
+    monkeypatch.setattr(bench, "DOMAIN", domain)  # and the next two, one per graph
+    assert ratio.main(["1", "600"]) == 0
     out = capsys.readouterr().out
-    rates = re.search(r"round 1: lockstep ([\d.]+) it/s, skeleton ([\d.]+), essential ([\d.]+)",
-                      out)
+    rates = re.search(r"run 1: over their turns lockstep ([\d.]+) it/s, skeleton ([\d.]+), "
+                      r"essential ([\d.]+)", out)
     assert rates is not None, out
     assert all(float(v) > 0 for v in rates.groups())
-    assert re.search(r"lockstep/skeleton: \d\.\d\d \(median of 1 rounds", out), out
+    cycles = re.search(r"lockstep/skeleton: \d\.\d\d \(quartiles \d\.\d\d-\d\.\d\d, (\d+) cycles\)",
+                       out)
+    assert cycles is not None and int(cycles.group(1)) >= 3, out
 
 
 @pytest.mark.parametrize("args", [["x"], ["0"], ["3", "5"]])
