@@ -1137,8 +1137,15 @@ def run(quick: bool) -> str:
                     lock_keep.append(launch(DEFAULT_DOC, k_lock, extra_env=keep,
                                             threads=cpu_keep))
         if ex == "events":
-            log("the lockstep and its graphs taking turns")
-            turns = interleaved(k_turns)
+            for attempt in (1, 2):  # a failed run (none yet, 2026-12-24) gets one more
+                log("the lockstep and its graphs taking turns")
+                try:
+                    turns = interleaved(k_turns)
+                    break
+                except (RunFailed, RuntimeError) as exc:
+                    if attempt == 2:
+                        raise
+                    log(f"it failed, once more: {str(exc)[-300:]}")
         three = statistics.median(threes)
         ring_rate[ex], costs[ex] = three, (alone, batched)
         med = statistics.median(r["ips"] for r in lock[ex])
