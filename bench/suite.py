@@ -1083,8 +1083,9 @@ def run(quick: bool) -> str:
               "| executor | one-hop latency | 3-ring rounds/s: median (range) | CPU per "
               "delivery: alone / 12 together | lockstep it/s (median) | runs | ratio to ring |",
               "|---|---|---|---|---|---|---|"]
-    # Four rounds: the ratio of goal 1 comes from the graphs taking turns (turns, below).
-    runs_n, k_lock = (2, 300) if quick else (4, GRAPH_ITERATIONS)
+    # Three rounds: the ratio of goal 1 comes from the graphs taking turns (turns, below),
+    # and with four and the turns the bench took 20.8 minutes (2026-12-24).
+    runs_n, k_lock = (2, 300) if quick else (3, GRAPH_ITERATIONS)
     k_turns = 600 if quick else INTERLEAVED_ITERATIONS
     lock: dict[str, list[dict[str, Any]]] = {}
     ring_rate: dict[str, float] = {}
@@ -1125,7 +1126,7 @@ def run(quick: bool) -> str:
                 bare.append(skeleton(ex, k_lock, per_process=None if bare else bare_pp))
                 essential.append(skeleton(ex, k_lock, essential=True,
                                           per_process=None if essential else essential_pp))
-                if len(before) < 2:  # two rounds of the five: the bench stays short
+                if len(before) < 2:  # two rounds of the three: the bench stays short
                     before.append(skeleton(ex, k_lock, clock_subscribers=True))
                 if not lock_normal:  # one round: batch gained 1.2-1.5x in every bench
                     log("skeleton and lockstep, normal scheduling")
