@@ -776,6 +776,11 @@ SIMPLE_DISCOVERY_DEADLINE = 30.0
 #: shared memory with a server (the table's last row) the run went at 0.6 it/s in the
 #: bench of 2026-12-22, as stalls held agents, and its 40 iterations took a minute.
 STARTUP_TABLE_ITERATIONS = 20
+#: Seconds each start of the start-up table may take, start included: its shared-memory
+#: row (Fast DDS 2.14's stalls, eProsima/Fast-DDS#6485) once ran its 20 iterations at
+#: 0.03 it/s, every one waiting out the hub's hold of an agent (2026-12-24), for over five
+#: minutes.
+STARTUP_TABLE_LIMIT = 120.0
 #: Processes beyond which a start is tried once and a run has :data:`LARGE_RUN_LIMIT`
 #: seconds in all: 127 agents as 129 processes started, on a slowed host, in 106 s, and
 #: then a node stood still and every iteration waited out the hub's hold (5-10 s each):
@@ -971,10 +976,11 @@ def scale_section(quick: bool, log: Callable[[str], None] = print) -> list[str]:
             else:
                 r = launch(doc, STARTUP_TABLE_ITERATIONS, per_process=1, sample_rss=True,
                            fork=fork, discovery=how, transport=transport,
-                           startup_timeout=deadline, start_attempts=1)
+                           startup_timeout=deadline, start_attempts=1,
+                           run_timeout=STARTUP_TABLE_LIMIT)
         except RunFailed as exc:  # said in the table, not hidden
-            lines.append(f"| {started} | {how} | {over} | {_not_started(exc, 61, deadline)} "
-                         "(one start) | | | | | |")
+            row = _failed_row(exc, 61, STARTUP_TABLE_ITERATIONS, deadline)
+            lines.append(f"| {started} | {how} | {over} | {row} (one start) | | | | | |")
             continue
         mem = statistics.median(r["rss_mib"].values()) if r["rss_mib"] else math.nan
         lines.append(f"| {started} | {how} | {over} | "
