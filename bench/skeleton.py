@@ -82,7 +82,10 @@ class _Hub(_Skeleton):
     """Publishes iteration k; starts k + 1 once it has every command of k."""
 
     def __init__(self, sc: scenario.Scenario, iterations: int,
-                 context: Context | None = None, essential: bool = False) -> None:
+                 context: Context | None = None, essential: bool = False,
+                 go: Path | None = None) -> None:
+        #: With ``go``: the file whose existence starts iteration 0 (once all are ready).
+        self.go = go
         #: With ``essential``: the bag every message goes to, and those not written yet.
         self.bag: tempfile.TemporaryDirectory[str] | None = None
         self.recorder: Recorder | None = None
@@ -168,8 +171,8 @@ class _Hub(_Skeleton):
             self.recorder.close()
             self.bag.cleanup()
 
-    def run(self, executor: Executor, go: Path | None = None) -> int:
-        """Wait for every node (and, with ``go``, for that file to exist), then run."""
+    def run(self, executor: Executor) -> int:
+        """Wait for every node (and, with :attr:`go`, for that file to exist), then run."""
         others = {"field", *(f"agent_{i}" for i in range(self.sc.n))}
         deadline = time.monotonic() + 60
         while (self.ready.missing() or self.seen < others) and time.monotonic() < deadline:
@@ -178,7 +181,7 @@ class _Hub(_Skeleton):
             print(f"bench_skeleton: not ready: {self.ready.missing()}, heard "
                   f"{sorted(self.seen)}", file=sys.stderr)
             return 1
-        while go is not None and not go.exists():
+        while self.go is not None and not self.go.exists():
             executor.spin_once(timeout_sec=0.01)
         self.t0, self.cpu0 = time.monotonic(), time.process_time()
         self.publish(0)
@@ -332,13 +335,12 @@ def main(argv: list[str] | None = None) -> int:
     rclpy.init(args=argv)
     executor = runtime.make_executor()
     node: _Hub | _Answerer = (
-        _Hub(sc, iterations, essential=essential) if role == "hub" else
+        _Hub(sc, iterations, essential=essential, go=files.get("--go")) if role == "hub" else
         _Field(sc, clock_subscribers, essential=essential) if role == "field" else
         _Agent(sc, int(agent), clock_subscribers, essential=essential))
     executor.add_node(node)
     try:
-        return node.run(executor, files.get("--go")) if isinstance(node, _Hub) else \
-            node.run(executor)
+        return node.run(executor)
     finally:
         if times is not None and isinstance(node, _Hub):
             times.write_text("".join(f"{t:.6f}\n" for t in node.started))

@@ -288,20 +288,19 @@ def interleaved(iterations: int = INTERLEAVED_ITERATIONS, turn: float = interlea
             go.touch()
             interleave.take_turns(runners, turn)
             code = lock.wait(timeout=60)
-            for hub, others in graphs.values():
-                out, err = hub.communicate(timeout=60)
-                _skeleton_result(hub.returncode, out, err, _end_skeleton(hub, others))
-        finally:
+            said = {name: hub.communicate(timeout=60) for name, (hub, _) in graphs.items()}
+        finally:  # each process ended once, whatever happened
             if lock.poll() is None:
                 lock.kill()
                 lock.wait()
-            for hub, others in graphs.values():
-                _end_skeleton(hub, others)
-        said = (Path(tmp) / "launch.out").read_text(errors="replace")
+            outs = {name: _end_skeleton(hub, others) for name, (hub, others) in graphs.items()}
+        for name, (hub, _) in graphs.items():
+            _skeleton_result(hub.returncode, *said[name], outs[name])
         status.poll()
         done = status.last("done")
         if code != 0 or done is None or done["held"]:
-            raise RunFailed(f"interleaved lockstep: exit {code}, end {done}: {said[-2000:]}", 0)
+            last = (Path(tmp) / "launch.out").read_text(errors="replace")[-2000:]
+            raise RunFailed(f"interleaved lockstep: exit {code}, end {done}: {last}", 0)
         with (folder / "bag" / "bag.mcap").open("rb") as f:
             clock = [m.log_time / 1e9 for _, _, m in make_reader(f).iter_messages(
                 topics=[topics.CLOCK])]
