@@ -65,16 +65,34 @@ class Runner:
     ended: Callable[[], bool]
     #: (start, end) of each turn it had, wall-clock seconds (``time.time()``).
     turns: list[tuple[float, float]] = field(default_factory=list)
+    #: Its processes as listed at its last stop (None: not stopped yet).
+    _pids: list[int] | None = field(default=None, repr=False)
 
-    def send(self, sig: int) -> None:
-        """``sig`` to every process of its trees: parents first when stopping (a stopped
-        parent starts no more children), children first when resuming."""
-        pids = [p for root in self.roots for p in tree(root)]
-        for pid in pids if sig == signal.SIGSTOP else pids[::-1]:
-            try:
-                os.kill(pid, sig)
-            except ProcessLookupError:  # ended meanwhile
-                pass
+    def _listed(self) -> list[int]:
+        return [p for root in self.roots for p in tree(root)]
+
+    def stop(self) -> None:
+        """SIGSTOP to every process of its trees, parents first (a stopped parent starts
+        no more children). The processes known from the last stop are stopped at once;
+        the trees are listed afterwards, so that a child started in the turn is stopped
+        too and the next resume needs no listing."""
+        known = self._pids if self._pids is not None else self._listed()
+        _signal(known, signal.SIGSTOP)
+        self._pids = self._listed()
+        _signal([p for p in self._pids if p not in known], signal.SIGSTOP)
+
+    def resume(self) -> None:
+        """SIGCONT to every process of its trees, children first."""
+        _signal((self._pids if self._pids is not None else self._listed())[::-1],
+                signal.SIGCONT)
+
+
+def _signal(pids: Sequence[int], sig: int) -> None:
+    for pid in pids:
+        try:
+            os.kill(pid, sig)
+        except ProcessLookupError:  # ended meanwhile
+            pass
 
 
 def take_turns(runners: Sequence[Runner], turn: float = TURN,
@@ -86,20 +104,20 @@ def take_turns(runners: Sequence[Runner], turn: float = TURN,
     deadline = time.monotonic() + timeout
     try:
         for r in runners:
-            r.send(signal.SIGSTOP)
+            r.stop()
         while time.monotonic() < deadline:
             waiting = [r for r in runners if not r.ended()]
             if not waiting:
                 return
             for r in waiting:
-                r.send(signal.SIGCONT)
+                r.resume()
                 t0 = time.time()
                 time.sleep(turn)
                 r.turns.append((t0, time.time()))
-                r.send(signal.SIGSTOP)
+                r.stop()
     finally:
         for r in runners:
-            r.send(signal.SIGCONT)
+            r.resume()
 
 
 @dataclass(frozen=True)

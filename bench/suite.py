@@ -56,8 +56,9 @@ GOAL = 0.12
 #: lockstep ran 600 iterations against the graph's 2000, and that second weighed three
 #: times as much in its rate). 1000 each keeps the bench about as long as it was.
 GRAPH_ITERATIONS = 1000
-#: Iterations of each of the three graphs of :func:`interleaved`: about 30 cycles of turns
-#: in the span in which all three step (22 and 30 in two runs on 2026-12-24).
+#: Iterations of each of the three graphs of :func:`interleaved`: about 40 cycles of turns
+#: in the span in which all three step (37 to 42 in the four runs of 2026-12-24 with the
+#: graphs waiting at iteration 0 for the turns).
 INTERLEAVED_ITERATIONS = 3000
 #: The signal that starts :mod:`bench.profiled`'s profiler in a node (not the nodes' own
 #: stack-dump signal, ``zo_msgs_py.runtime.STACK_SIGNAL``).
@@ -244,6 +245,15 @@ def _skeleton_result(code: int | None, out: str, err: str,
     return k, seconds, cpu
 
 
+def _launch_command(src: Path, runs_dir: str, iterations: int, *options: str) -> list[str]:
+    """``zo-launch`` of the scenario file ``src`` for ``iterations`` as run ``b`` of
+    ``runs_dir``, on the bench's domain and without the report, with ``options`` (defaults
+    otherwise: the default lockstep)."""
+    return [sys.executable, "-m", "zo_field.launch", str(src), "--runs-dir", runs_dir,
+            "--name", "b", "--iterations", str(iterations), "--no-report",
+            "--domain-id", str(DOMAIN), *options]
+
+
 def _ended(proc: subprocess.Popen[Any]) -> bool:
     return proc.poll() is not None
 
@@ -259,10 +269,8 @@ def interleaved(iterations: int = INTERLEAVED_ITERATIONS, turn: float = interlea
         src = Path(tmp) / "scenario.yaml"
         src.write_text(yaml.safe_dump(DEFAULT_DOC))
         with (Path(tmp) / "launch.out").open("w") as log:
-            lock = subprocess.Popen(
-                [sys.executable, "-m", "zo_field.launch", str(src), "--runs-dir", tmp,
-                 "--name", "b", "--iterations", str(iterations), "--no-report",
-                 "--domain-id", str(DOMAIN)], env=_env(), stdout=log, stderr=subprocess.STDOUT)
+            lock = subprocess.Popen(_launch_command(src, tmp, iterations), env=_env(),
+                                    stdout=log, stderr=subprocess.STDOUT)
         go = Path(tmp) / "go"
         graphs = {name: _start_skeleton("events", iterations, essential=name == "essential",
                                         domain=DOMAIN + 1 + j, times=Path(tmp) / f"{name}.times",
@@ -284,7 +292,7 @@ def interleaved(iterations: int = INTERLEAVED_ITERATIONS, turn: float = interlea
                 status.poll()
                 time.sleep(0.05)
             for r in runners:
-                r.send(signal.SIGSTOP)
+                r.stop()
             go.touch()
             interleave.take_turns(runners, turn)
             code = lock.wait(timeout=60)
@@ -352,13 +360,12 @@ def launch(doc: dict[str, Any], iterations: int, *, executor: str = "events",
                                                  env["PYTHONPATH"]])
         t0 = time.monotonic()
         proc = subprocess.Popen(
-            [sys.executable, "-m", "zo_field.launch", str(src), "--runs-dir", tmp, "--name", "b",
-             "--iterations", str(iterations), "--executor", executor, "--agents-per-process",
-             str(per_process), "--no-report", "--domain-id", str(DOMAIN), "--discovery",
-             discovery, "--startup-timeout", str(startup_timeout), "--scheduling", scheduling,
-             "--transport", transport,
-             *(["--fork-server"] if fork else []),
-             *([] if start_attempts is None else ["--start-attempts", str(start_attempts)])],
+            _launch_command(src, tmp, iterations, "--executor", executor,
+                            "--agents-per-process", str(per_process), "--discovery", discovery,
+                            "--startup-timeout", str(startup_timeout), "--scheduling", scheduling,
+                            "--transport", transport, *(["--fork-server"] if fork else []),
+                            *([] if start_attempts is None
+                              else ["--start-attempts", str(start_attempts)])),
             env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
         folder = Path(tmp) / "b"
         status = StatusReader(folder / STATUS_FILE)
@@ -696,11 +703,9 @@ def replay_loss(bag_doc: dict[str, Any], rates: list[float]) -> list[tuple[float
     with tempfile.TemporaryDirectory() as tmp:
         src = Path(tmp) / "s.yaml"
         src.write_text(yaml.safe_dump(bag_doc))
-        subprocess.run([sys.executable, "-m", "zo_field.launch", str(src), "--runs-dir", tmp,
-                        "--name", "r", "--iterations", str(REPLAY_ITERATIONS), "--no-report",
-                        "--domain-id",
-                        str(DOMAIN)], env=_env(), check=True, capture_output=True)
-        bag = Path(tmp) / "r" / "bag"
+        subprocess.run(_launch_command(src, tmp, REPLAY_ITERATIONS), env=_env(), check=True,
+                       capture_output=True)
+        bag = Path(tmp) / "b" / "bag"
         from zo_field.bag.tools import info
 
         topics_ = info(bag)["topics"]

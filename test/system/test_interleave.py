@@ -25,6 +25,15 @@ with open(sys.argv[1], "a", buffering=1) as f:
 """
 
 
+# A process that starts a ticker child 0.35 s after its own start, then only waits.
+_LATE_PARENT = """
+import os, sys, time
+time.sleep(0.35)
+os.spawnl(os.P_NOWAIT, sys.executable, sys.executable, "-c", sys.argv[2], sys.argv[1])
+while True:
+    time.sleep(1)
+"""
+
 def test_tree_lists_a_process_and_its_descendants(tmp_path: Path) -> None:
     parent = subprocess.Popen([sys.executable, "-c", _TICKER, str(tmp_path / "a"),
                                str(tmp_path / "b"), _TICKER])
@@ -117,3 +126,28 @@ def test_quartiles_and_summary() -> None:
     assert interleave.summary([]) == "— (no cycle)"
     with pytest.raises(ValueError, match="no cycle"):
         interleave.quartiles([])
+
+
+def test_a_child_started_in_a_turn_is_stopped_with_its_parent(tmp_path: Path) -> None:
+    """The processes are listed at each stop: a child its parent starts within a turn (here
+    after 0.35 s, in one of the later turns) ticks only in its parent's turns."""
+    late = subprocess.Popen([sys.executable, "-c", _LATE_PARENT, str(tmp_path / "child"),
+                             _TICKER])
+    other = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    t_end = time.monotonic() + 1.5
+    runners = [interleave.Runner("late", [late.pid], lambda: time.monotonic() > t_end),
+               interleave.Runner("other", [other.pid], lambda: time.monotonic() > t_end)]
+    try:
+        interleave.take_turns(runners, turn=0.1)
+        t_left = max(r.turns[-1][1] for r in runners)
+        ticks = [float(t) for t in (tmp_path / "child").read_text().split()]
+        inside = [t for t in ticks if t <= t_left]
+        assert inside, "the child never ticked in the turns"
+        stray = [t for t in inside
+                 if not any(t0 - 0.02 <= t <= t1 + 0.02 for t0, t1 in runners[0].turns)]
+        assert not stray, (stray[:5], runners[0].turns)
+    finally:
+        for p in (late, other):
+            for pid in interleave.tree(p.pid)[::-1]:
+                os.kill(pid, signal.SIGKILL)
+            p.wait()
