@@ -1,13 +1,14 @@
 """Converters between the lockstep messages, as CDR bytes, and numpy arrays.
 
 The nodes publish and subscribe the lockstep topics raw (``create_subscription(...,
-raw=True)``, ``publish(bytes)``) and encode and decode them here with rosbags' typestore,
-for speed: a PointStamped decodes in about 2.6 µs this way against 10 µs through rclpy's
-message objects, a 4-pose PoseArray in 9.6 µs against 31 µs (``python -m bench``,
-docs/benchmarks.md). The bytes are the standard CDR of the common_interfaces types, so
-``ros2 topic echo`` and every other node read them as usual; the tests check each encoder
-against rclpy's own ``deserialize_message`` and each decoder against ``serialize_message``.
-No rclpy.init is needed.
+raw=True)``, ``publish(bytes)``) and encode and decode them here. The lockstep's messages
+are fixed layouts of a header and a few float64s, so their codecs write and read the CDR
+with ``struct`` (see "the lockstep messages' CDR" below), about 3 to 6 times as fast as
+rosbags' typestore, which stays the reference the tests compare them with and reads
+whatever they do not (big-endian or damaged bytes). The bytes are the standard CDR of the
+common_interfaces types, so ``ros2 topic echo`` and every other node read them as usual;
+the tests check each encoder against rclpy's own ``deserialize_message`` and each decoder
+against ``serialize_message``. No rclpy.init is needed.
 
 Simulated time: iteration k is stamped k · dt; :func:`stamp_of` and :func:`iteration_of`
 convert exactly through integer nanoseconds, so dt = 0.1 gives k · 100 000 000 ns.
@@ -17,6 +18,7 @@ one, or for bytes that are not the message they should be.
 
 from __future__ import annotations
 
+import functools
 import math
 import struct
 from typing import Any, Protocol
@@ -38,7 +40,6 @@ _Time, _Header = _T["builtin_interfaces/msg/Time"], _T["std_msgs/msg/Header"]
 _Point, _Vector3 = _T["geometry_msgs/msg/Point"], _T["geometry_msgs/msg/Vector3"]
 _Pose, _Quaternion = _T["geometry_msgs/msg/Pose"], _T["geometry_msgs/msg/Quaternion"]
 _IDENTITY = _Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
-_ZERO = _Vector3(x=0.0, y=0.0, z=0.0)
 
 
 class ConversionError(ValueError):
@@ -119,17 +120,15 @@ def iteration_of(stamp: _Stamp, dt_ns: int) -> int:
     Raises:
         ConversionError: If the stamp is not a whole number of dt.
     """
-    total = stamp.sec * 1_000_000_000 + stamp.nanosec
-    k, rem = divmod(total, dt_ns)
+    return _iteration(stamp.sec, stamp.nanosec, dt_ns)
+
+
+def _iteration(sec: int, nanosec: int, dt_ns: int) -> int:
+    k, rem = divmod(sec * 1_000_000_000 + nanosec, dt_ns)
     if rem != 0 or k < 0:
-        raise ConversionError(f"stamp {stamp.sec}.{stamp.nanosec:09d} is not an iteration "
+        raise ConversionError(f"stamp {sec}.{nanosec:09d} is not an iteration "
                               f"of dt = {dt_ns} ns")
     return int(k)
-
-
-def _header(k: int, dt_ns: int, frame: str) -> Any:
-    sec, nanosec = _stamp_parts(k, dt_ns)
-    return _Header(stamp=_Time(sec=sec, nanosec=nanosec), frame_id=frame)
 
 
 def _encode(msg: object, type_name: str) -> bytes:
@@ -159,42 +158,118 @@ def _xyz(v: FloatArray) -> tuple[float, float, float]:
     return float(v[0]), float(v[1]), float(v[2]) if d == 3 else 0.0
 
 
-def _point(v: FloatArray) -> Any:
-    a, b, c = _xyz(v)
-    return _Point(x=a, y=b, z=c)
+# -- the lockstep messages' CDR, by struct -------------------------------------------------
+#
+# Every lockstep message is a std_msgs/Header (stamp, frame_id) and a few float64s, or
+# sequences of them, so its CDR is a fixed layout once its frame_id is known. The encoders
+# below write it with struct and the decoders read it so, the same bytes and values as
+# rosbags' typestore (tests compare both on generated messages, valid and damaged) at a
+# fraction of its cost: rosbags builds a message object per nested type and looks each
+# type up anew, so a PointStamped decoded in 4.1 µs and encoded in 6.2 µs, and an
+# iteration of the default scenario has about 75 decodes and 38 encodes. A decoder reads
+# only little-endian bytes of the expected size with a well-formed frame_id; anything else
+# (big-endian CDR, a damaged message) goes to rosbags' typestore, which decodes it or says
+# why not, as before.
+
+#: The encapsulation of little-endian plain CDR, as rosbags and rclpy write it.
+_LE = b"\x00\x01\x00\x00"
+_STAMP = struct.Struct("<iI")
+#: A header's stamp and the length of its frame_id (with the NUL), from byte 4.
+_HEAD = struct.Struct("<iII")
+_U32 = struct.Struct("<I")
+_F64 = [struct.Struct(f"<{n}d") for n in range(8)]
+
+
+def _padding(pos: int, alignment: int) -> int:
+    """Bytes from ``pos`` (counted from the start of the message's bytes) to CDR
+    ``alignment``, which counts from the end of the 4-byte encapsulation."""
+    return -(pos - 4) % alignment
+
+
+@functools.cache
+def _frame(frame: str, alignment: int) -> bytes:
+    """A header's frame_id (length, UTF-8, NUL), padded for a field of ``alignment``."""
+    text = frame.encode() + b"\0"
+    return _U32.pack(len(text)) + text + bytes(_padding(16 + len(text), alignment))
+
+
+def _head(k: int, dt_ns: int, frame: str, alignment: int) -> bytes:
+    """The encapsulation and header of iteration k, padded for a field of ``alignment``."""
+    return _LE + _STAMP.pack(*_stamp_parts(k, dt_ns)) + _frame(frame, alignment)
+
+
+def _body(raw: bytes, alignment: int) -> tuple[int, int, int] | None:
+    """(stamp seconds, nanoseconds, offset of the field after the header, aligned) of
+    little-endian CDR with a well-formed header, else None (for rosbags to read)."""
+    if len(raw) < 16 or raw[0] != 0 or raw[1] != 1:
+        return None
+    sec, nanosec, length = _HEAD.unpack_from(raw, 4)
+    end = 16 + length
+    if length < 1 or end > len(raw) or raw[end - 1] != 0:
+        return None
+    try:
+        raw[16:end - 1].decode()
+    except UnicodeDecodeError:
+        return None
+    return sec, nanosec, end + _padding(end, alignment)
+
+
+def _fits(raw: bytes, size: int) -> bool:
+    """Whether bytes of ``size`` (to the end of the last field) are all of ``raw``, as
+    rosbags has it: up to 3 bytes of padding may follow."""
+    return size <= len(raw) <= size + 3
+
+
+def _floats(raw: bytes, count: int) -> tuple[int, int, tuple[float, ...]] | None:
+    """(stamp seconds, nanoseconds, values) of a header and ``count`` float64s, else None."""
+    body = _body(raw, 8)
+    if body is None or not _fits(raw, body[2] + 8 * count):
+        return None
+    return body[0], body[1], _F64[count].unpack_from(raw, body[2])
 
 
 # -- /agent_i/pose, /field/minimiser: geometry_msgs/msg/PointStamped ---------------------
 
 def encode_point(x: npt.ArrayLike, k: int, dt_ns: int, frame: str = topics.WORLD_FRAME) -> bytes:
     """A position of iteration k as PointStamped (z = 0 in 2-D)."""
-    point = _point(np.asarray(x, dtype=np.float64).reshape(-1))
-    return _encode(_T[topics.POSE_TYPE](header=_header(k, dt_ns, frame), point=point),
-                   topics.POSE_TYPE)
+    return _head(k, dt_ns, frame, 8) + _F64[3].pack(
+        *_xyz(np.asarray(x, dtype=np.float64).reshape(-1)))
 
 
 def decode_point(raw: bytes, dimension: int, dt_ns: int) -> tuple[int, FloatArray]:
     """(iteration, first ``dimension`` coordinates) of a PointStamped."""
-    msg = _decode(raw, topics.POSE_TYPE)
-    p = msg.point
-    if dimension == 2 and p.z != 0.0:
-        raise ConversionError(f"a 2-D position has z = {p.z:.6g}, not 0")
-    return iteration_of(msg.header.stamp, dt_ns), np.array((p.x, p.y, p.z)[:dimension])
+    got = _floats(raw, 3)
+    if got is None:
+        msg = _decode(raw, topics.POSE_TYPE)
+        p = msg.point
+        got = msg.header.stamp.sec, msg.header.stamp.nanosec, (p.x, p.y, p.z)
+    sec, nanosec, xyz = got
+    if dimension == 2 and xyz[2] != 0.0:
+        raise ConversionError(f"a 2-D position has z = {xyz[2]:.6g}, not 0")
+    return _iteration(sec, nanosec, dt_ns), np.array(xyz[:dimension])
 
 
 # -- /agent_i/measurement, /field/min_value: sensor_msgs/msg/Temperature -----------------
 
 def encode_scalar(value: float, k: int, dt_ns: int, frame: str = topics.WORLD_FRAME) -> bytes:
     """A stamped scalar (measurement or f*_k) as Temperature, variance 0."""
-    msg = _T[topics.MEASUREMENT_TYPE](header=_header(k, dt_ns, frame),
-                                      temperature=float(value), variance=0.0)
-    return _encode(msg, topics.MEASUREMENT_TYPE)
+    return _head(k, dt_ns, frame, 8) + _F64[2].pack(float(value), 0.0)
+
+
+def _temperature(raw: bytes) -> tuple[int, int, tuple[float, ...]]:
+    """(stamp seconds, nanoseconds, (temperature, variance)) of a Temperature."""
+    got = _floats(raw, 2)
+    if got is None:
+        msg = _decode(raw, topics.MEASUREMENT_TYPE)
+        got = (msg.header.stamp.sec, msg.header.stamp.nanosec,
+               (float(msg.temperature), float(msg.variance)))
+    return got
 
 
 def decode_scalar(raw: bytes, dt_ns: int) -> tuple[int, float]:
     """(iteration, value) of a Temperature."""
-    msg = _decode(raw, topics.MEASUREMENT_TYPE)
-    return iteration_of(msg.header.stamp, dt_ns), float(msg.temperature)
+    sec, nanosec, (value, _) = _temperature(raw)
+    return _iteration(sec, nanosec, dt_ns), value
 
 
 def encode_no_reading(k: int, dt_ns: int) -> bytes:
@@ -202,9 +277,7 @@ def encode_no_reading(k: int, dt_ns: int) -> bytes:
     ``temperature`` NaN and ``variance`` +inf, "a value of infinite uncertainty". The
     field sends it instead of nothing, so that the lockstep need not wait out a timeout
     for every lost reading; the agents take it as a missing value."""
-    msg = _T[topics.MEASUREMENT_TYPE](header=_header(k, dt_ns, topics.WORLD_FRAME),
-                                      temperature=math.nan, variance=math.inf)
-    return _encode(msg, topics.MEASUREMENT_TYPE)
+    return _head(k, dt_ns, topics.WORLD_FRAME, 8) + _F64[2].pack(math.nan, math.inf)
 
 
 def decode_measurement(raw: bytes, dt_ns: int, what: str = "measurement") -> tuple[int, float]:
@@ -215,10 +288,9 @@ def decode_measurement(raw: bytes, dt_ns: int, what: str = "measurement") -> tup
         ConversionError: For bytes that are not the message, an off-grid stamp, or any
             other non-finite or implausible value (refused, not heard).
     """
-    msg = _decode(raw, topics.MEASUREMENT_TYPE)
-    k = iteration_of(msg.header.stamp, dt_ns)
-    y = float(msg.temperature)
-    if math.isnan(y) and math.isinf(msg.variance) and msg.variance > 0:
+    sec, nanosec, (y, variance) = _temperature(raw)
+    k = _iteration(sec, nanosec, dt_ns)
+    if math.isnan(y) and math.isinf(variance) and variance > 0:
         return k, math.nan
     check_reading(y, f"{what} at iteration {k}")
     return k, y
@@ -230,21 +302,44 @@ def encode_proximity(rel: npt.ArrayLike, k: int, dt_ns: int, agent: int) -> byte
     """Range reading: relative positions (s, d) as a PoseArray in frame ``agent_i``,
     orientations the identity."""
     arr = np.asarray(rel, dtype=np.float64)
-    rows = arr.reshape(-1, arr.shape[-1]) if arr.size else ()
-    poses = [_Pose(position=_point(row), orientation=_IDENTITY) for row in rows]
-    msg = _T[topics.PROXIMITY_TYPE](header=_header(k, dt_ns, topics.agent_frame(agent)),
-                                    poses=poses)
-    return _encode(msg, topics.PROXIMITY_TYPE)
+    rows = arr.reshape(-1, arr.shape[-1]) if arr.size else np.zeros((0, 3))
+    if rows.shape[1] not in (2, 3):
+        raise ConversionError(f"only d = 2 or 3 fit a geometry message, got d = {rows.shape[1]}")
+    poses = np.zeros((rows.shape[0], 7), dtype="<f8")  # position, orientation the identity
+    poses[:, :rows.shape[1]] = rows
+    poses[:, 6] = 1.0
+    head = _head(k, dt_ns, topics.agent_frame(agent), 4) + _U32.pack(rows.shape[0])
+    if rows.shape[0]:
+        head += bytes(_padding(len(head), 8))
+    return head + poses.tobytes()
 
 
 def decode_proximity(raw: bytes, dimension: int, dt_ns: int) -> tuple[int, FloatArray]:
     """(iteration, relative positions (s, d)) of a range reading."""
-    msg = _decode(raw, topics.PROXIMITY_TYPE)
-    xyz = np.array([(p.position.x, p.position.y, p.position.z) for p in msg.poses],
-                   dtype=np.float64).reshape(-1, 3)
-    if dimension == 2 and np.any(xyz[:, 2] != 0.0):
+    body = _body(raw, 4)
+    flat: tuple[float, ...] | list[float] | None = None
+    if body is not None and len(raw) >= body[2] + 4:
+        sec, nanosec, at = body
+        count = _U32.unpack_from(raw, at)[0]
+        at += 4
+        if count:
+            at += _padding(at, 8)
+        if count <= TYPESTORE.max_sequence_length and _fits(raw, at + 56 * count):
+            flat = _f64s(7 * count).unpack_from(raw, at)  # each pose: position, orientation
+    if flat is None:
+        msg = _decode(raw, topics.PROXIMITY_TYPE)
+        sec, nanosec, count = msg.header.stamp.sec, msg.header.stamp.nanosec, len(msg.poses)
+        flat = [c for p in msg.poses for c in (p.position.x, p.position.y, p.position.z,
+                                               0.0, 0.0, 0.0, 0.0)]
+    if dimension == 2 and any(flat[2::7]):  # z ≠ 0 (NaN included)
         raise ConversionError("a 2-D range reading has poses with z ≠ 0")
-    return iteration_of(msg.header.stamp, dt_ns), xyz[:, :dimension].copy()
+    k = _iteration(sec, nanosec, dt_ns)
+    return k, np.array(flat, dtype=np.float64).reshape(count, 7)[:, :dimension].copy()
+
+
+@functools.cache
+def _f64s(count: int) -> struct.Struct:
+    return struct.Struct(f"<{count}d")
 
 
 def proximity_bytes(poses: int, agent: int) -> int:
@@ -258,25 +353,24 @@ def proximity_bytes(poses: int, agent: int) -> int:
 def encode_command(u: npt.ArrayLike, k: int, dt: float, dt_ns: int) -> bytes:
     """The command u_k as TwistStamped with linear = u / dt, in frame ``world``."""
     a, b, c = _xyz(velocity_command(np.asarray(u, dtype=np.float64).reshape(-1), dt))
-    twist = _T["geometry_msgs/msg/Twist"](linear=_Vector3(x=a, y=b, z=c), angular=_ZERO)
-    msg = _T[topics.COMMAND_TYPE](header=_header(k, dt_ns, topics.WORLD_FRAME), twist=twist)
-    return _encode(msg, topics.COMMAND_TYPE)
+    return _head(k, dt_ns, topics.WORLD_FRAME, 8) + _F64[6].pack(a, b, c, 0.0, 0.0, 0.0)
 
 
 def decode_command(raw: bytes, dimension: int, dt: float, dt_ns: int) -> tuple[int, FloatArray]:
     """(iteration, displacement u_k = linear · dt) of a command."""
-    msg = _decode(raw, topics.COMMAND_TYPE)
-    v = msg.twist.linear
-    return (iteration_of(msg.header.stamp, dt_ns),
-            displacement(np.array((v.x, v.y, v.z)[:dimension]), dt))
+    got = _floats(raw, 6)
+    if got is None:
+        msg = _decode(raw, topics.COMMAND_TYPE)
+        v = msg.twist.linear
+        got = msg.header.stamp.sec, msg.header.stamp.nanosec, (v.x, v.y, v.z)
+    sec, nanosec, v = got
+    return _iteration(sec, nanosec, dt_ns), displacement(np.array(v[:dimension]), dt)
 
 
 # -- /clock: rosgraph_msgs/msg/Clock -------------------------------------------------------
 
 def encode_clock(k: int, dt_ns: int) -> bytes:
-    sec, nanosec = _stamp_parts(k, dt_ns)
-    return _encode(_T[topics.CLOCK_TYPE](clock=_Time(sec=sec, nanosec=nanosec)),
-                   topics.CLOCK_TYPE)
+    return _LE + _STAMP.pack(*_stamp_parts(k, dt_ns))
 
 
 # -- /agent_i/telemetry: sensor_msgs/msg/JointState ----------------------------------------
@@ -289,13 +383,31 @@ def encode_telemetry(values: dict[str, float], grad_est: npt.ArrayLike,
     ge = np.asarray(grad_est, dtype=np.float64).reshape(-1)
     gp = np.asarray(grad_phi, dtype=np.float64).reshape(-1)
     extra = extra or {}
-    position = np.array([float(values[n]) for n in topics.TELEMETRY_SCALARS] + [*ge, *gp]
-                        + [float(v) for v in extra.values()])
-    empty = np.zeros(0)
-    msg = _T[topics.TELEMETRY_TYPE](header=_header(k, dt_ns, topics.agent_frame(agent)),
-                                    name=topics.telemetry_names(ge.shape[0]) + list(extra),
-                                    position=position, velocity=empty, effort=empty)
-    return _encode(msg, topics.TELEMETRY_TYPE)
+    position = [float(values[n]) for n in topics.TELEMETRY_SCALARS] + ge.tolist() + gp.tolist()
+    position += [float(v) for v in extra.values()]
+    names = _joint_names(topics.agent_frame(agent), ge.shape[0], tuple(extra), len(position))
+    return (_LE + _STAMP.pack(*_stamp_parts(k, dt_ns)) + names
+            + _f64s(len(position)).pack(*position) + _EMPTY_EFFORTS)
+
+
+#: A JointState's empty velocity and effort, after its position (which ends aligned).
+_EMPTY_EFFORTS = bytes(8)
+
+
+@functools.cache
+def _joint_names(frame: str, d: int, extra: tuple[str, ...], count: int) -> bytes:
+    """A telemetry JointState's bytes from its frame_id to its ``count`` position
+    values: the frame, the names and the count, padded to the first float64."""
+    names = [*topics.telemetry_names(d), *extra]
+    out = bytearray(_LE + bytes(8) + _frame(frame, 4) + _U32.pack(len(names)))
+    for name in names:
+        out += bytes(_padding(len(out), 4))
+        text = name.encode() + b"\0"
+        out += _U32.pack(len(text)) + text
+    out += bytes(_padding(len(out), 4)) + _U32.pack(count)
+    if count:
+        out += bytes(_padding(len(out), 8))
+    return bytes(out[12:])
 
 
 def telemetry_values(msg: Any) -> dict[str, float]:
