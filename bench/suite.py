@@ -54,8 +54,10 @@ GOAL = 0.12
 #: count, so that both pay their first, slower second alike (in three lockstep runs of 3000
 #: iterations on 2026-12-21 the first second went at 0.75–0.85 of the rest; until then the
 #: lockstep ran 600 iterations against the graph's 2000, and that second weighed three
-#: times as much in its rate). 1000 each keeps the bench about as long as it was.
-GRAPH_ITERATIONS = 1000
+#: times as much in its rate). 2000 since the codecs' struct CDR (2026-12-24): the graph
+#: alone then did 1000 in 2.7 s, which left three samples of its processes (every 0.5 s)
+#: over the middle of its run.
+GRAPH_ITERATIONS = 2000
 #: Iterations of each of the three graphs of :func:`interleaved`: about 40 cycles of turns
 #: in the span in which all three step (37 to 42 in the four runs of 2026-12-24 with the
 #: graphs waiting at iteration 0 for the turns).
@@ -167,7 +169,12 @@ def skeleton(executor: str, iterations: int = GRAPH_ITERATIONS, clock_subscriber
     try:
         if per_process is not None:  # a sample every 0.5 s while the hub runs
             while hub.poll() is None:
-                sampled.append((time.monotonic(), {r: _threads(p) for r, p in pids.items()}))
+                sample = {r: _threads(p) for r, p in pids.items()}
+                # Kept only if the hub still ran after it: a hub ending meanwhile may have
+                # been sampled as a zombie, its threads gone (its wake-ups came out
+                # negative in a bench of 2026-12-24).
+                if hub.poll() is None:
+                    sampled.append((time.monotonic(), sample))
                 time.sleep(0.5)
         out, err = hub.communicate(timeout=300)
         t_end = time.monotonic()
