@@ -675,6 +675,13 @@ def _sampled_per_iteration(sampled: list[tuple[float, dict[str, tuple[float, flo
 # --------------------------------------------------------------------- 5. the simulator
 
 
+#: Runs of each simulator row, the best kept: a run of the batch engine at n = 61 takes a
+#: quarter of a second, and in a bench of 2026-12-24 all three of a row fell in one slow
+#: spell of the host (38,035 agent-iterations/s at n = 61, against 72,286 in the bench an
+#: hour before, the same code).
+SIMULATOR_REPEATS = 5
+
+
 def simulator_rate(rings: int, iterations: int, engine: str = "agent",
                    repeat: int = 3) -> tuple[int, float]:
     """(n, agent-iterations per second) of the simulator with certificates on the scale
@@ -1458,13 +1465,14 @@ def run(quick: bool) -> str:
     section("4–5. recording, the simulator, one agent's step")
     lines += ["## 5. Reference simulator", "",
               "Agent-iterations per second with certificates on the scale table's lattices "
-              "(best of 3 runs each), per-agent engine (what the nodes run, bit-exact: "
+              f"(best of {SIMULATOR_REPEATS} runs each), per-agent engine (what the nodes run, "
+              "bit-exact: "
               "`agent_step` per agent) and batch engine (`zo_agent.core.batch`, every agent "
               "at once, equal to `agent_step` to 1e-12), measured one after the other:", "",
               "| n | agent engine | batch engine | batch / agent |", "|---|---|---|---|"]
     for rings in (1, 2, 3, 4, 5, 6):
-        n, rate = simulator_rate(rings, 40 if quick else 100)
-        _, fast = simulator_rate(rings, 100 if quick else 300, "batch")
+        n, rate = simulator_rate(rings, 40 if quick else 100, repeat=SIMULATOR_REPEATS)
+        _, fast = simulator_rate(rings, 100 if quick else 300, "batch", SIMULATOR_REPEATS)
         lines.append(f"| {n} | {rate:.0f} | {fast:.0f} | {fast / rate:.1f} |")
     import_s, compile_s, load_s = step_compile_cost()
     lines += ["", "### One agent's step", "",
