@@ -683,7 +683,7 @@ SIMULATOR_REPEATS = 5
 
 
 def simulator_rate(rings: int, iterations: int, engine: str = "agent",
-                   repeat: int = 3) -> tuple[int, float]:
+                   repeat: int = SIMULATOR_REPEATS) -> tuple[int, float]:
     """(n, agent-iterations per second) of the simulator with certificates on the scale
     table's lattice (:func:`scale_doc`), best of ``repeat`` runs (a shared machine's
     interference only ever slows a run down)."""
@@ -1471,8 +1471,8 @@ def run(quick: bool) -> str:
               "at once, equal to `agent_step` to 1e-12), measured one after the other:", "",
               "| n | agent engine | batch engine | batch / agent |", "|---|---|---|---|"]
     for rings in (1, 2, 3, 4, 5, 6):
-        n, rate = simulator_rate(rings, 40 if quick else 100, repeat=SIMULATOR_REPEATS)
-        _, fast = simulator_rate(rings, 100 if quick else 300, "batch", SIMULATOR_REPEATS)
+        n, rate = simulator_rate(rings, 40 if quick else 100)
+        _, fast = simulator_rate(rings, 100 if quick else 300, "batch")
         lines.append(f"| {n} | {rate:.0f} | {fast:.0f} | {fast / rate:.1f} |")
     import_s, compile_s, load_s = step_compile_cost()
     lines += ["", "### One agent's step", "",

@@ -177,7 +177,12 @@ _STAMP = struct.Struct("<iI")
 #: A header's stamp and the length of its frame_id (with the NUL), from byte 4.
 _HEAD = struct.Struct("<iII")
 _U32 = struct.Struct("<I")
-_F64 = [struct.Struct(f"<{n}d") for n in range(8)]
+
+
+@functools.cache
+def _f64s(count: int) -> struct.Struct:
+    """The layout of ``count`` little-endian float64s (one per count, made once)."""
+    return struct.Struct(f"<{count}d")
 
 
 def _padding(pos: int, alignment: int) -> int:
@@ -225,14 +230,14 @@ def _floats(raw: bytes, count: int) -> tuple[int, int, tuple[float, ...]] | None
     body = _body(raw, 8)
     if body is None or not _fits(raw, body[2] + 8 * count):
         return None
-    return body[0], body[1], _F64[count].unpack_from(raw, body[2])
+    return body[0], body[1], _f64s(count).unpack_from(raw, body[2])
 
 
 # -- /agent_i/pose, /field/minimiser: geometry_msgs/msg/PointStamped ---------------------
 
 def encode_point(x: npt.ArrayLike, k: int, dt_ns: int, frame: str = topics.WORLD_FRAME) -> bytes:
     """A position of iteration k as PointStamped (z = 0 in 2-D)."""
-    return _head(k, dt_ns, frame, 8) + _F64[3].pack(
+    return _head(k, dt_ns, frame, 8) + _f64s(3).pack(
         *_xyz(np.asarray(x, dtype=np.float64).reshape(-1)))
 
 
@@ -253,7 +258,7 @@ def decode_point(raw: bytes, dimension: int, dt_ns: int) -> tuple[int, FloatArra
 
 def encode_scalar(value: float, k: int, dt_ns: int, frame: str = topics.WORLD_FRAME) -> bytes:
     """A stamped scalar (measurement or f*_k) as Temperature, variance 0."""
-    return _head(k, dt_ns, frame, 8) + _F64[2].pack(float(value), 0.0)
+    return _head(k, dt_ns, frame, 8) + _f64s(2).pack(float(value), 0.0)
 
 
 def _temperature(raw: bytes) -> tuple[int, int, tuple[float, ...]]:
@@ -277,7 +282,7 @@ def encode_no_reading(k: int, dt_ns: int) -> bytes:
     ``temperature`` NaN and ``variance`` +inf, "a value of infinite uncertainty". The
     field sends it instead of nothing, so that the lockstep need not wait out a timeout
     for every lost reading; the agents take it as a missing value."""
-    return _head(k, dt_ns, topics.WORLD_FRAME, 8) + _F64[2].pack(math.nan, math.inf)
+    return _head(k, dt_ns, topics.WORLD_FRAME, 8) + _f64s(2).pack(math.nan, math.inf)
 
 
 def decode_measurement(raw: bytes, dt_ns: int, what: str = "measurement") -> tuple[int, float]:
@@ -337,11 +342,6 @@ def decode_proximity(raw: bytes, dimension: int, dt_ns: int) -> tuple[int, Float
     return k, np.array(flat, dtype=np.float64).reshape(count, 7)[:, :dimension].copy()
 
 
-@functools.cache
-def _f64s(count: int) -> struct.Struct:
-    return struct.Struct(f"<{count}d")
-
-
 def proximity_bytes(poses: int, agent: int) -> int:
     """Size of the CDR of a range reading of ``poses`` poses from agent ``agent`` (stamps
     are fixed-size): a reading longer than that of all other agents is refused unread."""
@@ -353,7 +353,7 @@ def proximity_bytes(poses: int, agent: int) -> int:
 def encode_command(u: npt.ArrayLike, k: int, dt: float, dt_ns: int) -> bytes:
     """The command u_k as TwistStamped with linear = u / dt, in frame ``world``."""
     a, b, c = _xyz(velocity_command(np.asarray(u, dtype=np.float64).reshape(-1), dt))
-    return _head(k, dt_ns, topics.WORLD_FRAME, 8) + _F64[6].pack(a, b, c, 0.0, 0.0, 0.0)
+    return _head(k, dt_ns, topics.WORLD_FRAME, 8) + _f64s(6).pack(a, b, c, 0.0, 0.0, 0.0)
 
 
 def decode_command(raw: bytes, dimension: int, dt: float, dt_ns: int) -> tuple[int, FloatArray]:
