@@ -21,6 +21,7 @@ from __future__ import annotations
 import functools
 import math
 import struct
+from collections.abc import Sequence
 from typing import Any, Protocol
 
 import numpy as np
@@ -64,7 +65,11 @@ def check_position(x: FloatArray, what: str, k: int | None = None) -> None:
     """
     # Plain floats: the positions are a few coordinates, and one numpy reduction costs
     # more than the whole loop (0.6 µs against 5.5 µs for a 2-D pose).
-    coordinates = x.ravel().tolist()
+    _check_coordinates(x.ravel().tolist(), what, k)
+
+
+def _check_coordinates(coordinates: Sequence[float], what: str, k: int | None) -> None:
+    """:func:`check_position` of the coordinates as floats."""
     for c in coordinates:
         if not -MAX_COORDINATE <= c <= MAX_COORDINATE:  # NaN and ±inf fail it too
             break
@@ -241,17 +246,38 @@ def encode_point(x: npt.ArrayLike, k: int, dt_ns: int, frame: str = topics.WORLD
         *_xyz(np.asarray(x, dtype=np.float64).reshape(-1)))
 
 
-def decode_point(raw: bytes, dimension: int, dt_ns: int) -> tuple[int, FloatArray]:
-    """(iteration, first ``dimension`` coordinates) of a PointStamped."""
+def _point(raw: bytes, dimension: int) -> tuple[int, int, tuple[float, ...]]:
+    """(stamp seconds, nanoseconds, (x, y, z)) of a PointStamped; z must be 0 in 2-D."""
     got = _floats(raw, 3)
     if got is None:
         msg = _decode(raw, topics.POSE_TYPE)
         p = msg.point
         got = msg.header.stamp.sec, msg.header.stamp.nanosec, (p.x, p.y, p.z)
-    sec, nanosec, xyz = got
+    xyz = got[2]
     if dimension == 2 and xyz[2] != 0.0:
         raise ConversionError(f"a 2-D position has z = {xyz[2]:.6g}, not 0")
+    return got
+
+
+def decode_point(raw: bytes, dimension: int, dt_ns: int) -> tuple[int, FloatArray]:
+    """(iteration, first ``dimension`` coordinates) of a PointStamped."""
+    sec, nanosec, xyz = _point(raw, dimension)
     return _iteration(sec, nanosec, dt_ns), np.array(xyz[:dimension])
+
+
+def decode_position(raw: bytes, dimension: int, dt_ns: int, what: str) -> tuple[int, FloatArray]:
+    """:func:`decode_point` of a position that must be plausible, as :func:`check_position`
+    has it: the nodes' decoder of every pose they hear. It checks the decoded floats
+    before it makes an array: 2.1 µs per pose against 2.5 for the two calls.
+
+    Raises:
+        ConversionError: As :func:`decode_point`, and as :func:`check_position` naming
+            ``what`` and the iteration.
+    """
+    sec, nanosec, xyz = _point(raw, dimension)
+    k = _iteration(sec, nanosec, dt_ns)
+    _check_coordinates(xyz, what, k)
+    return k, np.array(xyz[:dimension])
 
 
 # -- /agent_i/measurement, /field/min_value: sensor_msgs/msg/Temperature -----------------

@@ -3,6 +3,8 @@ own deserialiser, every decoder reads what rclpy's serialiser writes."""
 
 from __future__ import annotations
 
+import struct
+
 import numpy as np
 import pytest
 from builtin_interfaces.msg import Time
@@ -107,6 +109,33 @@ def test_check_position_names_the_coordinate() -> None:
     with pytest.raises(convert.ConversionError,
                        match=r"range reading has a coordinate of 2e\+09, beyond 1e\+09"):
         convert.check_position(np.array([[1.0, -2e9], [3.0, 4.0]]), "range reading")
+
+
+@given(x=st.floats(width=64), y=st.floats(width=64), z=st.one_of(st.just(0.0), st.floats(width=64)),
+       k=st.integers(0, 10**6), dimension=st.sampled_from([2, 3]), cut=st.booleans())
+def test_decode_position_is_decode_point_then_check_position(
+        x: float, y: float, z: float, k: int, dimension: int, cut: bool) -> None:
+    """The nodes' fused decoder takes and refuses what the two calls take and refuse, with
+    the same value and text (the bytes are written by hand: the encoder refuses nothing)."""
+    raw = convert._head(k, NS, topics.WORLD_FRAME, 8) + struct.pack("<3d", x, y, z)
+    if cut:
+        raw = raw[:-5]
+
+    def two_calls() -> tuple[int, np.ndarray]:
+        got = convert.decode_point(raw, dimension, NS)
+        convert.check_position(got[1], "pose of agent 2", got[0])
+        return got
+
+    try:
+        expected = two_calls()
+    except convert.ConversionError as exc:
+        with pytest.raises(convert.ConversionError) as fused:
+            convert.decode_position(raw, dimension, NS, "pose of agent 2")
+        assert str(fused.value) == str(exc)
+        return
+    got = convert.decode_position(raw, dimension, NS, "pose of agent 2")
+    assert got[0] == expected[0]
+    np.testing.assert_array_equal(got[1], expected[1])
 
 
 def test_telemetry_is_named_and_plottable() -> None:

@@ -112,16 +112,17 @@ class InputBuffer:
     def _at(self, k: int, what: str, j: int | None = None) -> Inputs | None:
         """The inputs of iteration k, for an input (``what``, of agent ``j``) heard now.
         The text is only put together for a refusal: this runs for every message."""
+        got = self.pending.get(k)
+        if got is not None:  # pending: later than the last done and within the run
+            return got
         if k <= self.last_done:
             return None  # stale or duplicate: that iteration is done
         if self.k_max is not None and k > self.k_max:
             of = "" if j is None else f" of agent {j}"
             raise Refused(f"{what}{of} for iteration {k}, beyond the run's {self.k_max}")
-        got = self.pending.get(k)
-        if got is None:
-            if len(self.pending) >= self.max_pending:
-                del self.pending[min(self.pending)]  # bounded: the oldest goes first
-            got = self.pending[k] = Inputs(k, len(self.slot), self.d, self.clock())
+        if len(self.pending) >= self.max_pending:
+            del self.pending[min(self.pending)]  # bounded: the oldest goes first
+        got = self.pending[k] = Inputs(k, len(self.slot), self.d, self.clock())
         return got
 
     def _ready(self, got: Inputs) -> int | None:

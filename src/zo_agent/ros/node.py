@@ -273,8 +273,7 @@ class AgentNode(Node):
 
     def on_pose(self, j: int, raw: bytes) -> None:
         try:
-            k, x = convert.decode_point(raw, self.d, self.dt_ns)
-            convert.check_position(x, self.names[j][0], k)
+            k, x = convert.decode_position(raw, self.d, self.dt_ns, self.names[j][0])
         except convert.ConversionError as exc:
             self._refuse(f"pose of agent {j}: {exc}")
             return  # not heard: a valid pose may still come, or the watchdog acts

@@ -122,9 +122,7 @@ class _Readers:
         self.names = topics.telemetry_names(d)
 
     def pose(self, raw: bytes) -> tuple[int, Any]:
-        k, x = convert.decode_point(raw, self.d, self.dt_ns)
-        convert.check_position(x, "pose")
-        return k, x
+        return convert.decode_position(raw, self.d, self.dt_ns, "pose")
 
     def meas(self, raw: bytes) -> tuple[int, Any]:
         return convert.decode_measurement(raw, self.dt_ns)

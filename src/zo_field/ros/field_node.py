@@ -116,8 +116,8 @@ class FieldNode(Node):
     def on_pose(self, i: int, raw: bytes) -> None:
         self.started = True
         try:
-            k, x = convert.decode_point(raw, self.scenario.dimension, self.dt_ns)
-            convert.check_position(x, self.pose_names[i], k)
+            k, x = convert.decode_position(raw, self.scenario.dimension, self.dt_ns,
+                                           self.pose_names[i])
             if k > self.k_max:
                 raise convert.ConversionError(f"pose of agent {i} for iteration {k}, beyond "
                                               f"the run's {self.k_max}")
