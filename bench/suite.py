@@ -41,7 +41,7 @@ from mcap.reader import make_reader
 from bench import interleave
 from zo_field import sim
 from zo_field.analysis import paper
-from zo_field.launch import children
+from zo_field.launch import children, settle
 from zo_field.launch.launcher import transport_for
 from zo_field.world import scenario
 from zo_msgs_py import environment, topics
@@ -915,7 +915,9 @@ def scale_section(quick: bool, log: Callable[[str], None] = print) -> list[str]:
              "per agent, and the agents grouped four processes' worth (`--agents-per-process "
              "⌈n/4⌉`), both with `--fork-server --discovery server`. CPU = every node "
              "process's CPU from iteration 0 to the end, per agent-iteration; start-up = the "
-             "launcher's start to the hub's \"all nodes ready\", within "
+             "launcher's start to iteration 0 (the hub's \"all nodes ready\", and from "
+             f"{settle.SETTLE_PROCESSES} node processes the wait for DDS discovery to settle "
+             "after it, `zo-launch --settle`), ready within "
              f"{SCALE_STARTUP:.0f} s ({LARGE_STARTUP:.0f} s beyond {PARTICIPANT_LIMIT} "
              "processes, one start); RSS = median over the "
              "processes during the run. Tracking quality of the same runs, from their bags: "

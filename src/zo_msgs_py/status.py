@@ -7,6 +7,9 @@ The hub appends one JSON object per line, each with ``event`` and ``time`` (Unix
   not heard within :data:`SILENT_AFTER` seconds (never, or not lately), whom the launcher
   restarts if they stay so (:mod:`zo_field.launch.stall`); ``unready`` lists the nodes
   that have not yet said they are ready;
+* ``ready``: with a start gate (``zo-launch --settle``), once, when every node is ready:
+  iteration 0 now waits only for the gate, which the launcher opens once the node processes
+  are quiet; ``nodes``;
 * ``started``: iteration 0 was published; ``nodes``;
 * ``unfed``: in iteration 0, when the set changes, and again every :data:`UNFED_AFTER`
   seconds while it is not empty; ``nodes`` lists the agents that have sent no command of it
@@ -47,7 +50,7 @@ from typing import Any, TextIO
 
 #: The file's name in a run folder.
 STATUS_FILE = "status.jsonl"
-EVENTS = ("waiting", "started", "unfed", "field_silent", "progress", "done", "failed",
+EVENTS = ("waiting", "ready", "started", "unfed", "field_silent", "progress", "done", "failed",
           "retry")
 #: Seconds without a status on /diagnostics after which the hub counts a node that has not
 #: started as silent (``waiting``'s ``silent``) and does not start on its old readiness. A

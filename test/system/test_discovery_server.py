@@ -17,8 +17,10 @@ import pytest
 
 from zo_field import sim
 from zo_field.bag.reader import read_run
+from zo_field.launch.settle import SETTLE_CORES, SETTLE_WINDOW
 from zo_field.world import scenario
 from zo_msgs_py import topics
+from zo_msgs_py.status import STATUS_FILE, read_status
 
 from .conftest import alive, wait_for
 
@@ -92,6 +94,29 @@ def test_a_run_through_a_discovery_server_equals_the_simulator(launched, fork: b
     assert rec.iterations == k_total
     ref = sim.simulate(DEFAULT, iterations=k_total)
     np.testing.assert_array_equal(rec.x, ref.x)  # bit for bit, as with simple discovery
+
+
+def test_with_settle_iteration_0_waits_for_the_processes_to_go_quiet(launched) -> None:
+    """``--settle on`` (by default from 100 node processes): the hub says ready, the
+    launcher samples the node processes and the discovery server until they are quiet,
+    makes the start gate, and only then does iteration 0 begin; the run is the same."""
+    k_total = 60
+    run = launched("--discovery", "server", "--iterations", str(k_total), "--no-report",
+                   "--settle", "on", name="settled")
+    assert run.wait(timeout=180) == 0, run.output
+    m = re.search(r"discovery has settled (\d+\.\d) s after every node was ready \(the node "
+                  r"processes used (\d+\.\d+) cores over the last 1 s\)", run.output)
+    assert m, run.output
+    assert float(m.group(2)) < SETTLE_CORES
+    events = read_status(run.folder / STATUS_FILE)
+    names = [e["event"] for e in events]
+    assert names.index("ready") < names.index("started")
+    ready = next(e for e in events if e["event"] == "ready")
+    started = next(e for e in events if e["event"] == "started")
+    assert started["time"] - ready["time"] >= SETTLE_WINDOW  # a whole window of samples
+    assert (run.folder / "start_gate").exists()
+    rec = read_run(run.folder / "bag", DEFAULT.n, DEFAULT.dimension, DEFAULT.dt)
+    np.testing.assert_array_equal(rec.x, sim.simulate(DEFAULT, iterations=k_total).x)
 
 
 def test_the_ros2_cli_env_of_a_served_run_sees_every_node_and_topic(launched) -> None:

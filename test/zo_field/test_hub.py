@@ -30,7 +30,7 @@ SC = scenario.load(scenario.builtin("default"))
 DT_NS = convert.dt_nanoseconds(SC.dt)
 
 
-def _hubs(tmp_path: Path, catch_up: bool) -> Iterator[HubNode]:
+def _hubs(tmp_path: Path, catch_up: bool, gate: Path | None = None) -> Iterator[HubNode]:
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=231 - os.getpid() % 10)
@@ -38,7 +38,8 @@ def _hubs(tmp_path: Path, catch_up: bool) -> Iterator[HubNode]:
         Parameter("scenario", value=str(scenario.builtin("default"))),
         Parameter("bag", value=str(tmp_path / "bag")),
         Parameter("status_file", value=str(tmp_path / "status.jsonl")),
-        Parameter("catch_up", value=catch_up)])
+        Parameter("catch_up", value=catch_up),
+        Parameter("start_gate", value=str(gate or ""))])
     yield node
     node.close()
     node.destroy_node()
@@ -56,6 +57,13 @@ def hub(waiting_hub: HubNode) -> HubNode:
     waiting_hub.t_start = time.monotonic()  # as if every node were ready (maybe_start)
     waiting_hub.publish_iteration(0)
     return waiting_hub
+
+
+@pytest.fixture
+def gated_hub(tmp_path: Path) -> Iterator[HubNode]:
+    """A hub before iteration 0 with the start gate ``tmp_path/gate`` (``zo-launch
+    --settle``), not made yet."""
+    yield from _hubs(tmp_path, catch_up=False, gate=tmp_path / "gate")
 
 
 @pytest.fixture
@@ -265,6 +273,34 @@ def test_the_hub_names_silent_nodes_and_starts_only_on_fresh_readiness(
     assert f"{names[1]} (silent for " in waiting["waiting_for"]
     assert "s; last: ready)" in waiting["waiting_for"]
     _statuses(hub, names[1:2])  # heard again
+    hub.maybe_start(time.monotonic())
+    assert hub.lockstep.k == 0
+    assert read_status(tmp_path / "status.jsonl")[-1]["event"] == "started"
+
+
+def test_with_a_start_gate_iteration_0_waits_for_it_once_every_node_is_ready(
+        gated_hub: HubNode, tmp_path: Path) -> None:
+    hub = gated_hub
+    hub.ready.missing = lambda: []  # type: ignore[method-assign]  # its own endpoints: no peers here
+    names = sorted(hub.expected)
+    _statuses(hub, names[1:])
+    hub.maybe_start(time.monotonic())
+    assert hub.lockstep.k < 0
+    assert not (tmp_path / "status.jsonl").exists() or all(
+        e["event"] != "ready" for e in read_status(tmp_path / "status.jsonl"))
+    _statuses(hub, names[:1])  # every node ready: "ready", once, and still no iteration 0
+    for dt in (0.0, 1.0, 3.0):  # 3 s: past the period of the waiting status
+        hub.maybe_start(time.monotonic() + dt)
+    assert hub.lockstep.k < 0
+    events = read_status(tmp_path / "status.jsonl")
+    assert [e["event"] for e in events].count("ready") == 1
+    ready = next(e for e in events if e["event"] == "ready")
+    assert ready["nodes"] == len(names)
+    # It goes on saying what it waits for, so the launcher does not take it for stalled.
+    waiting = events[-1]
+    assert waiting["event"] == "waiting" and waiting["unready"] == [] and not waiting["silent"]
+    assert f"the start gate {tmp_path / 'gate'}" in waiting["waiting_for"]
+    (tmp_path / "gate").touch()
     hub.maybe_start(time.monotonic())
     assert hub.lockstep.k == 0
     assert read_status(tmp_path / "status.jsonl")[-1]["event"] == "started"

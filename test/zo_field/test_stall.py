@@ -198,3 +198,23 @@ def test_catch_up_is_on_by_default_only_for_runs_of_many_processes() -> None:
     assert catch_up_enabled("auto", big, 1)  # 63 processes
     assert not catch_up_enabled("auto", big, 16)  # 6 processes
     assert not catch_up_enabled("off", big, 1)
+
+
+def test_settling_is_on_by_default_only_for_runs_of_many_processes() -> None:
+    import yaml
+
+    from zo_field.launch.launcher import settle_enabled
+    from zo_field.launch.settle import SETTLE_PROCESSES
+    from zo_field.world import scenario
+    small = scenario.load(scenario.builtin("default"))  # 9 processes
+    assert not settle_enabled("auto", small, 1)
+    assert settle_enabled("on", small, 1) and not settle_enabled("off", small, 1)
+    doc = yaml.safe_load(scenario.builtin("lattice").read_text())
+    doc["formation"]["rings"] = 6
+    doc["initial"] = {"kind": "random_box", "low": [-30.0, -30.0], "high": [30.0, 30.0],
+                      "min_separation": 2.0}
+    big = scenario.parse(doc)  # 127 agents
+    assert 2 + big.n >= SETTLE_PROCESSES
+    assert settle_enabled("auto", big, 1)  # 129 processes
+    assert not settle_enabled("auto", big, 32)  # 6 processes
+    assert not settle_enabled("off", big, 1)

@@ -64,6 +64,10 @@
   replaced by one started with ``--catch-up``, which gets the iteration's inputs from the
   hub's and the field's transient-local history (:func:`catch_up_enabled`; ``auto``: from
   :data:`stall.CATCH_UP_PROCESSES` node processes).
+* ``--settle auto|on|off``: once every node is ready, iteration 0 waits until the node
+  processes and the discovery server are quiet, DDS discovery settled (:mod:`.settle`;
+  ``auto``: from :data:`settle.SETTLE_PROCESSES` node processes): the hub's start gate,
+  the file ``start_gate`` of the run folder, which the launcher makes then.
 """
 
 from __future__ import annotations
@@ -92,7 +96,7 @@ from zo_field.analysis import paper
 from zo_field.analysis.report import write_report
 from zo_field.bag.reader import load_run
 from zo_field.bag.recorder import EXIT_BAG_WRITE
-from zo_field.launch import children, shm, stacks, stall
+from zo_field.launch import children, settle, shm, stacks, stall
 from zo_field.launch import discovery as discovery_server
 from zo_field.launch.forkserver import ForkedProcess, ForkServer
 from zo_field.world.scenario import (
@@ -117,6 +121,11 @@ DEFAULT_START_ATTEMPTS = 2
 #: :meth:`Watch.run`'s result when the start failed: the nodes missed the start-up
 #: deadline, or too many agents heard nothing of iteration 0.
 START_FAILED = -1
+#: The hub's start gate in the run folder (``--settle``, :mod:`.settle`).
+START_GATE = "start_gate"
+#: Seconds between two samples of the processes' CPU while the launcher waits for them to
+#: settle: reading /proc for 130 processes costs a few ms.
+SETTLE_SAMPLE_PERIOD = 0.25
 #: The environment variables of the faults that tests inject (``ZO_FAULT_DEAF_AGENTS``,
 #: :mod:`zo_msgs_py.runtime`): they hold for the system's first start only.
 FAULT_PREFIX = "ZO_FAULT_"
@@ -206,10 +215,11 @@ def run_folder(runs: Path, name: str) -> Path:
 def node_parameters(sc: Scenario, scenario_path: Path, bag: Path, iterations: int,
                     command_timeout: float, neighbour_timeout: float = 2.0,
                     foxglove_port: int = -1, status_file: Path | None = None,
-                    catch_up: bool = False) -> dict[str, Any]:
+                    catch_up: bool = False, start_gate: Path | None = None) -> dict[str, Any]:
     """The standard ROS 2 parameters file content for every node of the run (a real-time
     run's scenario adds each agent's timing, and its command timeout is the scenario's;
-    ``catch_up``: see :func:`catch_up_enabled`)."""
+    ``catch_up``: see :func:`catch_up_enabled`; ``start_gate``: the hub's, see
+    :func:`settle_enabled`)."""
     rt = sc.realtime
     if rt.step_time is not None:
         command_timeout = rt.command_timeout
@@ -217,7 +227,8 @@ def node_parameters(sc: Scenario, scenario_path: Path, bag: Path, iterations: in
         "/" + topics.HUB_NODE: {"ros__parameters": {
             "scenario": str(scenario_path), "bag": str(bag), "iterations": iterations,
             "command_timeout": command_timeout, "foxglove_port": foxglove_port,
-            "status_file": str(status_file or ""), "catch_up": catch_up}},
+            "status_file": str(status_file or ""), "catch_up": catch_up,
+            "start_gate": str(start_gate or "")}},
         # The field and the agents take time from their inputs' stamps, never from a clock:
         # without use_sim_time they do not subscribe /clock, n + 1 deliveries per iteration
         # fewer (the hub still publishes /clock for tools, RViz and bag replay).
@@ -252,6 +263,16 @@ def catch_up_enabled(choice: str, sc: Scenario, agents_per_process: int) -> bool
     if sc.is_realtime_run or choice == "off":
         return False
     return choice == "on" or node_processes(sc, agents_per_process) >= stall.CATCH_UP_PROCESSES
+
+
+def settle_enabled(choice: str, sc: Scenario, agents_per_process: int) -> bool:
+    """Whether iteration 0 of a run waits for DDS discovery to settle (``--settle``: ``on``,
+    ``off``, or ``auto``: a lockstep run of at least :data:`settle.SETTLE_PROCESSES` node
+    processes; :mod:`.settle`)."""
+    if sc.is_realtime_run or choice == "off":
+        return False
+    return (choice == "on"
+            or node_processes(sc, agents_per_process) >= settle.SETTLE_PROCESSES)
 
 
 def node_processes(sc: Scenario, agents_per_process: int) -> int:
@@ -525,6 +546,11 @@ def _parser() -> argparse.ArgumentParser:
                    help="replace an agent that hears nothing of iteration 0 by one that "
                         "catches up on its inputs (offered transient local); auto: with "
                         f"{stall.CATCH_UP_PROCESSES} node processes or more (default auto)")
+    p.add_argument("--settle", choices=["auto", "on", "off"], default="auto",
+                   help="once every node is ready, start iteration 0 only when the node "
+                        "processes are quiet (DDS discovery has settled), at most "
+                        f"{settle.SETTLE_MAX:.0f} s later; auto: with "
+                        f"{settle.SETTLE_PROCESSES} node processes or more (default auto)")
     p.add_argument("--transport", choices=["auto", *environment.TRANSPORT_PROFILES],
                    default="auto",
                    help="how topic data travels between the node processes: shm (Fast DDS "
@@ -687,7 +713,10 @@ def _prepare(args: argparse.Namespace, sc: Scenario, src: Path | dict[str, Any],
         args.command_timeout, args.neighbour_timeout,
         -1 if args.foxglove is None else args.foxglove,
         (folder / STATUS_FILE).resolve(),
-        catch_up_enabled(args.catch_up, sc, args.agents_per_process)), sort_keys=False))
+        catch_up_enabled(args.catch_up, sc, args.agents_per_process),
+        (folder / START_GATE).resolve() if settle_enabled(args.settle, sc,
+                                                           args.agents_per_process) else None),
+        sort_keys=False))
     return folder, params
 
 
@@ -788,8 +817,11 @@ def _run(args: argparse.Namespace, sc: Scenario, src: Path | dict[str, Any], ite
             reader = StatusReader(folder / STATUS_FILE)
             if attempt > 1:
                 reader.skip()  # the failed start's events
+            gate = folder / START_GATE if settle_enabled(args.settle, sc,
+                                                         args.agents_per_process) else None
             status = Watch(args, launch, folder, env, reader, server=server,
-                           attempt=attempt, transport=transport).run()
+                           attempt=attempt, transport=transport, gate=gate,
+                           discovery_pid=ds.proc.pid if ds is not None else None).run()
             if status != START_FAILED or attempt == args.start_attempts:
                 break
             try:
@@ -836,6 +868,7 @@ def _start_anew(launch: Launch, folder: Path, attempt: int, attempts: int, grace
              for p in shm.lock_ports(c.proc.pid)]
     launch.stop(grace)
     shm.remove(ports)
+    (folder / START_GATE).unlink(missing_ok=True)  # the new start waits for it anew
     bag = folder / "bag"
     aside = folder / "logs" / f"bag_of_start_{attempt - 1}"
     if bag.exists():
@@ -898,6 +931,15 @@ class Watch:
     #: The run's topic-data transport (:func:`transport_for`): a silent field is replaced
     #: only over shared memory (:meth:`restart_silent_field`).
     transport: str = "shm"
+    #: The hub's start gate (``--settle``; None: none), the discovery server's pid if any,
+    #: and the wait for the processes to settle (:meth:`open_gate`): their CPU seconds in
+    #: all, as each process's last sample.
+    gate: Path | None = None
+    discovery_pid: int | None = None
+    settling: settle.Settle = field(default_factory=settle.Settle)
+    cpu_of: dict[int, float] = field(default_factory=dict)
+    cpu_total: float = 0.0
+    sampled_at: float = float("-inf")
 
     def __post_init__(self) -> None:
         self.stalls = stall.StallWatch(frozenset(n for c in self.launch.children
@@ -920,11 +962,51 @@ class Watch:
                 if self.late() or (self.restart_stalled()
                                    and self.attempt < self.args.start_attempts):
                     return START_FAILED
+                self.open_gate()
                 self.show_progress()
                 time.sleep(0.1)
         finally:
             if self.tty:
                 print()
+
+    def open_gate(self) -> None:
+        """With a start gate, once the hub has said every node is ready: sample the CPU of
+        every node process and of the discovery server, and make the gate file when they
+        are quiet, or have not got so within :data:`settle.SETTLE_MAX` seconds
+        (:mod:`.settle`). Each process counts from its first sample, so a process that
+        ends or is restarted meanwhile neither adds nor takes away time it did not spend
+        in the wait."""
+        if (self.gate is None or self.gate.exists()
+                or self.status.last("ready") is None):
+            return
+        now = time.monotonic()
+        if now - self.sampled_at < SETTLE_SAMPLE_PERIOD:
+            return
+        self.sampled_at = now
+        pids = [c.proc.pid for c in self.launch.children if c.proc is not None and c.alive()]
+        if self.discovery_pid is not None:
+            pids.append(self.discovery_pid)
+        for pid in pids:
+            cpu = stall.process_cpu(pid)
+            if cpu is not None:
+                self.cpu_total += max(0.0, cpu - self.cpu_of.get(pid, cpu))
+                self.cpu_of[pid] = cpu
+        self.settling.sample(now, self.cpu_total)
+        due = self.settling.due(now)
+        if due is None:
+            return
+        why, used = due
+        self.gate.touch()
+        waited = now - (self.settling.since or now)
+        if why == "quiet":
+            text = (f"discovery has settled {waited:.1f} s after every node was ready (the "
+                    f"node processes used {used:.2f} cores over the last "
+                    f"{self.settling.window:g} s); iteration 0 starts")
+        else:
+            text = (f"the node processes did not get quiet within {waited:.0f} s after every "
+                    f"node was ready ({used:.2f} cores over the last "
+                    f"{self.settling.window:g} s); iteration 0 starts all the same")
+        print(f"{chr(10) if self.tty else ''}zo-launch: {text}", flush=True)
 
     def handle_agent_deaths(self, dead: list[Child]) -> list[Child]:
         """Apply --on-agent-death to dead agents; returns the deaths that end the run."""
@@ -1192,7 +1274,10 @@ class Watch:
         self.status.poll()
         if self.status.last("started") is not None:
             return False
-        if time.monotonic() - self.t0 <= self.args.startup_timeout:
+        # Once every node is ready, iteration 0 may still wait for the processes to settle
+        # (open_gate), at most that much longer.
+        extra = self.settling.longest if self.status.last("ready") is not None else 0.0
+        if time.monotonic() - self.t0 <= self.args.startup_timeout + extra:
             return False
         waiting = self.status.last("waiting")
         then = ("starting the system anew" if self.attempt < self.args.start_attempts

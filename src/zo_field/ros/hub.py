@@ -9,7 +9,11 @@ it publishes the final poses, closes the bag and exits.
 Iteration 0 starts only when every agent and the field have reported ``ready`` on
 ``/diagnostics`` (all their endpoints matched), each within the last
 :data:`zo_msgs_py.status.SILENT_AFTER` seconds (a node gone silent since may be stuck,
-:mod:`zo_field.launch.stall`), and the hub's own endpoints are matched.
+:mod:`zo_field.launch.stall`), and the hub's own endpoints are matched. With a
+``start_gate`` it then says ``ready`` in its status and waits for that file to exist too:
+``zo-launch --settle`` makes it once the node processes have gone quiet, so that iteration 0
+does not share the cores with DDS discovery, which goes on after every endpoint is matched
+(:mod:`zo_field.launch.stall`).
 
 With ``catch_up`` (``zo-launch --catch-up``, by default in runs of many processes)
 iteration 0 has one more rule, for an agent whose participant hears nothing (a Fast DDS
@@ -35,7 +39,10 @@ Parameters:
     unfed agents in iteration 0 (below; ``zo-launch --catch-up``).
     ``progress_period`` (double, s, > 0): how often progress is reported.
     ``status_file`` (string, read-only): the run's status channel
-    (:mod:`zo_msgs_py.status`: waiting, started, progress, done, failed); empty: none.
+    (:mod:`zo_msgs_py.status`: waiting, ready, started, progress, done, failed); empty:
+    none.
+    ``start_gate`` (string, read-only): a file whose existence iteration 0 also waits for
+    (above); empty: none.
     ``max_step`` (double, read-only): largest accepted ‖u‖; 0 = the agents' own step cap
     step_fraction · (sensing_radius − r_safe).
 
@@ -147,6 +154,11 @@ class HubNode(Node):
         self.unfed_said: list[int] = []
         self.unfed_said_at = 0.0
         self.catch_up = bool(self.get_parameter("catch_up").value)
+        gate = str(self.get_parameter("start_gate").value)
+        #: The file iteration 0 waits for once every node is ready (None: no gate), and
+        #: whether the hub has said it is ready.
+        self.start_gate = Path(gate) if gate else None
+        self.ready_said = False
         self.last_waiting = time.monotonic()
         self.expected = {topics.agent_node_fqn(i) for i in range(self.n)} | {
             "/" + topics.FIELD_NODE}
@@ -203,6 +215,10 @@ class HubNode(Node):
                                         "local and wait for an unfed agent in iteration 0 "
                                         "(zo-launch --catch-up)"))
         self.declare_parameter("progress_period", 1.0)
+        self.declare_parameter("start_gate", "", ParameterDescriptor(
+            read_only=True, description="a file whose existence iteration 0 also waits for, "
+                                        "once every node is ready (zo-launch --settle; "
+                                        "empty: none)"))
         self.declare_parameter("max_step", 0.0, ro)
         self.declare_parameter("status_file", "", ParameterDescriptor(
             read_only=True, description="JSON-lines status channel of the run (empty: none)"))
@@ -363,7 +379,14 @@ class HubNode(Node):
             else:
                 parts.append(f"{name} ({last})")
         parts += [f"hub ({m})" for m in self.ready.missing()]
+        if not parts and not self.gate_open():
+            parts.append(f"the start gate {self.start_gate} (the launcher makes it once the "
+                         "node processes are quiet: DDS discovery has settled)")
         return "; ".join(parts)
+
+    def gate_open(self) -> bool:
+        """Whether the start gate, if any, exists."""
+        return self.start_gate is None or self.start_gate.exists()
 
     def on_minimiser(self, data: bytes, _t: int) -> None:
         try:
@@ -540,6 +563,13 @@ class HubNode(Node):
                 self.status.write("waiting", waiting_for=waiting, silent=silent,
                                   unready=sorted(self.expected - self.ready_nodes))
         if self.ready_nodes >= self.expected and not silent and not self.ready.missing():
+            if not self.gate_open():
+                if not self.ready_said:  # the launcher's cue to watch the processes settle
+                    self.ready_said = True
+                    self.get_logger().info(f"all {len(self.expected)} nodes ready; iteration "
+                                           f"0 waits for the start gate {self.start_gate}")
+                    self.status.write("ready", nodes=len(self.expected))
+                return
             self.t_start = now
             self.get_logger().info(f"all {len(self.expected)} nodes ready; iteration 0")
             self.publish_iteration(0)
