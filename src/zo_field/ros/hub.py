@@ -13,7 +13,7 @@ Iteration 0 starts only when every agent and the field have reported ``ready`` o
 ``start_gate`` it then says ``ready`` in its status and waits for that file to exist too:
 ``zo-launch --settle`` makes it once the node processes have gone quiet, so that iteration 0
 does not share the cores with DDS discovery, which goes on after every endpoint is matched
-(:mod:`zo_field.launch.stall`).
+(:mod:`zo_field.launch.settle`).
 
 With ``catch_up`` (``zo-launch --catch-up``, by default in runs of many processes)
 iteration 0 has one more rule, for an agent whose participant hears nothing (a Fast DDS
