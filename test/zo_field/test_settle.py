@@ -23,16 +23,16 @@ def test_the_gate_stays_shut_while_busy_and_opens_once_quiet() -> None:
     s = Settle(window=1.0, cores=0.5, longest=60.0)
     assert s.due(0.0) is None  # nothing sampled: the hub has not said ready
     cpu = 0.0
-    s.sample(0.0, cpu)
+    s.sample(0.0, {1: cpu})
     for i in range(1, 21):  # 5 s at 2 cores: discovery still going
         t = i * 0.25
         cpu += 0.5
-        s.sample(t, cpu)
+        s.sample(t, {1: cpu})
         assert s.due(t) is None
     for i in range(1, 5):  # then 0.2 cores: quiet once a whole window of it has passed
         t = 5.0 + i * 0.25
         cpu += 0.05
-        s.sample(t, cpu)
+        s.sample(t, {1: cpu})
         assert (s.due(t) is None) == (i < 4)
     why, used = s.due(6.0) or ("", math.nan)
     assert why == "quiet" and used == pytest.approx(0.2)
@@ -43,7 +43,7 @@ def test_the_gate_opens_after_the_longest_wait_even_if_never_quiet() -> None:
     cpu = 0.0
     for i in range(41):
         t = 2.0 + i * 0.25  # the wait starts at the first sample, t = 2
-        s.sample(t, cpu)
+        s.sample(t, {1: cpu})
         cpu += 0.5
         got = s.due(t)
         if t < 12.0:
@@ -58,11 +58,11 @@ def test_the_samples_kept_are_few_and_give_the_rate_of_all(rates: list[float]) -
     s = Settle(window=1.0, cores=0.8, longest=1e9)
     cpu, t = 0.0, 0.0
     taken = [(t, cpu)]
-    s.sample(t, cpu)
+    s.sample(t, {1: cpu})
     for r in rates:
         t += 0.25
         cpu += r * 0.25
-        s.sample(t, cpu)
+        s.sample(t, {1: cpu})
         taken.append((t, cpu))
         assert len(s.samples) <= 6
         expected = cores_used(taken, t, 1.0)
@@ -70,3 +70,13 @@ def test_the_samples_kept_are_few_and_give_the_rate_of_all(rates: list[float]) -
         assert (got is None) == (expected is None)
         if got is not None:
             assert got == pytest.approx(expected)
+
+
+def test_a_process_that_ends_or_starts_in_the_wait_counts_only_what_it_spent_there() -> None:
+    s = Settle(window=1.0, cores=0.5, longest=60.0)
+    s.sample(0.0, {1: 100.0, 2: 50.0})
+    s.sample(0.5, {1: 100.1, 2: 50.1})  # 0.4 cores
+    s.sample(1.0, {1: 100.2, 3: 7.0})  # 2 ended, 3 (a restart) begins: its 7 s came before
+    s.sample(1.5, {1: 100.3, 3: 7.1})
+    assert s.samples[-1][1] == pytest.approx(0.5)
+    assert cores_used(s.samples, 1.5, 1.0) == pytest.approx(0.3)

@@ -932,13 +932,10 @@ class Watch:
     #: only over shared memory (:meth:`restart_silent_field`).
     transport: str = "shm"
     #: The hub's start gate (``--settle``; None: none), the discovery server's pid if any,
-    #: and the wait for the processes to settle (:meth:`open_gate`): their CPU seconds in
-    #: all, as each process's last sample.
+    #: the wait for the processes to settle (:meth:`open_gate`) and its last sample.
     gate: Path | None = None
     discovery_pid: int | None = None
     settling: settle.Settle = field(default_factory=settle.Settle)
-    cpu_of: dict[int, float] = field(default_factory=dict)
-    cpu_total: float = 0.0
     sampled_at: float = float("-inf")
 
     def __post_init__(self) -> None:
@@ -973,9 +970,7 @@ class Watch:
         """With a start gate, once the hub has said every node is ready: sample the CPU of
         every node process and of the discovery server, and make the gate file when they
         are quiet, or have not got so within :data:`settle.SETTLE_MAX` seconds
-        (:mod:`.settle`). Each process counts from its first sample, so a process that
-        ends or is restarted meanwhile neither adds nor takes away time it did not spend
-        in the wait."""
+        (:mod:`.settle`)."""
         if (self.gate is None or self.gate.exists()
                 or self.status.last("ready") is None):
             return
@@ -986,12 +981,8 @@ class Watch:
         pids = [c.proc.pid for c in self.launch.children if c.proc is not None and c.alive()]
         if self.discovery_pid is not None:
             pids.append(self.discovery_pid)
-        for pid in pids:
-            cpu = stall.process_cpu(pid)
-            if cpu is not None:
-                self.cpu_total += max(0.0, cpu - self.cpu_of.get(pid, cpu))
-                self.cpu_of[pid] = cpu
-        self.settling.sample(now, self.cpu_total)
+        cpu = {pid: stall.process_cpu(pid) for pid in pids}
+        self.settling.sample(now, {pid: s for pid, s in cpu.items() if s is not None})
         due = self.settling.due(now)
         if due is None:
             return

@@ -69,15 +69,24 @@ class Settle:
     window: float = SETTLE_WINDOW
     cores: float = SETTLE_CORES
     longest: float = SETTLE_MAX
-    #: When the hub said every node was ready (monotonic s), and the samples since.
+    #: When the hub said every node was ready (monotonic s), and the samples since:
+    #: (time, CPU seconds the processes spent in the wait so far).
     since: float | None = None
     samples: list[tuple[float, float]] = field(default_factory=list)
+    #: Each process's CPU seconds at its last sample, and what all spent in the wait.
+    last: dict[int, float] = field(default_factory=dict)
+    spent: float = 0.0
 
-    def sample(self, now: float, cpu: float) -> None:
-        """The processes' CPU seconds in all at ``now``; the first sample starts the wait."""
+    def sample(self, now: float, cpu: dict[int, float]) -> None:
+        """Each process's CPU seconds at ``now`` (pid → seconds); the first sample starts the
+        wait. A process counts from its first sample, so one that ends, or a new one (a
+        restart), neither adds nor takes away time it did not spend in the wait."""
         if self.since is None:
             self.since = now
-        self.samples.append((now, cpu))
+        for pid, seconds in cpu.items():
+            self.spent += max(0.0, seconds - self.last.get(pid, seconds))
+            self.last[pid] = seconds
+        self.samples.append((now, self.spent))
         # Keep what the window needs: the last sample at least a window old, and the rest.
         old = [i for i, (t, _) in enumerate(self.samples) if t <= now - self.window]
         if len(old) > 1:
